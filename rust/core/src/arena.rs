@@ -1,0 +1,120 @@
+//! A typed-index arena: hypotheses are addressed by small `Copy` ids, and freed slots are
+//! reused, so memory follows the live tree rather than everything ever created.
+
+use std::marker::PhantomData;
+
+/// Index of an item in an [`Arena`].
+#[derive(Debug)]
+pub struct Id<T>(u32, PhantomData<fn() -> T>);
+
+impl<T> Id<T> {
+    pub(crate) fn index(self) -> usize {
+        self.0 as usize
+    }
+}
+
+impl<T> Clone for Id<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Id<T> {}
+impl<T> PartialEq for Id<T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.0 == other.0
+    }
+}
+impl<T> Eq for Id<T> {}
+
+#[derive(Debug, Clone)]
+pub struct Arena<T> {
+    items: Vec<Option<T>>,
+    free: Vec<u32>,
+    live: usize,
+}
+
+impl<T> Default for Arena<T> {
+    fn default() -> Self {
+        Arena {
+            items: Vec::new(),
+            free: Vec::new(),
+            live: 0,
+        }
+    }
+}
+
+impl<T> Arena<T> {
+    pub fn alloc(&mut self, item: T) -> Id<T> {
+        self.live += 1;
+        match self.free.pop() {
+            Some(i) => {
+                self.items[i as usize] = Some(item);
+                Id(i, PhantomData)
+            }
+            None => {
+                let i = u32::try_from(self.items.len()).expect("more than 2^32 hypotheses");
+                self.items.push(Some(item));
+                Id(i, PhantomData)
+            }
+        }
+    }
+
+    pub fn free(&mut self, id: Id<T>) -> T {
+        let item = self.items[id.index()]
+            .take()
+            .expect("freeing a released hypothesis");
+        self.free.push(id.0);
+        self.live -= 1;
+        item
+    }
+
+    /// Number of items alive.
+    pub fn len(&self) -> usize {
+        self.live
+    }
+
+    /// The items alive, in index order.
+    pub fn iter(&self) -> impl Iterator<Item = &T> {
+        self.items.iter().flatten()
+    }
+
+    /// Bytes of the item table itself (not of what items own on the heap).
+    pub fn table_bytes(&self) -> usize {
+        self.items.capacity() * std::mem::size_of::<Option<T>>() + self.free.capacity() * 4
+    }
+}
+
+impl<T> std::ops::Index<Id<T>> for Arena<T> {
+    type Output = T;
+    #[inline]
+    fn index(&self, id: Id<T>) -> &T {
+        self.items[id.index()]
+            .as_ref()
+            .expect("use of a released hypothesis")
+    }
+}
+
+impl<T> std::ops::IndexMut<Id<T>> for Arena<T> {
+    #[inline]
+    fn index_mut(&mut self, id: Id<T>) -> &mut T {
+        self.items[id.index()]
+            .as_mut()
+            .expect("use of a released hypothesis")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reuses_freed_slots() {
+        let mut a = Arena::default();
+        let x = a.alloc(1);
+        let y = a.alloc(2);
+        assert_eq!(a.free(x), 1);
+        let z = a.alloc(3);
+        assert_eq!(z, x);
+        assert_eq!((a[y], a[z], a.len()), (2, 3, 2));
+    }
+}

@@ -1,0 +1,20 @@
+//! Multi-hypothesis topological SLAM on edge-ordered graphs, after Tully, Kantor, Choset and
+//! Werner (IROS 2009), as fixed by the project's MODEL.md.
+//!
+//! The [`Tracker`] keeps a tree of hypotheses (map + state), expands every leaf per step
+//! (Algorithm 1), scores children recursively and prunes them by degree, gate, edge-ordered
+//! planarity and posterior. This crate has no Python in it; `topo_slam_py` binds it.
+
+mod arena;
+pub mod error;
+pub mod map;
+pub mod noise;
+pub mod planarity;
+pub mod scoring;
+pub mod tracker;
+mod tree;
+
+pub use error::{Error, Result};
+pub use map::{Snapshot, UNEXPLORED};
+pub use noise::Noise;
+pub use tracker::{Hypothesis, Options, StepReport, Tracker};

@@ -1,0 +1,387 @@
+//! The edge-ordered map (rotation system) of MODEL.md section 1, with its measurement
+//! statistics, as one mutable *working map* that the tree traversal moves between
+//! hypotheses: a node's changes are written with an undo log and taken back on the way up.
+//!
+//! Slots are numbered globally: vertex `x` owns slots `offset[x] .. offset[x] + degree[x]`,
+//! local slot `j` being global slot `offset[x] + j`.
+
+/// Marks an unexplored slot.
+pub const UNEXPLORED: u32 = u32::MAX;
+/// A stat that no delta entry holds: written by a fresh node.
+pub(crate) const NO_ENTRY: u32 = u32::MAX;
+
+/// Where the value of a vertex or edge statistic came from: the stack depth of the node that
+/// wrote it and the index of the entry in that node's delta. Merging a node into its parent
+/// uses it to overwrite the parent's entry in place rather than search for it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Writer {
+    pub depth: u32,
+    pub entry: u32,
+}
+
+const NO_WRITER: Writer = Writer {
+    depth: u32::MAX,
+    entry: NO_ENTRY,
+};
+
+#[derive(Clone, Copy, Debug)]
+enum Undo {
+    Vertex {
+        x: u32,
+        count: u32,
+        writer: Writer,
+    },
+    Edge {
+        e: u32,
+        count: u32,
+        from_slot: u32,
+        writer: Writer,
+    },
+    Slot {
+        s: u32,
+        twin: u32,
+        edge: u32,
+    },
+}
+
+/// Sizes of the map, restored as a whole when a node is taken back.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct Extent {
+    pub vertices: u32,
+    pub edges: u32,
+    pub slots: u32,
+}
+
+/// A mark in the undo log: taking the map back to it restores everything written since.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Mark {
+    extent: Extent,
+    undo: usize,
+    undo_means: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct Map {
+    d_e: usize,
+    d_v: usize,
+    extent: Extent,
+    // per vertex
+    degree: Vec<u32>,
+    offset: Vec<u32>,
+    vcount: Vec<u32>,
+    vmean: Vec<f64>,
+    vwriter: Vec<Writer>,
+    // per slot
+    twin: Vec<u32>,
+    slot_edge: Vec<u32>,
+    owner: Vec<u32>,
+    // per edge
+    ecount: Vec<u32>,
+    emean: Vec<f64>,
+    from_slot: Vec<u32>,
+    ewriter: Vec<Writer>,
+    // undo log
+    undo: Vec<Undo>,
+    undo_means: Vec<f64>,
+}
+
+impl Map {
+    pub fn new(d_e: usize, d_v: usize) -> Self {
+        Map {
+            d_e,
+            d_v,
+            extent: Extent::default(),
+            degree: Vec::new(),
+            offset: Vec::new(),
+            vcount: Vec::new(),
+            vmean: Vec::new(),
+            vwriter: Vec::new(),
+            twin: Vec::new(),
+            slot_edge: Vec::new(),
+            owner: Vec::new(),
+            ecount: Vec::new(),
+            emean: Vec::new(),
+            from_slot: Vec::new(),
+            ewriter: Vec::new(),
+            undo: Vec::new(),
+            undo_means: Vec::new(),
+        }
+    }
+
+    /// Forget everything (keeps the allocations).
+    pub(crate) fn clear(&mut self) {
+        self.extent = Extent::default();
+        self.undo.clear();
+        self.undo_means.clear();
+    }
+
+    pub fn d_e(&self) -> usize {
+        self.d_e
+    }
+    pub fn d_v(&self) -> usize {
+        self.d_v
+    }
+    pub fn num_vertices(&self) -> u32 {
+        self.extent.vertices
+    }
+    pub fn num_edges(&self) -> u32 {
+        self.extent.edges
+    }
+    pub fn num_slots(&self) -> u32 {
+        self.extent.slots
+    }
+    pub(crate) fn extent(&self) -> Extent {
+        self.extent
+    }
+    /// Unexplored slots in the whole map: every edge explores exactly two slots.
+    pub fn num_unexplored(&self) -> u32 {
+        self.extent.slots - 2 * self.extent.edges
+    }
+    #[inline]
+    pub fn degree(&self, x: u32) -> u32 {
+        self.degree[x as usize]
+    }
+    #[inline]
+    pub fn offset(&self, x: u32) -> u32 {
+        self.offset[x as usize]
+    }
+    /// Twin (global slot) of global slot `s`, or `UNEXPLORED`.
+    #[inline]
+    pub fn twin(&self, s: u32) -> u32 {
+        self.twin[s as usize]
+    }
+    #[inline]
+    pub fn slot_edge(&self, s: u32) -> u32 {
+        self.slot_edge[s as usize]
+    }
+    /// Vertex that owns global slot `s`.
+    #[inline]
+    pub fn owner(&self, s: u32) -> u32 {
+        self.owner[s as usize]
+    }
+    #[inline]
+    pub fn vertex_count(&self, x: u32) -> u32 {
+        self.vcount[x as usize]
+    }
+    #[inline]
+    pub fn vertex_mean(&self, x: u32) -> &[f64] {
+        let d = self.d_v;
+        &self.vmean[x as usize * d..(x as usize + 1) * d]
+    }
+    #[inline]
+    pub fn edge_count(&self, e: u32) -> u32 {
+        self.ecount[e as usize]
+    }
+    #[inline]
+    pub fn edge_mean(&self, e: u32) -> &[f64] {
+        let d = self.d_e;
+        &self.emean[e as usize * d..(e as usize + 1) * d]
+    }
+    /// The slot the edge was first departed by when it was created.
+    #[inline]
+    pub fn edge_from_slot(&self, e: u32) -> u32 {
+        self.from_slot[e as usize]
+    }
+    #[inline]
+    pub(crate) fn vertex_writer(&self, x: u32) -> Writer {
+        self.vwriter[x as usize]
+    }
+    #[inline]
+    pub(crate) fn edge_writer(&self, e: u32) -> Writer {
+        self.ewriter[e as usize]
+    }
+
+    pub(crate) fn mark(&self) -> Mark {
+        Mark {
+            extent: self.extent,
+            undo: self.undo.len(),
+            undo_means: self.undo_means.len(),
+        }
+    }
+
+    /// Take back everything written since `mark`, newest first.
+    pub(crate) fn rewind(&mut self, mark: Mark) {
+        while self.undo.len() > mark.undo {
+            match self.undo.pop().expect("undo log is longer than the mark") {
+                Undo::Vertex { x, count, writer } => {
+                    let (d, xi) = (self.d_v, x as usize);
+                    let n = self.undo_means.len() - d;
+                    self.vmean[xi * d..(xi + 1) * d].copy_from_slice(&self.undo_means[n..]);
+                    self.undo_means.truncate(n);
+                    self.vcount[xi] = count;
+                    self.vwriter[xi] = writer;
+                }
+                Undo::Edge {
+                    e,
+                    count,
+                    from_slot,
+                    writer,
+                } => {
+                    let (d, ei) = (self.d_e, e as usize);
+                    let n = self.undo_means.len() - d;
+                    self.emean[ei * d..(ei + 1) * d].copy_from_slice(&self.undo_means[n..]);
+                    self.undo_means.truncate(n);
+                    self.ecount[ei] = count;
+                    self.from_slot[ei] = from_slot;
+                    self.ewriter[ei] = writer;
+                }
+                Undo::Slot { s, twin, edge } => {
+                    self.twin[s as usize] = twin;
+                    self.slot_edge[s as usize] = edge;
+                }
+            }
+        }
+        debug_assert_eq!(self.undo_means.len(), mark.undo_means);
+        self.extent = mark.extent;
+    }
+
+    /// Append vertex `x == num_vertices()` with `degree` unexplored slots.
+    pub(crate) fn push_vertex(&mut self, x: u32, degree: u32) {
+        debug_assert_eq!(x, self.extent.vertices);
+        let (xi, off) = (x as usize, self.extent.slots);
+        if self.degree.len() <= xi {
+            self.degree.resize(xi + 1, 0);
+            self.offset.resize(xi + 1, 0);
+            self.vcount.resize(xi + 1, 0);
+            self.vwriter.resize(xi + 1, NO_WRITER);
+            self.vmean.resize((xi + 1) * self.d_v, 0.0);
+        }
+        self.degree[xi] = degree;
+        self.offset[xi] = off;
+        // A vertex pushed here starts with no statistics of its own; its writer entry is
+        // whatever delta pushes it.
+        self.vwriter[xi] = NO_WRITER;
+        let end = (off + degree) as usize;
+        if self.twin.len() < end {
+            self.twin.resize(end, UNEXPLORED);
+            self.slot_edge.resize(end, UNEXPLORED);
+            self.owner.resize(end, 0);
+        }
+        for s in off as usize..end {
+            self.twin[s] = UNEXPLORED;
+            self.slot_edge[s] = UNEXPLORED;
+            self.owner[s] = x;
+        }
+        self.extent.vertices = x + 1;
+        self.extent.slots = end as u32;
+    }
+
+    /// Set a vertex's statistics, logging the old ones.
+    pub(crate) fn set_vertex_stats(&mut self, x: u32, count: u32, mean: &[f64], writer: Writer) {
+        let (d, xi) = (self.d_v, x as usize);
+        self.undo.push(Undo::Vertex {
+            x,
+            count: self.vcount[xi],
+            writer: self.vwriter[xi],
+        });
+        self.undo_means
+            .extend_from_slice(&self.vmean[xi * d..(xi + 1) * d]);
+        self.vmean[xi * d..(xi + 1) * d].copy_from_slice(mean);
+        self.vcount[xi] = count;
+        self.vwriter[xi] = writer;
+    }
+
+    /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones.
+    pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64], writer: Writer) {
+        let (d, ei) = (self.d_e, e as usize);
+        if self.ecount.len() <= ei {
+            self.ecount.resize(ei + 1, 0);
+            self.from_slot.resize(ei + 1, 0);
+            self.ewriter.resize(ei + 1, NO_WRITER);
+            self.emean.resize((ei + 1) * d, 0.0);
+        }
+        self.undo.push(Undo::Edge {
+            e,
+            count: self.ecount[ei],
+            from_slot: self.from_slot[ei],
+            writer: self.ewriter[ei],
+        });
+        self.undo_means
+            .extend_from_slice(&self.emean[ei * d..(ei + 1) * d]);
+        self.emean[ei * d..(ei + 1) * d].copy_from_slice(mean);
+        self.ecount[ei] = count;
+        self.from_slot[ei] = from_slot;
+        self.ewriter[ei] = writer;
+        self.extent.edges = self.extent.edges.max(e + 1);
+    }
+
+    /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents.
+    pub(crate) fn set_slot(&mut self, s: u32, twin: u32, edge: u32) {
+        let si = s as usize;
+        self.undo.push(Undo::Slot {
+            s,
+            twin: self.twin[si],
+            edge: self.slot_edge[si],
+        });
+        self.twin[si] = twin;
+        self.slot_edge[si] = edge;
+    }
+
+    /// Bytes held by the working map's buffers.
+    pub fn heap_bytes(&self) -> usize {
+        use std::mem::size_of;
+        (self.degree.capacity() + self.offset.capacity() + self.vcount.capacity()) * 4
+            + self.vwriter.capacity() * size_of::<Writer>()
+            + (self.vmean.capacity() + self.emean.capacity() + self.undo_means.capacity()) * 8
+            + (self.twin.capacity() + self.slot_edge.capacity() + self.owner.capacity()) * 4
+            + (self.ecount.capacity() + self.from_slot.capacity()) * 4
+            + self.ewriter.capacity() * size_of::<Writer>()
+            + self.undo.capacity() * size_of::<Undo>()
+    }
+}
+
+/// A full, independent copy of one hypothesis's map: what users read.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Snapshot {
+    /// `slots[x][j]`: `None` (unexplored) or the twin `(w, t)` in local slot numbers.
+    pub slots: Vec<Vec<Option<(u32, u32)>>>,
+    pub vertex_counts: Vec<u32>,
+    /// Row-major `num_vertices x d_v`.
+    pub vertex_means: Vec<f64>,
+    /// Per edge in creation order: `(x, s, w, t)`, `(x, s)` the slot it was first departed by.
+    pub edges: Vec<(u32, u32, u32, u32)>,
+    pub edge_counts: Vec<u32>,
+    /// Row-major `num_edges x d_e`.
+    pub edge_means: Vec<f64>,
+}
+
+impl Map {
+    /// Local `(vertex, slot)` of global slot `s`.
+    #[inline]
+    pub fn local(&self, s: u32) -> (u32, u32) {
+        let x = self.owner(s);
+        (x, s - self.offset(x))
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        let n = self.extent.vertices;
+        let slots = (0..n)
+            .map(|x| {
+                let off = self.offset(x);
+                (off..off + self.degree(x))
+                    .map(|s| {
+                        let t = self.twin(s);
+                        (t != UNEXPLORED).then(|| self.local(t))
+                    })
+                    .collect()
+            })
+            .collect();
+        let ne = self.extent.edges;
+        let edges = (0..ne)
+            .map(|e| {
+                let s = self.edge_from_slot(e);
+                let (x, a) = self.local(s);
+                let (w, b) = self.local(self.twin(s));
+                (x, a, w, b)
+            })
+            .collect();
+        Snapshot {
+            slots,
+            vertex_counts: self.vcount[..n as usize].to_vec(),
+            vertex_means: self.vmean[..n as usize * self.d_v].to_vec(),
+            edges,
+            edge_counts: self.ecount[..ne as usize].to_vec(),
+            edge_means: self.emean[..ne as usize * self.d_e].to_vec(),
+        }
+    }
+}

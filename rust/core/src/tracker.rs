@@ -1,0 +1,581 @@
+//! The tracker: per step, expand every leaf (Algorithm 1, MODEL.md section 3), score the
+//! children (section 5) and prune them (section 4).
+
+use crate::error::{Error, Result};
+use crate::map::{Extent, Map, Snapshot, UNEXPLORED};
+use crate::noise::Noise;
+use crate::scoring::{log_prior, log_sum_exp};
+use crate::tree::{Change, ChildSpec, NodeId, Tree};
+
+/// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
+/// request.
+pub const MAX_DEGREE: i64 = 1 << 16;
+
+/// Everything that configures a tracker; the defaults reproduce the paper.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    pub edge_noise: Noise,
+    pub vertex_noise: Noise,
+    /// `None` disables the gate (MODEL.md 4.2).
+    pub gate: Option<f64>,
+    /// `0` disables the posterior test (4.4).
+    pub posterior_threshold: f64,
+    pub degree_test: bool,
+    pub allow_self_loops: bool,
+}
+
+impl Options {
+    /// The paper's tests with the given noise.
+    pub fn new(edge_noise: Noise, vertex_noise: Noise) -> Self {
+        Options {
+            edge_noise,
+            vertex_noise,
+            gate: Some(16.0),
+            posterior_threshold: 1e-6,
+            degree_test: true,
+            allow_self_loops: false,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        if let Some(g) = self.gate {
+            if g.is_nan() || g < 0.0 {
+                return Err(Error::invalid(
+                    "gate",
+                    format!("must be a squared Mahalanobis distance >= 0 (16 is the paper's 4 sigma), or None to disable; got {g}"),
+                ));
+            }
+        }
+        let t = self.posterior_threshold;
+        if !(0.0..1.0).contains(&t) {
+            return Err(Error::invalid(
+                "posterior_threshold",
+                format!("must be in [0, 1) (0 disables the test); got {t}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What one step did: every count is of children, before and after each test.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StepReport {
+    /// The step number `k` this report is for (1 for the first step).
+    pub step: usize,
+    /// Children Algorithm 1 made, before any test.
+    pub created: u64,
+    pub pruned_degree: u64,
+    pub pruned_gate: u64,
+    pub pruned_posterior: u64,
+    /// Leaves after the step.
+    pub leaves: u64,
+}
+
+/// A leaf with its whole map materialised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hypothesis {
+    pub vertex: u32,
+    pub arrival_edge: u32,
+    pub log_likelihood: f64,
+    pub log_posterior: f64,
+    pub map: Snapshot,
+}
+
+/// Measurements of one step, validated.
+struct Inputs<'a> {
+    u: i64,
+    degree: u32,
+    z_e: &'a [f64],
+    z_v: &'a [f64],
+}
+
+pub struct Tracker {
+    options: Options,
+    /// Fixed by the edge noise, or by the first step when the noise is a scalar.
+    d_e: Option<usize>,
+    d_v: usize,
+    k: usize,
+    tree: Tree,
+    map: Map,
+    /// Leaves in tree (Algorithm 1) order, with their normalised log-posteriors.
+    leaves: Vec<NodeId>,
+    log_post: Vec<f64>,
+}
+
+fn check_vector(name: &'static str, z: &[f64], dim: Option<usize>) -> Result<()> {
+    if z.is_empty() {
+        return Err(Error::invalid(name, "a measurement needs at least one component"));
+    }
+    if let Some(d) = dim {
+        if z.len() != d {
+            return Err(Error::invalid(
+                name,
+                format!("has {} components but the tracker's measurements have {d}", z.len()),
+            ));
+        }
+    }
+    if let Some(bad) = z.iter().find(|x| !x.is_finite()) {
+        return Err(Error::invalid(name, format!("must be finite, got {bad}")));
+    }
+    Ok(())
+}
+
+fn check_degree(name: &'static str, degree: i64) -> Result<u32> {
+    if !(1..=MAX_DEGREE).contains(&degree) {
+        return Err(Error::invalid(
+            name,
+            format!("a degree counts the corridors leaving a place and must be in 1..={MAX_DEGREE}; got {degree}"),
+        ));
+    }
+    Ok(degree as u32)
+}
+
+/// `mu + (z - mu) / count`, the running mean after the `count`-th measurement.
+#[inline]
+fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
+    let c = f64::from(count);
+    for ((o, m), x) in out.iter_mut().zip(mu).zip(z) {
+        *o = m + (x - m) / c;
+    }
+}
+
+impl Tracker {
+    pub fn new(initial_degree: i64, initial_vertex_measurement: &[f64], options: Options) -> Result<Self> {
+        let degree = check_degree("initial_degree", initial_degree)?;
+        let z_v0 = initial_vertex_measurement;
+        check_vector("initial_vertex_measurement", z_v0, None)?;
+        if let Some(d) = options.vertex_noise.dim() {
+            if d != z_v0.len() {
+                return Err(Error::invalid(
+                    "vertex_noise",
+                    format!("is {d}x{d} but initial_vertex_measurement has {} components", z_v0.len()),
+                ));
+            }
+        }
+        options.validate()?;
+        let d_e = options.edge_noise.dim();
+        let d_v = z_v0.len();
+        Ok(Tracker {
+            tree: Tree::new(degree, z_v0, d_e.unwrap_or(0)),
+            map: Map::new(d_e.unwrap_or(0), d_v),
+            leaves: vec![],
+            log_post: vec![0.0],
+            options,
+            d_e,
+            d_v,
+            k: 0,
+        }
+        .with_root_leaf())
+    }
+
+    fn with_root_leaf(mut self) -> Self {
+        self.leaves = vec![self.tree.root()];
+        self
+    }
+
+    pub fn options(&self) -> &Options {
+        &self.options
+    }
+    /// Steps taken.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+    pub fn num_leaves(&self) -> usize {
+        self.leaves.len()
+    }
+    pub fn edge_dim(&self) -> Option<usize> {
+        self.d_e
+    }
+    pub fn vertex_dim(&self) -> usize {
+        self.d_v
+    }
+    /// Nodes alive in the tree (leaves and their branching ancestors).
+    pub fn num_nodes(&self) -> usize {
+        self.tree.num_nodes()
+    }
+    /// Bytes the hypothesis tree holds.
+    pub fn tree_bytes(&self) -> usize {
+        self.tree.heap_bytes()
+    }
+
+    /// Check one step's inputs without changing anything.
+    pub fn check_step(&self, degree: i64, z_e: &[f64], z_v: &[f64]) -> Result<()> {
+        check_degree("degree", degree)?;
+        check_vector("edge_measurement", z_e, self.d_e)?;
+        check_vector("vertex_measurement", z_v, Some(self.d_v))
+    }
+
+    /// One step of the filter. On error nothing changes.
+    pub fn step(&mut self, u: i64, degree: i64, z_e: &[f64], z_v: &[f64]) -> Result<StepReport> {
+        self.check_step(degree, z_e, z_v)?;
+        let fixing_dim = self.d_e.is_none();
+        if fixing_dim {
+            self.d_e = Some(z_e.len());
+            self.tree.set_edge_dim(z_e.len());
+            self.map = Map::new(z_e.len(), self.d_v);
+        }
+        let inputs = Inputs {
+            u,
+            degree: degree as u32,
+            z_e,
+            z_v,
+        };
+        let result = self.expand_and_prune(&inputs);
+        if result.is_err() && fixing_dim {
+            self.d_e = None;
+            self.tree.set_edge_dim(0);
+            self.map = Map::new(0, self.d_v);
+        }
+        result
+    }
+
+    fn expand_and_prune(&mut self, inputs: &Inputs<'_>) -> Result<StepReport> {
+        let k = self.k + 1;
+        let mut report = StepReport {
+            step: k,
+            ..StepReport::default()
+        };
+        let mut children = Vec::new();
+        let mut scratch = Scratch::new(self.d_e.unwrap_or(0), self.d_v);
+        self.tree.reset_cursor(&mut self.map);
+        for &leaf in &self.leaves {
+            self.tree.goto(&mut self.map, leaf);
+            expand(
+                &mut self.tree,
+                &self.map,
+                &self.options,
+                leaf,
+                inputs,
+                &mut scratch,
+                &mut report,
+                &mut children,
+            );
+        }
+        self.tree.reset_cursor(&mut self.map);
+
+        let lost = |reason: &str| Error::TrackingLost {
+            step: k,
+            reason: reason.to_string(),
+        };
+        if children.is_empty() {
+            return Err(lost("every child failed the degree or gate test"));
+        }
+        // Posterior (MODEL.md 5): log L - N log k, normalised over the survivors of 1-3.
+        let mut log_post: Vec<f64> = children
+            .iter()
+            .map(|&c| {
+                let n = self.tree.node(c);
+                n.log_lik + log_prior(n.num_vertices(), k)
+            })
+            .collect();
+        let z = log_sum_exp(log_post.iter().copied());
+        if z == f64::NEG_INFINITY {
+            self.discard(&children);
+            return Err(lost("every hypothesis has zero likelihood"));
+        }
+        log_post.iter_mut().for_each(|p| *p -= z);
+
+        let mut keep = vec![true; children.len()];
+        let tau = self.options.posterior_threshold;
+        if tau > 0.0 {
+            let ln_tau = tau.ln();
+            for (kp, &p) in keep.iter_mut().zip(&log_post) {
+                *kp = p >= ln_tau;
+            }
+            report.pruned_posterior = keep.iter().filter(|&&x| !x).count() as u64;
+            if report.pruned_posterior == children.len() as u64 {
+                self.discard(&children);
+                return Err(lost("the posterior test removed every hypothesis"));
+            }
+        }
+
+        // Commit: nothing below can fail.
+        let mut leaves = Vec::with_capacity(children.len());
+        let mut posts = Vec::with_capacity(children.len());
+        for ((&c, &kp), &p) in children.iter().zip(&keep).zip(&log_post) {
+            if kp {
+                leaves.push(c);
+                posts.push(p);
+            } else {
+                self.tree.release(c, false);
+            }
+        }
+        if report.pruned_posterior > 0 {
+            let z = log_sum_exp(posts.iter().copied());
+            posts.iter_mut().for_each(|p| *p -= z);
+        }
+        for &old in &self.leaves {
+            if self.tree.node(old).live_children() == 0 {
+                self.tree.release(old, true);
+            }
+        }
+        report.leaves = leaves.len() as u64;
+        self.leaves = leaves;
+        self.log_post = posts;
+        self.k = k;
+        Ok(report)
+    }
+
+    /// Take back the children of a failed step.
+    fn discard(&mut self, children: &[NodeId]) {
+        for &c in children {
+            self.tree.release(c, false);
+        }
+    }
+
+    /// Leaf indices, most probable first; ties keep tree (Algorithm 1) order.
+    pub fn ranking(&self) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.leaves.len()).collect();
+        order.sort_by(|&a, &b| self.log_post[b].total_cmp(&self.log_post[a]));
+        order
+    }
+
+    /// The `top` most probable leaves (all when `None`) with their maps, most probable first.
+    pub fn hypotheses(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
+        let order = self.ranking();
+        let n = top.unwrap_or(order.len()).min(order.len());
+        let mut chosen: Vec<(usize, usize)> = order[..n].iter().enumerate().map(|(r, &i)| (i, r)).collect();
+        // Visit in tree order so that positioning costs the tree's size once.
+        chosen.sort_unstable();
+        let mut out: Vec<Option<Hypothesis>> = (0..n).map(|_| None).collect();
+        self.tree.reset_cursor(&mut self.map);
+        for (i, rank) in chosen {
+            let leaf = self.leaves[i];
+            self.tree.goto(&mut self.map, leaf);
+            let node = self.tree.node(leaf);
+            out[rank] = Some(Hypothesis {
+                vertex: node.vertex,
+                arrival_edge: node.arrival,
+                log_likelihood: node.log_lik,
+                log_posterior: self.log_post[i],
+                map: self.map.snapshot(),
+            });
+        }
+        self.tree.reset_cursor(&mut self.map);
+        out.into_iter().map(|h| h.expect("every rank is filled")).collect()
+    }
+}
+
+/// Per-step buffers for the new means, so the expansion allocates nothing per child.
+struct Scratch {
+    edge_mean: Vec<f64>,
+    vertex_mean: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(d_e: usize, d_v: usize) -> Self {
+        Scratch {
+            edge_mean: vec![0.0; d_e],
+            vertex_mean: vec![0.0; d_v],
+        }
+    }
+}
+
+/// Algorithm 1 for one leaf, with the degree and gate tests applied as children are made.
+#[allow(clippy::too_many_arguments)]
+fn expand(
+    tree: &mut Tree,
+    map: &Map,
+    opts: &Options,
+    leaf: NodeId,
+    inp: &Inputs<'_>,
+    scratch: &mut Scratch,
+    report: &mut StepReport,
+    children: &mut Vec<NodeId>,
+) {
+    let node = tree.node(leaf);
+    let (v, alpha, ll, ext) = (node.vertex, node.arrival, node.log_lik, node.extent);
+    let gated = |d2: f64| opts.gate.is_some_and(|g| d2 > g);
+    let deg_v = map.degree(v);
+    let beta = (i64::from(alpha) + inp.u).rem_euclid(i64::from(deg_v)) as u32;
+    let s = map.offset(v) + beta;
+    let t = map.twin(s);
+
+    if t != UNEXPLORED {
+        // Explored: one child, moved along the edge.
+        report.created += 1;
+        let w = map.owner(t);
+        if opts.degree_test && map.degree(w) != inp.degree {
+            report.pruned_degree += 1;
+            return;
+        }
+        let e = map.slot_edge(s);
+        let (ec, vc) = (map.edge_count(e), map.vertex_count(w));
+        let d2e = opts.edge_noise.d2(inp.z_e, map.edge_mean(e), ec);
+        let d2v = opts.vertex_noise.d2(inp.z_v, map.vertex_mean(w), vc);
+        if gated(d2e) || gated(d2v) {
+            report.pruned_gate += 1;
+            return;
+        }
+        updated_mean(&mut scratch.edge_mean, map.edge_mean(e), inp.z_e, ec + 1);
+        updated_mean(&mut scratch.vertex_mean, map.vertex_mean(w), inp.z_v, vc + 1);
+        let child = tree.add_child(
+            leaf,
+            ChildSpec {
+                vertex: w,
+                arrival: t - map.offset(w),
+                extent: ext,
+                log_lik: ll - 0.5 * d2e - 0.5 * d2v,
+                change: Change::Move { edge: e },
+                edge_mean: &scratch.edge_mean,
+                vertex_mean: &scratch.vertex_mean,
+            },
+        );
+        children.push(child);
+        return;
+    }
+
+    // Unexplored: a new vertex, then every loop closure onto an unexplored slot.
+    let off_v = map.offset(v);
+    let unexplored_v = (off_v..off_v + deg_v).filter(|&a| map.twin(a) == UNEXPLORED).count() as u64;
+    let others_at_v = if opts.allow_self_loops { unexplored_v - 1 } else { 0 };
+    let candidates = u64::from(map.num_unexplored()) - unexplored_v + others_at_v;
+    report.created += 1 + candidates;
+
+    let child = tree.add_child(
+        leaf,
+        ChildSpec {
+            vertex: ext.vertices,
+            arrival: 0,
+            extent: Extent {
+                vertices: ext.vertices + 1,
+                edges: ext.edges + 1,
+                slots: ext.slots + inp.degree,
+            },
+            log_lik: ll,
+            change: Change::NewVertex {
+                slot: s,
+                degree: inp.degree,
+            },
+            edge_mean: inp.z_e,
+            vertex_mean: inp.z_v,
+        },
+    );
+    children.push(child);
+
+    let closure_extent = Extent {
+        edges: ext.edges + 1,
+        ..ext
+    };
+    let mut tested = 0u64;
+    for x in 0..ext.vertices {
+        if x == v && !opts.allow_self_loops {
+            continue;
+        }
+        let dx = map.degree(x);
+        if opts.degree_test && dx != inp.degree {
+            continue;
+        }
+        let off = map.offset(x);
+        // The vertex's fit and new mean are shared by all its slots.
+        let mut fit: Option<f64> = None;
+        for sa in off..off + dx {
+            if sa == s || map.twin(sa) != UNEXPLORED {
+                continue;
+            }
+            tested += 1;
+            let d2v = *fit.get_or_insert_with(|| {
+                let vc = map.vertex_count(x);
+                updated_mean(&mut scratch.vertex_mean, map.vertex_mean(x), inp.z_v, vc + 1);
+                opts.vertex_noise.d2(inp.z_v, map.vertex_mean(x), vc)
+            });
+            if gated(d2v) {
+                report.pruned_gate += 1;
+                continue;
+            }
+            let child = tree.add_child(
+                leaf,
+                ChildSpec {
+                    vertex: x,
+                    arrival: sa - off,
+                    extent: closure_extent,
+                    log_lik: ll - 0.5 * d2v,
+                    change: Change::Closure { slot: s, twin: sa },
+                    edge_mean: inp.z_e,
+                    vertex_mean: &scratch.vertex_mean,
+                },
+            );
+            children.push(child);
+        }
+    }
+    report.pruned_degree += candidates - tested;
+}
+
+impl Tracker {
+    /// Run whole sequences: `us` and `degrees` of length `K`, `z_e` and `z_v` row-major with
+    /// `K` rows. Every row is checked before the first step, so a rejected call changes
+    /// nothing. `keep_going` is asked after each step; when it says no, the run stops there.
+    /// On a lost track the tracker stays at the last completed step.
+    pub fn run(
+        &mut self,
+        us: &[i64],
+        degrees: &[i64],
+        z_e: &[f64],
+        z_v: &[f64],
+        mut keep_going: impl FnMut(&StepReport) -> bool,
+    ) -> Result<Vec<StepReport>> {
+        let k = us.len();
+        for (name, len) in [("degrees", degrees.len())] {
+            if len != k {
+                return Err(Error::invalid(
+                    name,
+                    format!("has {len} entries but us has {k}; pass one per step"),
+                ));
+            }
+        }
+        if k == 0 {
+            if !z_e.is_empty() || !z_v.is_empty() {
+                return Err(Error::invalid("us", "is empty but measurements were given"));
+            }
+            return Ok(Vec::new());
+        }
+        for (name, len) in [("edge_measurements", z_e.len()), ("vertex_measurements", z_v.len())] {
+            if len % k != 0 || len == 0 {
+                return Err(Error::invalid(
+                    name,
+                    format!("must have one row per step ({k} rows), got {len} values"),
+                ));
+            }
+        }
+        let (d_e, d_v) = (z_e.len() / k, z_v.len() / k);
+        if let Some(d) = self.d_e.or(self.options.edge_noise.dim()) {
+            if d != d_e {
+                return Err(Error::invalid(
+                    "edge_measurements",
+                    format!("rows have {d_e} components but the tracker's edge measurements have {d}"),
+                ));
+            }
+        }
+        for i in 0..k {
+            check_degree("degrees", degrees[i]).map_err(|e| at_row(e, i))?;
+            check_vector("edge_measurements", &z_e[i * d_e..(i + 1) * d_e], Some(d_e))
+                .map_err(|e| at_row(e, i))?;
+            check_vector("vertex_measurements", &z_v[i * d_v..(i + 1) * d_v], Some(self.d_v))
+                .map_err(|e| at_row(e, i))?;
+        }
+        let mut reports = Vec::with_capacity(k);
+        for i in 0..k {
+            let r = self.step(
+                us[i],
+                degrees[i],
+                &z_e[i * d_e..(i + 1) * d_e],
+                &z_v[i * d_v..(i + 1) * d_v],
+            )?;
+            reports.push(r);
+            if !keep_going(&r) {
+                break;
+            }
+        }
+        Ok(reports)
+    }
+}
+
+fn at_row(e: Error, row: usize) -> Error {
+    match e {
+        Error::InvalidArgument { name, message } => Error::InvalidArgument {
+            name,
+            message: format!("row {row} {message}"),
+        },
+        other => other,
+    }
+}
