@@ -1,1 +1,87 @@
-fn main(){}
+//! Throughput of the tracker core on fixed scenarios (criterion). `cargo bench` runs them;
+//! each reports children per second, where a child is one that Algorithm 1 made and that
+//! was scored (created minus those the degree test dropped before scoring).
+
+mod scenario;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use topo_slam_core::{Noise, Options, Tracker};
+
+fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
+    let var = sd * sd;
+    Options {
+        gate,
+        posterior_threshold: tau,
+        planarity,
+        ..Options::new(
+            Noise::isotropic("edge_noise", var).unwrap(),
+            Noise::isotropic("vertex_noise", var).unwrap(),
+        )
+    }
+}
+
+/// Run the walk; returns children scored.
+fn run(walk: &scenario::Walk, opts: &Options) -> u64 {
+    let mut t = Tracker::new(walk.initial_degree, &[walk.z_v0], opts.clone()).unwrap();
+    let mut scored = 0;
+    for &(u, d, ze, zv) in &walk.steps {
+        match t.step(u, d, &[ze], &[zv]) {
+            Ok(r) => scored += r.created - r.pruned_degree,
+            Err(_) => break,
+        }
+    }
+    scored
+}
+
+struct Case {
+    name: &'static str,
+    walk: scenario::Walk,
+    opts: Options,
+}
+
+fn cases() -> Vec<Case> {
+    let floor = scenario::office(5, 4, 0.6, 0.5, 7);
+    let big = scenario::office(7, 5, 0.6, 0.4, 11);
+    vec![
+        // The paper's tests on an aliased office floor.
+        Case {
+            name: "office-20-junctions/paper-defaults/300-steps",
+            walk: scenario::walk(&floor, 300, 0.1, 1),
+            opts: options(0.1, Some(16.0), 1e-6, true),
+        },
+        // A larger floor, more noise: a wide tree.
+        Case {
+            name: "office-35-junctions/paper-defaults/400-steps",
+            walk: scenario::walk(&big, 400, 0.15, 2),
+            opts: options(0.15, Some(16.0), 1e-6, true),
+        },
+        // No risky test: the exhaustive tree, short.
+        Case {
+            name: "office-20-junctions/exhaustive/14-steps",
+            walk: scenario::walk(&floor, 14, 0.1, 3),
+            opts: options(0.1, None, 0.0, true),
+        },
+        // As above without planarity: what the planarity test saves.
+        Case {
+            name: "office-20-junctions/exhaustive-no-planarity/14-steps",
+            walk: scenario::walk(&floor, 14, 0.1, 3),
+            opts: options(0.1, None, 0.0, false),
+        },
+    ]
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("tracker");
+    g.sample_size(10);
+    for case in cases() {
+        let scored = run(&case.walk, &case.opts);
+        g.throughput(Throughput::Elements(scored));
+        g.bench_with_input(BenchmarkId::from_parameter(case.name), &case, |b, case| {
+            b.iter(|| run(&case.walk, &case.opts))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -334,9 +334,7 @@ class Reference:
             raise TrackingLost(f"tracking lost at step {big_k}: no leaf survives")
 
         # Test 4, posterior (MODEL §4.4, §5): BIC prior -N log K, log-sum-exp.
-        unnormalised = [
-            h.log_likelihood - h.num_vertices * math.log(big_k) for h in survivors
-        ]
+        unnormalised = [h.log_likelihood - h.num_vertices * math.log(big_k) for h in survivors]
         log_post = _log_normalise(unnormalised)
         if self.posterior_threshold > 0:
             log_tau = math.log(self.posterior_threshold)

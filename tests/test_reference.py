@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from reference import (
     Reference,
     RefHypothesis,
@@ -43,12 +44,7 @@ def states(ref):
 
 
 def check_counts(c):
-    pruned = (
-        c["pruned_degree"]
-        + c["pruned_gate"]
-        + c["pruned_planarity"]
-        + c["pruned_posterior"]
-    )
+    pruned = c["pruned_degree"] + c["pruned_gate"] + c["pruned_planarity"] + c["pruned_posterior"]
     assert c["leaves"] == c["created"] - pruned
 
 

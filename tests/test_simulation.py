@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+
 from topo_slam.simulation import (
     TrueHypothesis,
     Walk,

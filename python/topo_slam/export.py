@@ -28,7 +28,11 @@ def to_networkx(h: Hypothesis) -> nx.MultiGraph:
     edge_means, edge_counts = h.edge_means, h.edge_counts
     for e, (x, s, w, t) in enumerate(h.edges):
         g.add_edge(
-            x, w, key=e, slots=((x, s), (w, t)), mean=edge_means[e].copy(),
+            x,
+            w,
+            key=e,
+            slots=((x, s), (w, t)),
+            mean=edge_means[e].copy(),
             count=int(edge_counts[e]),
         )
     return g

@@ -2,14 +2,23 @@
 //! reused, so memory follows the live tree rather than everything ever created.
 
 use std::marker::PhantomData;
+use std::num::NonZeroU32;
 
-/// Index of an item in an [`Arena`].
+/// Index of an item in an [`Arena`], stored plus one so that `Option<Id>` is four bytes.
 #[derive(Debug)]
-pub struct Id<T>(u32, PhantomData<fn() -> T>);
+pub struct Id<T>(NonZeroU32, PhantomData<fn() -> T>);
 
 impl<T> Id<T> {
+    fn new(index: u32) -> Self {
+        let plus_one = index.checked_add(1).expect("more than 2^32 - 1 hypotheses");
+        Id(
+            NonZeroU32::new(plus_one).expect("index + 1 is never zero"),
+            PhantomData,
+        )
+    }
+
     pub(crate) fn index(self) -> usize {
-        self.0 as usize
+        self.0.get() as usize - 1
     }
 }
 
@@ -49,12 +58,12 @@ impl<T> Arena<T> {
         match self.free.pop() {
             Some(i) => {
                 self.items[i as usize] = Some(item);
-                Id(i, PhantomData)
+                Id::new(i)
             }
             None => {
                 let i = u32::try_from(self.items.len()).expect("more than 2^32 hypotheses");
                 self.items.push(Some(item));
-                Id(i, PhantomData)
+                Id::new(i)
             }
         }
     }
@@ -63,7 +72,7 @@ impl<T> Arena<T> {
         let item = self.items[id.index()]
             .take()
             .expect("freeing a released hypothesis");
-        self.free.push(id.0);
+        self.free.push(id.index() as u32);
         self.live -= 1;
         item
     }

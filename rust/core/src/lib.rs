@@ -15,6 +15,6 @@ pub mod tracker;
 mod tree;
 
 pub use error::{Error, Result};
-pub use map::{Snapshot, UNEXPLORED};
+pub use map::{Rotation, Snapshot, UNEXPLORED};
 pub use noise::Noise;
 pub use tracker::{Hypothesis, Options, StepReport, Tracker};

@@ -206,7 +206,7 @@ impl Map {
                 Undo::Vertex { x, count, writer } => {
                     let (d, xi) = (self.d_v, x as usize);
                     let n = self.undo_means.len() - d;
-                    self.vmean[xi * d..(xi + 1) * d].copy_from_slice(&self.undo_means[n..]);
+                    copy_short(&mut self.vmean[xi * d..(xi + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
                     self.vcount[xi] = count;
                     self.vwriter[xi] = writer;
@@ -219,7 +219,7 @@ impl Map {
                 } => {
                     let (d, ei) = (self.d_e, e as usize);
                     let n = self.undo_means.len() - d;
-                    self.emean[ei * d..(ei + 1) * d].copy_from_slice(&self.undo_means[n..]);
+                    copy_short(&mut self.emean[ei * d..(ei + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
                     self.ecount[ei] = count;
                     self.from_slot[ei] = from_slot;
@@ -274,15 +274,24 @@ impl Map {
             count: self.vcount[xi],
             writer: self.vwriter[xi],
         });
-        self.undo_means
-            .extend_from_slice(&self.vmean[xi * d..(xi + 1) * d]);
-        self.vmean[xi * d..(xi + 1) * d].copy_from_slice(mean);
+        copy_logged(
+            &mut self.vmean[xi * d..(xi + 1) * d],
+            mean,
+            &mut self.undo_means,
+        );
         self.vcount[xi] = count;
         self.vwriter[xi] = writer;
     }
 
     /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones.
-    pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64], writer: Writer) {
+    pub(crate) fn set_edge(
+        &mut self,
+        e: u32,
+        count: u32,
+        from_slot: u32,
+        mean: &[f64],
+        writer: Writer,
+    ) {
         let (d, ei) = (self.d_e, e as usize);
         if self.ecount.len() <= ei {
             self.ecount.resize(ei + 1, 0);
@@ -296,9 +305,11 @@ impl Map {
             from_slot: self.from_slot[ei],
             writer: self.ewriter[ei],
         });
-        self.undo_means
-            .extend_from_slice(&self.emean[ei * d..(ei + 1) * d]);
-        self.emean[ei * d..(ei + 1) * d].copy_from_slice(mean);
+        copy_logged(
+            &mut self.emean[ei * d..(ei + 1) * d],
+            mean,
+            &mut self.undo_means,
+        );
         self.ecount[ei] = count;
         self.from_slot[ei] = from_slot;
         self.ewriter[ei] = writer;
@@ -330,11 +341,33 @@ impl Map {
     }
 }
 
+/// A rotation system: per vertex, per slot counter-clockwise, `None` (unexplored) or the
+/// twin `(vertex, slot)`.
+pub type Rotation = Vec<Vec<Option<(u32, u32)>>>;
+
+/// Copy a short vector. Means are short (often one value), so an element loop beats the
+/// call to `memcpy` that a slice copy becomes.
+#[inline]
+pub(crate) fn copy_short(dst: &mut [f64], src: &[f64]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = s;
+    }
+}
+
+/// Overwrite `dst` with `src`, saving the old values in `log`.
+#[inline]
+fn copy_logged(dst: &mut [f64], src: &[f64], log: &mut Vec<f64>) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        log.push(*d);
+        *d = s;
+    }
+}
+
 /// A full, independent copy of one hypothesis's map: what users read.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Snapshot {
     /// `slots[x][j]`: `None` (unexplored) or the twin `(w, t)` in local slot numbers.
-    pub slots: Vec<Vec<Option<(u32, u32)>>>,
+    pub slots: Rotation,
     pub vertex_counts: Vec<u32>,
     /// Row-major `num_vertices x d_v`.
     pub vertex_means: Vec<f64>,

@@ -46,11 +46,18 @@ impl Noise {
         if m.len() != dim * dim {
             return Err(Error::invalid(
                 name,
-                format!("a {dim}x{dim} matrix needs {} entries, got {}", dim * dim, m.len()),
+                format!(
+                    "a {dim}x{dim} matrix needs {} entries, got {}",
+                    dim * dim,
+                    m.len()
+                ),
             ));
         }
         if let Some(bad) = m.iter().find(|x| !x.is_finite()) {
-            return Err(Error::invalid(name, format!("noise entries must be finite, got {bad}")));
+            return Err(Error::invalid(
+                name,
+                format!("noise entries must be finite, got {bad}"),
+            ));
         }
         let scale = m.iter().fold(0.0f64, |a, x| a.max(x.abs()));
         for i in 0..dim {
@@ -79,7 +86,10 @@ impl Noise {
         })?;
         let precision = inverse_from_cholesky(dim, &chol);
         if precision.iter().any(|x| !x.is_finite()) {
-            return Err(Error::invalid(name, "noise matrix is too close to singular to invert"));
+            return Err(Error::invalid(
+                name,
+                "noise matrix is too close to singular to invert",
+            ));
         }
         Ok(Noise::Full {
             dim,

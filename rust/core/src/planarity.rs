@@ -1,1 +1,289 @@
-pub fn x(){}
+//! Edge-ordered planarity (MODEL.md section 4.3, after Vijayan and Wigderson): a rotation
+//! system is planar with its given cyclic orders iff face tracing gives `V - E + F = 2` per
+//! connected component. Unexplored slots are pendant stubs: they keep their place in the
+//! cyclic order but are skipped when tracing.
+//!
+//! Two forms: [`genus`], a full check of any rotation system, and [`Faces`], the labels of a
+//! map's faces computed once per parent so that each of its loop closures is tested in
+//! O(1): joining two corners keeps a planar map planar iff they lie on the same face.
+
+use crate::error::{Error, Result};
+use crate::map::{Map, UNEXPLORED};
+
+const NONE: u32 = u32::MAX;
+
+/// Genus of a rotation system given per vertex, per slot (counter-clockwise) as `None`
+/// (unexplored) or the twin `(vertex, slot)`: the sum over connected components of
+/// `(2 - V + E - F) / 2`. Zero iff the map is planar with its edge order.
+pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
+    let n = slots.len();
+    let mut offset = Vec::with_capacity(n + 1);
+    offset.push(0usize);
+    for row in slots {
+        offset.push(offset.last().unwrap() + row.len());
+    }
+    let total = offset[n];
+    let mut twin = vec![NONE; total];
+    for (x, row) in slots.iter().enumerate() {
+        for (s, t) in row.iter().enumerate() {
+            let Some((w, b)) = *t else { continue };
+            let (w, b) = (w as usize, b as usize);
+            if w >= n || b >= slots[w].len() {
+                return Err(Error::invalid(
+                    "slots",
+                    format!("slot ({x}, {s}) is twinned with ({w}, {b}), which does not exist"),
+                ));
+            }
+            if (w, b) == (x, s) {
+                return Err(Error::invalid(
+                    "slots",
+                    format!("slot ({x}, {s}) is twinned with itself"),
+                ));
+            }
+            if slots[w][b] != Some((x as u32, s as u32)) {
+                return Err(Error::invalid(
+                    "slots",
+                    format!("slot ({x}, {s}) is twinned with ({w}, {b}), but ({w}, {b}) is not twinned back"),
+                ));
+            }
+            twin[offset[x] + s] = (offset[w] + b) as u32;
+        }
+    }
+    let owner: Vec<u32> = (0..n)
+        .flat_map(|x| std::iter::repeat_n(x as u32, slots[x].len()))
+        .collect();
+    let succ = successors(
+        n,
+        |x| offset[x] as u32,
+        |x| slots[x].len() as u32,
+        |s| twin[s as usize],
+    );
+    let mut faces = vec![NONE; total];
+    let num_faces = trace_faces(|s| twin[s as usize], &succ, &mut faces);
+
+    // Components over explored edges (union-find on vertices).
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn find(p: &mut [usize], mut a: usize) -> usize {
+        while p[a] != a {
+            p[a] = p[p[a]];
+            a = p[a];
+        }
+        a
+    }
+    for s in 0..total {
+        if twin[s] != NONE {
+            let (a, b) = (
+                find(&mut parent, owner[s] as usize),
+                find(&mut parent, owner[twin[s] as usize] as usize),
+            );
+            parent[a] = b;
+        }
+    }
+    // Per component root: V, explored half-edges, faces.
+    let mut v = vec![0i64; n];
+    let mut half = vec![0i64; n];
+    let mut f = vec![0i64; n];
+    for x in 0..n {
+        let r = find(&mut parent, x);
+        v[r] += 1;
+    }
+    let mut counted = vec![false; num_faces as usize];
+    for s in 0..total {
+        if twin[s] == NONE {
+            continue;
+        }
+        let r = find(&mut parent, owner[s] as usize);
+        half[r] += 1;
+        let l = faces[s] as usize;
+        if !counted[l] {
+            counted[l] = true;
+            f[r] += 1;
+        }
+    }
+    let mut g = 0i64;
+    for r in 0..n {
+        if v[r] == 0 || half[r] == 0 {
+            continue; // not a root, or a lone vertex: a sphere with one point
+        }
+        let chi = v[r] - half[r] / 2 + f[r];
+        g += (2 - chi) / 2;
+    }
+    Ok(g as u32)
+}
+
+/// Per global slot: for an explored slot, the next explored slot after it at its vertex
+/// (itself when alone); for an unexplored slot, the next explored slot after it; `NONE` at
+/// a vertex with no explored slot.
+fn successors(
+    n: usize,
+    offset: impl Fn(usize) -> u32,
+    degree: impl Fn(usize) -> u32,
+    twin: impl Fn(u32) -> u32,
+) -> Vec<u32> {
+    let total = if n == 0 {
+        0
+    } else {
+        (offset(n - 1) + degree(n - 1)) as usize
+    };
+    let mut succ = vec![NONE; total];
+    fill_successors(n, offset, degree, twin, &mut succ);
+    succ
+}
+
+fn fill_successors(
+    n: usize,
+    offset: impl Fn(usize) -> u32,
+    degree: impl Fn(usize) -> u32,
+    twin: impl Fn(u32) -> u32,
+    succ: &mut [u32],
+) {
+    for x in 0..n {
+        let (off, d) = (offset(x), degree(x));
+        // Walk the cycle backwards twice so every slot sees the next explored one.
+        let mut next = NONE;
+        for i in (0..2 * d).rev() {
+            let s = off + i % d;
+            if i < d {
+                succ[s as usize] = next;
+            }
+            if twin(s) != NONE {
+                next = s;
+            }
+        }
+        // An explored slot alone at its vertex is its own successor: the walk above gives
+        // exactly that, since `next` wraps around to it.
+    }
+}
+
+/// Label every explored half-edge with its face (`label` must be all `NONE` and as long as
+/// `succ`); returns the number of faces.
+fn trace_faces(twin: impl Fn(u32) -> u32, succ: &[u32], label: &mut [u32]) -> u32 {
+    let mut faces = 0;
+    for start in 0..label.len() as u32 {
+        if twin(start) == NONE || label[start as usize] != NONE {
+            continue;
+        }
+        let mut s = start;
+        while label[s as usize] == NONE {
+            label[s as usize] = faces;
+            s = succ[twin(s) as usize];
+        }
+        faces += 1;
+    }
+    faces
+}
+
+/// The face of one corner of the map the working map is positioned at, for testing the
+/// loop closures of one parent: a closure from that corner is planar iff the other corner
+/// lies on the same face. Tracing the one face costs its length, not the map's size; the
+/// stamp buffer is kept between parents.
+#[derive(Default)]
+pub struct Faces {
+    stamp: Vec<u32>,
+    epoch: u32,
+    /// The corner's vertex has no explored slot: it lies in every face.
+    everywhere: bool,
+}
+
+/// The next explored slot after global slot `s` at its vertex (cyclically, `s` itself when
+/// it is the only one), or `None` when the vertex has no explored slot.
+#[inline]
+fn next_explored(map: &Map, s: u32) -> Option<u32> {
+    let x = map.owner(s);
+    let (off, d) = (map.offset(x), map.degree(x));
+    let end = off + d;
+    // Scan forward from the slot after `s`, wrapping once, without a division per slot.
+    (s + 1..end)
+        .chain(off..=s)
+        .find(|&t| map.twin(t) != UNEXPLORED)
+}
+
+impl Faces {
+    /// Mark the face that the corner of unexplored slot `slot` lies in: the face of the
+    /// half-edge `(x, succ_x(slot))` (MODEL.md 4.3).
+    pub fn mark_corner(&mut self, map: &Map, slot: u32) {
+        let total = map.num_slots() as usize;
+        if self.stamp.len() < total {
+            self.stamp.resize(total, 0);
+        }
+        self.epoch = self.epoch.wrapping_add(1);
+        if self.epoch == 0 {
+            // The stamps wrapped: start them afresh.
+            self.stamp.iter_mut().for_each(|x| *x = 0);
+            self.epoch = 1;
+        }
+        let Some(start) = next_explored(map, slot) else {
+            self.everywhere = true;
+            return;
+        };
+        self.everywhere = false;
+        let mut h = start;
+        loop {
+            self.stamp[h as usize] = self.epoch;
+            h = next_explored(map, map.twin(h)).expect("a twin's vertex has an explored slot");
+            if h == start {
+                break;
+            }
+        }
+    }
+
+    /// Whether twinning the marked corner's slot with unexplored slot `other` keeps the map
+    /// planar: `other`'s corner lies on the marked face, or one of them lies in every face.
+    #[inline]
+    pub fn joinable(&self, map: &Map, other: u32) -> bool {
+        self.everywhere
+            || match next_explored(map, other) {
+                Some(h) => self.stamp[h as usize] == self.epoch,
+                None => true,
+            }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rs(rows: &[&[Option<(u32, u32)>]]) -> Vec<Vec<Option<(u32, u32)>>> {
+        rows.iter().map(|r| r.to_vec()).collect()
+    }
+
+    #[test]
+    fn bouquets_of_two_loops() {
+        // Nested loops 0-1 and 2-3 at one vertex: planar. Interleaved 0-2, 1-3: a torus.
+        let nested = rs(&[&[Some((0, 1)), Some((0, 0)), Some((0, 3)), Some((0, 2))]]);
+        let crossed = rs(&[&[Some((0, 2)), Some((0, 3)), Some((0, 0)), Some((0, 1))]]);
+        assert_eq!(genus(&nested), Ok(0));
+        assert_eq!(genus(&crossed), Ok(1));
+    }
+
+    #[test]
+    fn k4_planar_and_twisted() {
+        // K4 drawn with 0 in the middle of triangle 1, 2, 3 (counter-clockwise).
+        let planar = rs(&[
+            &[Some((1, 0)), Some((2, 0)), Some((3, 0))],
+            &[Some((0, 0)), Some((3, 2)), Some((2, 1))],
+            &[Some((0, 1)), Some((1, 2)), Some((3, 1))],
+            &[Some((0, 2)), Some((2, 2)), Some((1, 1))],
+        ]);
+        assert_eq!(genus(&planar), Ok(0));
+        // Reverse the order at vertex 0: planar as a graph, not with this order (Fig. 2b).
+        let mut twisted = planar.clone();
+        twisted[0] = vec![Some((1, 0)), Some((3, 0)), Some((2, 0))];
+        twisted[2][0] = Some((0, 2));
+        twisted[3][0] = Some((0, 1));
+        assert_eq!(genus(&twisted), Ok(1));
+    }
+
+    #[test]
+    fn stubs_and_lone_vertices_do_not_count() {
+        let map = rs(&[&[None, Some((1, 0)), None], &[Some((0, 1))], &[None, None]]);
+        assert_eq!(genus(&map), Ok(0));
+    }
+
+    #[test]
+    fn rejects_broken_twins() {
+        assert!(genus(&rs(&[&[Some((0, 0))]])).is_err());
+        assert!(genus(&rs(&[&[Some((1, 0))]])).is_err());
+        assert!(genus(&rs(&[&[Some((0, 1)), None]])).is_err());
+    }
+}

@@ -1,10 +1,5 @@
-//! Scoring (MODEL.md section 5): the BIC prior and log-space normalisation.
-
-/// `log p(G) = -N log k` at step `k >= 1`.
-#[inline]
-pub fn log_prior(num_vertices: u32, k: usize) -> f64 {
-    -f64::from(num_vertices) * (k as f64).ln()
-}
+//! Scoring (MODEL.md section 5): log-space normalisation. The BIC prior `-N log k` is
+//! added where children are scored.
 
 /// `log sum exp(x)`, shifted by the maximum so that nothing overflows; `-inf` when empty or
 /// when every term is `-inf`.
@@ -25,6 +20,5 @@ mod tests {
         let v = [1000.0, 1000.0];
         assert!((log_sum_exp(v.iter().copied()) - (1000.0 + 2f64.ln())).abs() < 1e-12);
         assert_eq!(log_sum_exp([].iter().copied()), f64::NEG_INFINITY);
-        assert!((log_prior(3, 4) + 3.0 * 4f64.ln()).abs() < 1e-15);
     }
 }

@@ -4,7 +4,8 @@
 use crate::error::{Error, Result};
 use crate::map::{Extent, Map, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
-use crate::scoring::{log_prior, log_sum_exp};
+use crate::planarity::Faces;
+use crate::scoring::log_sum_exp;
 use crate::tree::{Change, ChildSpec, NodeId, Tree};
 
 /// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
@@ -22,6 +23,8 @@ pub struct Options {
     pub posterior_threshold: f64,
     pub degree_test: bool,
     pub allow_self_loops: bool,
+    /// Edge-ordered planarity (4.3).
+    pub planarity: bool,
 }
 
 impl Options {
@@ -34,6 +37,7 @@ impl Options {
             posterior_threshold: 1e-6,
             degree_test: true,
             allow_self_loops: false,
+            planarity: true,
         }
     }
 
@@ -66,6 +70,7 @@ pub struct StepReport {
     pub created: u64,
     pub pruned_degree: u64,
     pub pruned_gate: u64,
+    pub pruned_planarity: u64,
     pub pruned_posterior: u64,
     /// Leaves after the step.
     pub leaves: u64,
@@ -104,13 +109,19 @@ pub struct Tracker {
 
 fn check_vector(name: &'static str, z: &[f64], dim: Option<usize>) -> Result<()> {
     if z.is_empty() {
-        return Err(Error::invalid(name, "a measurement needs at least one component"));
+        return Err(Error::invalid(
+            name,
+            "a measurement needs at least one component",
+        ));
     }
     if let Some(d) = dim {
         if z.len() != d {
             return Err(Error::invalid(
                 name,
-                format!("has {} components but the tracker's measurements have {d}", z.len()),
+                format!(
+                    "has {} components but the tracker's measurements have {d}",
+                    z.len()
+                ),
             ));
         }
     }
@@ -140,7 +151,11 @@ fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
 }
 
 impl Tracker {
-    pub fn new(initial_degree: i64, initial_vertex_measurement: &[f64], options: Options) -> Result<Self> {
+    pub fn new(
+        initial_degree: i64,
+        initial_vertex_measurement: &[f64],
+        options: Options,
+    ) -> Result<Self> {
         let degree = check_degree("initial_degree", initial_degree)?;
         let z_v0 = initial_vertex_measurement;
         check_vector("initial_vertex_measurement", z_v0, None)?;
@@ -148,7 +163,10 @@ impl Tracker {
             if d != z_v0.len() {
                 return Err(Error::invalid(
                     "vertex_noise",
-                    format!("is {d}x{d} but initial_vertex_measurement has {} components", z_v0.len()),
+                    format!(
+                        "is {d}x{d} but initial_vertex_measurement has {} components",
+                        z_v0.len()
+                    ),
                 ));
             }
         }
@@ -235,7 +253,8 @@ impl Tracker {
             step: k,
             ..StepReport::default()
         };
-        let mut children = Vec::new();
+        let tau = self.options.posterior_threshold;
+        let mut brood = Brood::new(k, tau);
         let mut scratch = Scratch::new(self.d_e.unwrap_or(0), self.d_v);
         self.tree.reset_cursor(&mut self.map);
         for &leaf in &self.leaves {
@@ -248,7 +267,7 @@ impl Tracker {
                 inputs,
                 &mut scratch,
                 &mut report,
-                &mut children,
+                &mut brood,
             );
         }
         self.tree.reset_cursor(&mut self.map);
@@ -257,47 +276,46 @@ impl Tracker {
             step: k,
             reason: reason.to_string(),
         };
-        if children.is_empty() {
-            return Err(lost("every child failed the degree or gate test"));
+        if brood.scores.is_empty() {
+            return Err(lost(
+                "every child failed the degree, gate or planarity test",
+            ));
         }
-        // Posterior (MODEL.md 5): log L - N log k, normalised over the survivors of 1-3.
-        let mut log_post: Vec<f64> = children
-            .iter()
-            .map(|&c| {
-                let n = self.tree.node(c);
-                n.log_lik + log_prior(n.num_vertices(), k)
-            })
-            .collect();
-        let z = log_sum_exp(log_post.iter().copied());
+        // Posterior (MODEL.md 5): log L - N log k, normalised over every child that passed
+        // tests 1-3, including those already known to fail test 4.
+        let z = log_sum_exp(brood.scores.iter().copied());
         if z == f64::NEG_INFINITY {
-            self.discard(&children);
+            self.discard(&brood);
             return Err(lost("every hypothesis has zero likelihood"));
         }
-        log_post.iter_mut().for_each(|p| *p -= z);
-
-        let mut keep = vec![true; children.len()];
-        let tau = self.options.posterior_threshold;
-        if tau > 0.0 {
-            let ln_tau = tau.ln();
-            for (kp, &p) in keep.iter_mut().zip(&log_post) {
-                *kp = p >= ln_tau;
+        let ln_tau = if tau > 0.0 {
+            tau.ln()
+        } else {
+            f64::NEG_INFINITY
+        };
+        let mut leaves = Vec::with_capacity(brood.scores.len());
+        let mut posts = Vec::with_capacity(brood.scores.len());
+        for (&c, &u) in brood.children.iter().zip(&brood.scores) {
+            let p = u - z;
+            if let Some(c) = c {
+                if p >= ln_tau {
+                    leaves.push(c);
+                    posts.push(p);
+                }
             }
-            report.pruned_posterior = keep.iter().filter(|&&x| !x).count() as u64;
-            if report.pruned_posterior == children.len() as u64 {
-                self.discard(&children);
-                return Err(lost("the posterior test removed every hypothesis"));
-            }
+        }
+        report.pruned_posterior = (brood.scores.len() - leaves.len()) as u64;
+        if leaves.is_empty() {
+            self.discard(&brood);
+            return Err(lost("the posterior test removed every hypothesis"));
         }
 
         // Commit: nothing below can fail.
-        let mut leaves = Vec::with_capacity(children.len());
-        let mut posts = Vec::with_capacity(children.len());
-        for ((&c, &kp), &p) in children.iter().zip(&keep).zip(&log_post) {
-            if kp {
-                leaves.push(c);
-                posts.push(p);
-            } else {
-                self.tree.release(c, false);
+        for (&c, &u) in brood.children.iter().zip(&brood.scores) {
+            if let Some(c) = c {
+                if u - z < ln_tau {
+                    self.tree.release(c, false);
+                }
             }
         }
         if report.pruned_posterior > 0 {
@@ -317,8 +335,8 @@ impl Tracker {
     }
 
     /// Take back the children of a failed step.
-    fn discard(&mut self, children: &[NodeId]) {
-        for &c in children {
+    fn discard(&mut self, brood: &Brood) {
+        for &c in brood.children.iter().flatten() {
             self.tree.release(c, false);
         }
     }
@@ -334,7 +352,11 @@ impl Tracker {
     pub fn hypotheses(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
         let order = self.ranking();
         let n = top.unwrap_or(order.len()).min(order.len());
-        let mut chosen: Vec<(usize, usize)> = order[..n].iter().enumerate().map(|(r, &i)| (i, r)).collect();
+        let mut chosen: Vec<(usize, usize)> = order[..n]
+            .iter()
+            .enumerate()
+            .map(|(r, &i)| (i, r))
+            .collect();
         // Visit in tree order so that positioning costs the tree's size once.
         chosen.sort_unstable();
         let mut out: Vec<Option<Hypothesis>> = (0..n).map(|_| None).collect();
@@ -352,7 +374,45 @@ impl Tracker {
             });
         }
         self.tree.reset_cursor(&mut self.map);
-        out.into_iter().map(|h| h.expect("every rank is filled")).collect()
+        out.into_iter()
+            .map(|h| h.expect("every rank is filled"))
+            .collect()
+    }
+}
+
+/// The children of one step that passed tests 1-3, in tree order, with their unnormalised
+/// log-posteriors. A child certain to fail the posterior test is scored but never built:
+/// the normaliser is at least `exp(best)`, so `score - best < log tau` already fails it.
+struct Brood {
+    children: Vec<Option<NodeId>>,
+    scores: Vec<f64>,
+    best: f64,
+    ln_k: f64,
+    ln_tau: f64,
+}
+
+impl Brood {
+    fn new(k: usize, tau: f64) -> Self {
+        Brood {
+            children: Vec::new(),
+            scores: Vec::new(),
+            best: f64::NEG_INFINITY,
+            ln_k: (k as f64).ln(),
+            ln_tau: if tau > 0.0 {
+                tau.ln()
+            } else {
+                f64::NEG_INFINITY
+            },
+        }
+    }
+
+    /// Score a child; build it unless the posterior test is sure to drop it.
+    fn offer(&mut self, tree: &mut Tree, parent: NodeId, spec: ChildSpec<'_>) {
+        let score = spec.log_lik - f64::from(spec.extent.vertices) * self.ln_k;
+        self.best = self.best.max(score);
+        let child = (score - self.best >= self.ln_tau).then(|| tree.add_child(parent, spec));
+        self.children.push(child);
+        self.scores.push(score);
     }
 }
 
@@ -360,6 +420,7 @@ impl Tracker {
 struct Scratch {
     edge_mean: Vec<f64>,
     vertex_mean: Vec<f64>,
+    faces: Faces,
 }
 
 impl Scratch {
@@ -367,12 +428,15 @@ impl Scratch {
         Scratch {
             edge_mean: vec![0.0; d_e],
             vertex_mean: vec![0.0; d_v],
+            faces: Faces::default(),
         }
     }
 }
 
-/// Algorithm 1 for one leaf, with the degree and gate tests applied as children are made.
+/// Algorithm 1 for one leaf, with the degree, gate and planarity tests applied as children
+/// are made.
 #[allow(clippy::too_many_arguments)]
+#[inline(never)]
 fn expand(
     tree: &mut Tree,
     map: &Map,
@@ -381,13 +445,14 @@ fn expand(
     inp: &Inputs<'_>,
     scratch: &mut Scratch,
     report: &mut StepReport,
-    children: &mut Vec<NodeId>,
+    brood: &mut Brood,
 ) {
     let node = tree.node(leaf);
     let (v, alpha, ll, ext) = (node.vertex, node.arrival, node.log_lik, node.extent);
     let gated = |d2: f64| opts.gate.is_some_and(|g| d2 > g);
     let deg_v = map.degree(v);
-    let beta = (i64::from(alpha) + inp.u).rem_euclid(i64::from(deg_v)) as u32;
+    // Reduce `u` first: `alpha + u` could overflow for extreme offsets.
+    let beta = ((i64::from(alpha) + inp.u.rem_euclid(i64::from(deg_v))) % i64::from(deg_v)) as u32;
     let s = map.offset(v) + beta;
     let t = map.twin(s);
 
@@ -408,8 +473,14 @@ fn expand(
             return;
         }
         updated_mean(&mut scratch.edge_mean, map.edge_mean(e), inp.z_e, ec + 1);
-        updated_mean(&mut scratch.vertex_mean, map.vertex_mean(w), inp.z_v, vc + 1);
-        let child = tree.add_child(
+        updated_mean(
+            &mut scratch.vertex_mean,
+            map.vertex_mean(w),
+            inp.z_v,
+            vc + 1,
+        );
+        brood.offer(
+            tree,
             leaf,
             ChildSpec {
                 vertex: w,
@@ -421,18 +492,24 @@ fn expand(
                 vertex_mean: &scratch.vertex_mean,
             },
         );
-        children.push(child);
         return;
     }
 
     // Unexplored: a new vertex, then every loop closure onto an unexplored slot.
     let off_v = map.offset(v);
-    let unexplored_v = (off_v..off_v + deg_v).filter(|&a| map.twin(a) == UNEXPLORED).count() as u64;
-    let others_at_v = if opts.allow_self_loops { unexplored_v - 1 } else { 0 };
+    let unexplored_v = (off_v..off_v + deg_v)
+        .filter(|&a| map.twin(a) == UNEXPLORED)
+        .count() as u64;
+    let others_at_v = if opts.allow_self_loops {
+        unexplored_v - 1
+    } else {
+        0
+    };
     let candidates = u64::from(map.num_unexplored()) - unexplored_v + others_at_v;
     report.created += 1 + candidates;
 
-    let child = tree.add_child(
+    brood.offer(
+        tree,
         leaf,
         ChildSpec {
             vertex: ext.vertices,
@@ -451,13 +528,14 @@ fn expand(
             vertex_mean: inp.z_v,
         },
     );
-    children.push(child);
 
     let closure_extent = Extent {
         edges: ext.edges + 1,
         ..ext
     };
     let mut tested = 0u64;
+    // The departure corner's face, traced when the first closure needs it.
+    let mut faces_ready = false;
     for x in 0..ext.vertices {
         if x == v && !opts.allow_self_loops {
             continue;
@@ -476,14 +554,30 @@ fn expand(
             tested += 1;
             let d2v = *fit.get_or_insert_with(|| {
                 let vc = map.vertex_count(x);
-                updated_mean(&mut scratch.vertex_mean, map.vertex_mean(x), inp.z_v, vc + 1);
+                updated_mean(
+                    &mut scratch.vertex_mean,
+                    map.vertex_mean(x),
+                    inp.z_v,
+                    vc + 1,
+                );
                 opts.vertex_noise.d2(inp.z_v, map.vertex_mean(x), vc)
             });
             if gated(d2v) {
                 report.pruned_gate += 1;
                 continue;
             }
-            let child = tree.add_child(
+            if opts.planarity {
+                if !faces_ready {
+                    scratch.faces.mark_corner(map, s);
+                    faces_ready = true;
+                }
+                if !scratch.faces.joinable(map, sa) {
+                    report.pruned_planarity += 1;
+                    continue;
+                }
+            }
+            brood.offer(
+                tree,
                 leaf,
                 ChildSpec {
                     vertex: x,
@@ -495,7 +589,6 @@ fn expand(
                     vertex_mean: &scratch.vertex_mean,
                 },
             );
-            children.push(child);
         }
     }
     report.pruned_degree += candidates - tested;
@@ -529,7 +622,10 @@ impl Tracker {
             }
             return Ok(Vec::new());
         }
-        for (name, len) in [("edge_measurements", z_e.len()), ("vertex_measurements", z_v.len())] {
+        for (name, len) in [
+            ("edge_measurements", z_e.len()),
+            ("vertex_measurements", z_v.len()),
+        ] {
             if len % k != 0 || len == 0 {
                 return Err(Error::invalid(
                     name,
@@ -542,7 +638,9 @@ impl Tracker {
             if d != d_e {
                 return Err(Error::invalid(
                     "edge_measurements",
-                    format!("rows have {d_e} components but the tracker's edge measurements have {d}"),
+                    format!(
+                        "rows have {d_e} components but the tracker's edge measurements have {d}"
+                    ),
                 ));
             }
         }
@@ -550,8 +648,12 @@ impl Tracker {
             check_degree("degrees", degrees[i]).map_err(|e| at_row(e, i))?;
             check_vector("edge_measurements", &z_e[i * d_e..(i + 1) * d_e], Some(d_e))
                 .map_err(|e| at_row(e, i))?;
-            check_vector("vertex_measurements", &z_v[i * d_v..(i + 1) * d_v], Some(self.d_v))
-                .map_err(|e| at_row(e, i))?;
+            check_vector(
+                "vertex_measurements",
+                &z_v[i * d_v..(i + 1) * d_v],
+                Some(self.d_v),
+            )
+            .map_err(|e| at_row(e, i))?;
         }
         let mut reports = Vec::with_capacity(k);
         for i in 0..k {

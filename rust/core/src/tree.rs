@@ -10,7 +10,7 @@
 //! live tree holds fewer than two nodes per leaf.
 
 use crate::arena::{Arena, Id};
-use crate::map::{Extent, Map, Mark, Writer, NO_ENTRY};
+use crate::map::{copy_short, Extent, Map, Mark, Writer, NO_ENTRY};
 
 pub type NodeId = Id<Node>;
 
@@ -70,6 +70,7 @@ impl Delta {
 
 #[derive(Debug)]
 pub struct Node {
+    /// `None` for the root.
     parent: Option<NodeId>,
     /// Children alive in the tree (the next level's survivors).
     live_children: u32,
@@ -85,9 +86,6 @@ pub struct Node {
 }
 
 impl Node {
-    pub fn num_vertices(&self) -> u32 {
-        self.extent.vertices
-    }
     pub fn live_children(&self) -> u32 {
         self.live_children
     }
@@ -219,8 +217,8 @@ impl Tree {
             self.means.resize(end, 0.0);
         }
         let m = &mut self.means[id.index() * stride..end];
-        m[..self.d_e].copy_from_slice(spec.edge_mean);
-        m[self.d_e..].copy_from_slice(spec.vertex_mean);
+        copy_short(&mut m[..self.d_e], spec.edge_mean);
+        copy_short(&mut m[self.d_e..], spec.vertex_mean);
         id
     }
 
@@ -480,7 +478,7 @@ impl Op<'_> {
                     let i = old.entry as usize;
                     delta.vertices[i].count = count;
                     let d_v = mean.len();
-                    delta.vertex_means[i * d_v..(i + 1) * d_v].copy_from_slice(mean);
+                    copy_short(&mut delta.vertex_means[i * d_v..(i + 1) * d_v], mean);
                     old.entry
                 } else {
                     let i = delta.vertices.len() as u32;
@@ -505,19 +503,27 @@ impl Op<'_> {
                 mean,
             } => {
                 let is_new = e >= map.num_edges();
-                let old = if is_new { None } else { Some(map.edge_writer(e)) };
+                let old = if is_new {
+                    None
+                } else {
+                    Some(map.edge_writer(e))
+                };
                 let entry = match old {
                     Some(w) if w.depth == depth && w.entry != NO_ENTRY => {
                         let i = w.entry as usize;
                         delta.edges[i].count = count;
                         delta.edges[i].from_slot = from_slot;
                         let d_e = mean.len();
-                        delta.edge_means[i * d_e..(i + 1) * d_e].copy_from_slice(mean);
+                        copy_short(&mut delta.edge_means[i * d_e..(i + 1) * d_e], mean);
                         w.entry
                     }
                     _ => {
                         let i = delta.edges.len() as u32;
-                        delta.edges.push(EdgeEntry { e, count, from_slot });
+                        delta.edges.push(EdgeEntry {
+                            e,
+                            count,
+                            from_slot,
+                        });
                         delta.edge_means.extend_from_slice(mean);
                         i
                     }
@@ -601,7 +607,14 @@ fn link(
     mean: &[f64],
     sink: &mut impl FnMut(&mut Map, Op<'_>),
 ) {
-    sink(map, Op::Slot { s: slot, twin, edge });
+    sink(
+        map,
+        Op::Slot {
+            s: slot,
+            twin,
+            edge,
+        },
+    );
     sink(
         map,
         Op::Slot {

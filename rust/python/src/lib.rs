@@ -5,13 +5,14 @@
 
 use std::time::{Duration, Instant};
 
-use numpy::{
-    AllowTypeChange, PyArray1, PyArray2, PyArrayLikeDyn, PyArrayMethods, PyUntypedArrayMethods,
-};
+mod convert;
+
+use convert::Given;
+use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyString, PyTuple};
+use pyo3::types::PyTuple;
 use topo_slam_core as core;
 
 create_exception!(
@@ -22,98 +23,11 @@ create_exception!(
 );
 
 /// The one place where core errors become Python exceptions.
-fn to_py(err: core::Error) -> PyErr {
+pub(crate) fn to_py(err: core::Error) -> PyErr {
     match err {
         e @ core::Error::InvalidArgument { .. } => PyValueError::new_err(e.to_string()),
         e @ core::Error::TrackingLost { .. } => TrackingLost::new_err(e.to_string()),
     }
-}
-
-/// A float array of any shape from a number, a sequence or an ndarray.
-fn floats(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<usize>, Vec<f64>)> {
-    let type_error = || {
-        let ty = obj
-            .get_type()
-            .name()
-            .map(|n| n.to_string())
-            .unwrap_or_else(|_| "?".into());
-        PyTypeError::new_err(format!(
-            "{name} must be a number or an array of numbers, not {ty}"
-        ))
-    };
-    if obj.is_instance_of::<PyBool>() || obj.is_instance_of::<PyString>() {
-        return Err(type_error());
-    }
-    let arr: PyArrayLikeDyn<'_, f64, AllowTypeChange> =
-        obj.extract().map_err(|_| type_error())?;
-    let view = arr.as_array();
-    Ok((view.shape().to_vec(), view.iter().copied().collect()))
-}
-
-/// A measurement: a number or a 1-D array.
-fn vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
-    let (shape, data) = floats(obj, name)?;
-    if shape.len() > 1 {
-        return Err(PyValueError::new_err(format!(
-            "{name} must be a number or a 1-D array, got shape {shape:?}"
-        )));
-    }
-    Ok(data)
-}
-
-/// A noise: a scalar variance, a 1-D diagonal or a 2-D covariance matrix.
-fn noise(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<core::Noise> {
-    let (shape, data) = floats(obj, name)?;
-    match shape.as_slice() {
-        [] => core::Noise::isotropic(name, data[0]),
-        [_] => core::Noise::diagonal(name, &data),
-        [r, c] if r == c => core::Noise::matrix(name, *r, &data),
-        _ => {
-            return Err(PyValueError::new_err(format!(
-                "{name} must be a variance, a 1-D diagonal or a square matrix, got shape {shape:?}"
-            )))
-        }
-    }
-    .map_err(to_py)
-}
-
-/// A row per step: `(K,)` for one-component measurements or `(K, d)`.
-fn rows(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(usize, Vec<f64>)> {
-    let (shape, data) = floats(obj, name)?;
-    match shape.as_slice() {
-        [k] => Ok((*k, data)),
-        [k, _] => Ok((*k, data)),
-        _ => Err(PyValueError::new_err(format!(
-            "{name} must be 1-D (one value per step) or 2-D (one row per step), got shape {shape:?}"
-        ))),
-    }
-}
-
-/// Integers from an integer ndarray or a sequence of ints; floats are refused, not truncated.
-fn ints(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<i64>> {
-    if let Ok(kind) = obj.getattr("dtype").and_then(|d| d.getattr("kind")) {
-        let kind: String = kind.extract()?;
-        if kind != "i" && kind != "u" {
-            return Err(PyTypeError::new_err(format!(
-                "{name} must hold integers, got an array of dtype kind '{kind}'"
-            )));
-        }
-        let arr: PyArrayLikeDyn<'_, i64, AllowTypeChange> = obj.extract()?;
-        if arr.ndim() != 1 {
-            return Err(PyValueError::new_err(format!(
-                "{name} must be 1-D, got shape {:?}",
-                arr.shape()
-            )));
-        }
-        return Ok(arr.as_array().iter().copied().collect());
-    }
-    if obj.is_instance_of::<PyString>() {
-        return Err(PyTypeError::new_err(format!(
-            "{name} must be a sequence of integers, not str"
-        )));
-    }
-    obj.extract::<Vec<i64>>()
-        .map_err(|_| PyTypeError::new_err(format!("{name} must be a sequence of integers")))
 }
 
 /// What one step did.
@@ -126,6 +40,7 @@ pub struct StepReport {
     created: u64,
     pruned_degree: u64,
     pruned_gate: u64,
+    pruned_planarity: u64,
     pruned_posterior: u64,
     /// Leaves after the step.
     leaves: u64,
@@ -138,6 +53,7 @@ impl From<core::StepReport> for StepReport {
             created: r.created,
             pruned_degree: r.pruned_degree,
             pruned_gate: r.pruned_gate,
+            pruned_planarity: r.pruned_planarity,
             pruned_posterior: r.pruned_posterior,
             leaves: r.leaves,
         }
@@ -148,8 +64,14 @@ impl From<core::StepReport> for StepReport {
 impl StepReport {
     fn __repr__(&self) -> String {
         format!(
-            "StepReport(step={}, created={}, pruned_degree={}, pruned_gate={}, pruned_posterior={}, leaves={})",
-            self.step, self.created, self.pruned_degree, self.pruned_gate, self.pruned_posterior, self.leaves
+            "StepReport(step={}, created={}, pruned_degree={}, pruned_gate={}, pruned_planarity={}, pruned_posterior={}, leaves={})",
+            self.step,
+            self.created,
+            self.pruned_degree,
+            self.pruned_gate,
+            self.pruned_planarity,
+            self.pruned_posterior,
+            self.leaves
         )
     }
 }
@@ -203,7 +125,7 @@ impl Hypothesis {
             .map
             .slots
             .iter()
-            .map(|row| PyTuple::new(py, row.iter().map(|t| *t)))
+            .map(|row| PyTuple::new(py, row.iter().copied()))
             .collect::<PyResult<Vec<_>>>()?;
         PyTuple::new(py, rows)
     }
@@ -266,7 +188,7 @@ impl Hypothesis {
 }
 
 fn matrix<'py>(py: Python<'py>, data: &[f64], cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let rows = if cols == 0 { 0 } else { data.len() / cols };
+    let rows = data.len().checked_div(cols).unwrap_or(0);
     PyArray1::from_slice(py, data).reshape([rows, cols])
 }
 
@@ -276,6 +198,20 @@ pub struct TopoSlam {
     tracker: core::Tracker,
 }
 
+impl TopoSlam {
+    fn leaves(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
+        let (d_e, d_v) = (
+            self.tracker.edge_dim().unwrap_or(0),
+            self.tracker.vertex_dim(),
+        );
+        self.tracker
+            .hypotheses(top)
+            .into_iter()
+            .map(|h| Hypothesis { h, d_e, d_v })
+            .collect()
+    }
+}
+
 /// How often a long `run` looks for Ctrl-C.
 const SIGNAL_CHECK: Duration = Duration::from_millis(50);
 
@@ -283,27 +219,51 @@ const SIGNAL_CHECK: Duration = Duration::from_millis(50);
 impl TopoSlam {
     #[new]
     #[pyo3(signature = (initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise,
-                        gate = Some(16.0), posterior_threshold = 1e-6, degree_test = true,
-                        allow_self_loops = false))]
+                        gate = Given::Default, posterior_threshold = Given::Default,
+                        degree_test = Given::Default, allow_self_loops = Given::Default,
+                        planarity = Given::Default),
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True)")]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        initial_degree: i64,
+        initial_degree: &Bound<'_, PyAny>,
         initial_vertex_measurement: &Bound<'_, PyAny>,
         edge_noise: &Bound<'_, PyAny>,
         vertex_noise: &Bound<'_, PyAny>,
-        gate: Option<f64>,
-        posterior_threshold: f64,
-        degree_test: bool,
-        allow_self_loops: bool,
+        gate: Given<'_>,
+        posterior_threshold: Given<'_>,
+        degree_test: Given<'_>,
+        allow_self_loops: Given<'_>,
+        planarity: Given<'_>,
     ) -> PyResult<Self> {
-        let z_v0 = vector(initial_vertex_measurement, "initial_vertex_measurement")?;
+        let defaults = core::Options::new(
+            core::Noise::isotropic("edge_noise", 1.0).map_err(to_py)?,
+            core::Noise::isotropic("vertex_noise", 1.0).map_err(to_py)?,
+        );
+        let switch = |g: Given<'_>, name: &str, default: bool| match g {
+            Given::Default => Ok(default),
+            Given::Value(v) => convert::switch(&v, name),
+        };
+        let initial_degree = convert::int(initial_degree, "initial_degree")?;
+        let z_v0 = convert::vector(initial_vertex_measurement, "initial_vertex_measurement")?;
         let options = core::Options {
-            edge_noise: noise(edge_noise, "edge_noise")?,
-            vertex_noise: noise(vertex_noise, "vertex_noise")?,
-            gate,
-            posterior_threshold,
-            degree_test,
-            allow_self_loops,
+            edge_noise: convert::noise(edge_noise, "edge_noise")?,
+            vertex_noise: convert::noise(vertex_noise, "vertex_noise")?,
+            gate: match gate {
+                Given::Default => defaults.gate,
+                Given::Value(v) if v.is_none() => None,
+                Given::Value(v) => Some(convert::real(&v, "gate")?),
+            },
+            posterior_threshold: match posterior_threshold {
+                Given::Default => defaults.posterior_threshold,
+                Given::Value(v) => convert::real(&v, "posterior_threshold")?,
+            },
+            degree_test: switch(degree_test, "degree_test", defaults.degree_test)?,
+            allow_self_loops: switch(
+                allow_self_loops,
+                "allow_self_loops",
+                defaults.allow_self_loops,
+            )?,
+            planarity: switch(planarity, "planarity", defaults.planarity)?,
         };
         let tracker = core::Tracker::new(initial_degree, &z_v0, options).map_err(to_py)?;
         Ok(TopoSlam { tracker })
@@ -314,13 +274,15 @@ impl TopoSlam {
     fn step(
         &mut self,
         py: Python<'_>,
-        u: i64,
-        degree: i64,
+        u: &Bound<'_, PyAny>,
+        degree: &Bound<'_, PyAny>,
         edge_measurement: &Bound<'_, PyAny>,
         vertex_measurement: &Bound<'_, PyAny>,
     ) -> PyResult<StepReport> {
-        let z_e = vector(edge_measurement, "edge_measurement")?;
-        let z_v = vector(vertex_measurement, "vertex_measurement")?;
+        let u = convert::int(u, "u")?;
+        let degree = convert::int(degree, "degree")?;
+        let z_e = convert::vector(edge_measurement, "edge_measurement")?;
+        let z_v = convert::vector(vertex_measurement, "vertex_measurement")?;
         let tracker = &mut self.tracker;
         py.detach(|| tracker.step(u, degree, &z_e, &z_v))
             .map(StepReport::from)
@@ -338,10 +300,10 @@ impl TopoSlam {
         edge_measurements: &Bound<'_, PyAny>,
         vertex_measurements: &Bound<'_, PyAny>,
     ) -> PyResult<Vec<StepReport>> {
-        let us = ints(us, "us")?;
-        let degrees = ints(degrees, "degrees")?;
-        let (ke, z_e) = rows(edge_measurements, "edge_measurements")?;
-        let (kv, z_v) = rows(vertex_measurements, "vertex_measurements")?;
+        let us = convert::ints(us, "us")?;
+        let degrees = convert::ints(degrees, "degrees")?;
+        let (ke, z_e) = convert::rows(edge_measurements, "edge_measurements")?;
+        let (kv, z_v) = convert::rows(vertex_measurements, "vertex_measurements")?;
         for (name, n) in [("edge_measurements", ke), ("vertex_measurements", kv)] {
             if n != us.len() {
                 return Err(PyValueError::new_err(format!(
@@ -385,18 +347,21 @@ impl TopoSlam {
     /// them: earlier parents first, a new vertex before loop closures, closures by vertex
     /// then slot). `top` keeps only the first `top`.
     #[pyo3(signature = (top = None))]
-    fn hypotheses(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
-        let (d_e, d_v) = (self.tracker.edge_dim().unwrap_or(0), self.tracker.vertex_dim());
-        self.tracker
-            .hypotheses(top)
-            .into_iter()
-            .map(|h| Hypothesis { h, d_e, d_v })
-            .collect()
+    fn hypotheses(&mut self, top: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<Hypothesis>> {
+        let top = match top {
+            Some(t) if !t.is_none() => {
+                Some(usize::try_from(convert::int(t, "top")?).map_err(|_| {
+                    PyValueError::new_err("top must be >= 0 (or None for every leaf)")
+                })?)
+            }
+            _ => None,
+        };
+        Ok(self.leaves(top))
     }
 
     /// The most probable leaf.
     fn best(&mut self) -> Hypothesis {
-        self.hypotheses(Some(1))
+        self.leaves(Some(1))
             .pop()
             .expect("a tracker always holds at least one leaf")
     }
@@ -429,6 +394,10 @@ impl TopoSlam {
     fn allow_self_loops(&self) -> bool {
         self.tracker.options().allow_self_loops
     }
+    #[getter]
+    fn planarity(&self) -> bool {
+        self.tracker.options().planarity
+    }
     /// Dimension of edge measurements (`None` until the first step when the edge noise is a
     /// scalar).
     #[getter]
@@ -449,8 +418,21 @@ impl TopoSlam {
     }
 }
 
+/// Genus of a rotation system (`Hypothesis.slots` form; unexplored slots are stubs), summed
+/// over its connected components: 0 iff it is planar with its edge order.
+#[pyfunction]
+fn genus(slots: &Bound<'_, PyAny>) -> PyResult<u32> {
+    core::planarity::genus(&convert::rotation(slots)?).map_err(to_py)
+}
+
+/// Whether a rotation system (`Hypothesis.slots` form) is planar with its edge order.
+#[pyfunction]
+fn is_planar(slots: &Bound<'_, PyAny>) -> PyResult<bool> {
+    genus(slots).map(|g| g == 0)
+}
+
 #[pymodule]
 mod _core {
     #[pymodule_export]
-    use super::{Hypothesis, StepReport, TopoSlam, TrackingLost};
+    use super::{genus, is_planar, Hypothesis, StepReport, TopoSlam, TrackingLost};
 }

@@ -1,0 +1,172 @@
+"""Multi-hypothesis topological SLAM on edge-ordered graphs: the Rust engine (stubs)."""
+
+from collections.abc import Sequence
+from typing import Any, ClassVar, final
+
+import networkx as nx
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["Hypothesis", "StepReport", "TopoSlam", "TrackingLost", "genus", "is_planar"]
+
+class TrackingLost(RuntimeError):
+    """No hypothesis survived a step; the tracker is left at its last completed step."""
+
+@final
+class StepReport:
+    """What one step did: counts of children, before and after each test."""
+
+    __hash__: ClassVar[None]  # type: ignore[assignment]
+    @property
+    def step(self) -> int:
+        """The step number (1 for the first step)."""
+    @property
+    def created(self) -> int:
+        """Children made by expansion, before any test."""
+    @property
+    def pruned_degree(self) -> int:
+        """Children dropped by the degree test."""
+    @property
+    def pruned_gate(self) -> int:
+        """Children dropped by the Mahalanobis gate."""
+    @property
+    def pruned_planarity(self) -> int:
+        """Children dropped by the edge-ordered planarity test."""
+    @property
+    def pruned_posterior(self) -> int:
+        """Children dropped by the posterior threshold."""
+    @property
+    def leaves(self) -> int:
+        """Leaves after the step."""
+    def __eq__(self, value: object, /) -> bool:
+        """Equal when every count and the step number are equal."""
+
+@final
+class Hypothesis:
+    """One leaf of the tree: a map, the robot's place in it and its scores (a snapshot)."""
+
+    @property
+    def vertex(self) -> int:
+        """The vertex the robot is at."""
+    @property
+    def arrival_edge(self) -> int:
+        """The slot of ``vertex`` the robot arrived by."""
+    @property
+    def log_likelihood(self) -> float:
+        """Log-likelihood of the measurements under this map (MODEL.md section 5)."""
+    @property
+    def log_posterior(self) -> float:
+        """Normalised log-posterior among the current leaves."""
+    @property
+    def posterior(self) -> float:
+        """``exp(log_posterior)``."""
+    @property
+    def num_vertices(self) -> int:
+        """Vertices of the map."""
+    @property
+    def num_edges(self) -> int:
+        """Edges of the map."""
+    @property
+    def slots(self) -> tuple[tuple[tuple[int, int] | None, ...], ...]:
+        """Per vertex, per slot: ``None`` (unexplored) or the twin ``(vertex, slot)``."""
+    @property
+    def edges(self) -> tuple[tuple[int, int, int, int], ...]:
+        """Per edge in creation order: ``(x, s, w, t)``, first departed by slot ``s`` of ``x``."""
+    @property
+    def degrees(self) -> tuple[int, ...]:
+        """Degree (number of slots) of every vertex."""
+    @property
+    def vertex_means(self) -> NDArray[np.float64]:
+        """``(num_vertices, d_v)`` running means of the vertex measurements."""
+    @property
+    def vertex_counts(self) -> NDArray[np.uint32]:
+        """``(num_vertices,)`` numbers of measurements of every vertex."""
+    @property
+    def edge_means(self) -> NDArray[np.float64]:
+        """``(num_edges, d_e)`` running means of the edge measurements, in creation order."""
+    @property
+    def edge_counts(self) -> NDArray[np.uint32]:
+        """``(num_edges,)`` numbers of measurements of every edge, in creation order."""
+    def key(
+        self,
+    ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], int, int]:
+        """``(slots, vertex, arrival_edge)``: the identity of map and state, hashable."""
+    def to_networkx(self) -> nx.MultiGraph:
+        """The map as a ``networkx.MultiGraph`` (see ``topo_slam.export.to_networkx``)."""
+
+@final
+class TopoSlam:
+    """Multi-hypothesis topological SLAM on edge-ordered graphs (Tully et al., IROS 2009)."""
+
+    def __new__(
+        cls,
+        initial_degree: int,
+        initial_vertex_measurement: ArrayLike,
+        *,
+        edge_noise: ArrayLike,
+        vertex_noise: ArrayLike,
+        gate: float | None = 16.0,
+        posterior_threshold: float = 1e-6,
+        degree_test: bool = True,
+        allow_self_loops: bool = False,
+        planarity: bool = True,
+    ) -> TopoSlam:
+        """Start at a place with ``initial_degree`` corridors and its measurement."""
+    def step(
+        self,
+        u: int,
+        degree: int,
+        edge_measurement: ArrayLike,
+        vertex_measurement: ArrayLike,
+    ) -> StepReport:
+        """One step: leave by offset ``u``, arrive at a place of ``degree`` corridors."""
+    def run(
+        self,
+        us: Sequence[int] | NDArray[np.integer[Any]],
+        degrees: Sequence[int] | NDArray[np.integer[Any]],
+        edge_measurements: ArrayLike,
+        vertex_measurements: ArrayLike,
+    ) -> list[StepReport]:
+        """Whole sequences, one row per step, in one call; every row is checked first."""
+    def hypotheses(self, top: int | None = None) -> list[Hypothesis]:
+        """Leaves, most probable first; ``top`` keeps only the first ``top``."""
+    def best(self) -> Hypothesis:
+        """The most probable leaf."""
+    def __len__(self) -> int:
+        """Number of leaves."""
+    @property
+    def k(self) -> int:
+        """Steps taken."""
+    @property
+    def num_nodes(self) -> int:
+        """Nodes alive in the hypothesis tree: the leaves and their branching ancestors."""
+    @property
+    def tree_bytes(self) -> int:
+        """Bytes the hypothesis tree holds."""
+    @property
+    def gate(self) -> float | None:
+        """The gate on squared Mahalanobis distances, or ``None`` when disabled."""
+    @property
+    def posterior_threshold(self) -> float:
+        """The posterior threshold (``0`` when disabled)."""
+    @property
+    def degree_test(self) -> bool:
+        """Whether the degree test is on."""
+    @property
+    def allow_self_loops(self) -> bool:
+        """Whether loop closures onto the current vertex are made."""
+    @property
+    def planarity(self) -> bool:
+        """Whether the edge-ordered planarity test is on."""
+    @property
+    def edge_dim(self) -> int | None:
+        """Dimension of edge measurements (``None`` until fixed by the noise or first step)."""
+    @property
+    def vertex_dim(self) -> int:
+        """Dimension of vertex measurements."""
+
+def genus(slots: Sequence[Sequence[tuple[int, int] | None]]) -> int:
+    """Genus of a rotation system in the ``Hypothesis.slots`` form: 0 iff edge-ordered planar."""
+
+def is_planar(slots: Sequence[Sequence[tuple[int, int] | None]]) -> bool:
+    """Whether a rotation system in the ``Hypothesis.slots`` form is planar with its order."""

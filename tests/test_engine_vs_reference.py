@@ -1,0 +1,129 @@
+"""The engine agrees with the pure-Python reference of MODEL.md (tests/reference.py).
+
+Same leaf set (map, state and statistics), log-posteriors within 1e-9 and the same pruning
+counts, on random worlds with parallel edges and self-loops and random walks, with every
+combination of tests on and off.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import topo_slam
+from topo_slam.simulation import random_walk, random_world
+
+from reference import Reference
+from reference import TrackingLost as RefTrackingLost
+
+# Stop a case before the exhaustive tree gets too big for the slow reference.
+MAX_LEAVES = 1500
+COUNTS = (
+    "created",
+    "pruned_degree",
+    "pruned_gate",
+    "pruned_planarity",
+    "pruned_posterior",
+    "leaves",
+)
+
+
+def engine_leaves(slam):
+    return {h.key(): h for h in slam.hypotheses()}
+
+
+def assert_same_leaves(slam, ref):
+    ours = engine_leaves(slam)
+    theirs = {h.key(): h for h in ref.leaves}
+    assert len(ours) == len(slam) == len(ref.leaves), "leaf keys are not unique"
+    assert ours.keys() == theirs.keys()
+    for key, h in ours.items():
+        r = theirs[key]
+        assert h.log_posterior == pytest.approx(r.log_posterior, abs=1e-9)
+        assert h.log_likelihood == pytest.approx(r.log_likelihood, abs=1e-9)
+        assert h.edges == tuple(r.edges)
+        np.testing.assert_array_equal(h.vertex_counts, r.vertex_counts)
+        np.testing.assert_array_equal(h.edge_counts, r.edge_counts)
+        np.testing.assert_allclose(h.vertex_means, np.array(r.vertex_means), atol=1e-9)
+        if r.edge_means:
+            np.testing.assert_allclose(h.edge_means, np.array(r.edge_means), atol=1e-9)
+    lp = [h.log_posterior for h in slam.hypotheses()]
+    assert all(a >= b for a, b in zip(lp, lp[1:])), "hypotheses() is not sorted"
+    assert math.fsum(math.exp(p) for p in lp) == pytest.approx(1.0, abs=1e-9)
+
+
+noises = st.sampled_from(
+    [
+        ("scalar", 0.04, 0.04),
+        ("diag", [0.04, 0.09], [0.01]),
+        ("full", [[0.05, 0.02], [0.02, 0.04]], [[0.02, -0.01], [-0.01, 0.03]]),
+    ]
+)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    num_vertices=st.integers(1, 7),
+    extra_edges=st.integers(0, 3),
+    steps=st.integers(1, 12),
+    noise=noises,
+    degree_test=st.booleans(),
+    gate=st.sampled_from([None, 16.0, 2.0]),
+    tau=st.sampled_from([0.0, 1e-6, 0.02]),
+    allow_self_loops=st.booleans(),
+    planarity=st.booleans(),
+)
+def test_engine_agrees_with_reference(
+    seed,
+    num_vertices,
+    extra_edges,
+    steps,
+    noise,
+    degree_test,
+    gate,
+    tau,
+    allow_self_loops,
+    planarity,
+):
+    rng = np.random.default_rng(seed)
+    _, edge_noise, vertex_noise = noise
+    d_e = np.ndim(edge_noise) and len(edge_noise)
+    d_v = np.ndim(vertex_noise) and len(vertex_noise)
+    world = random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges + (num_vertices == 1),
+        allow_self_loops=True,
+        edge_values=[np.full(max(d_e, 1), v) for v in (1.0, 2.0)],
+        vertex_values=[np.full(max(d_v, 1), v) for v in (1.0, 1.5)],
+    )
+    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+    options = dict(
+        edge_noise=edge_noise,
+        vertex_noise=vertex_noise,
+        gate=gate,
+        posterior_threshold=tau,
+        degree_test=degree_test,
+        allow_self_loops=allow_self_loops,
+        planarity=planarity,
+    )
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    assert_same_leaves(slam, ref)
+    for u, degree, z_e, z_v in walk.steps():
+        try:
+            expected = ref.step(int(u), int(degree), z_e, z_v)
+        except RefTrackingLost:
+            before = engine_leaves(slam).keys()
+            with pytest.raises(topo_slam.TrackingLost):
+                slam.step(int(u), int(degree), z_e, z_v)
+            assert slam.k == ref.k and engine_leaves(slam).keys() == before
+            break
+        report = slam.step(int(u), int(degree), z_e, z_v)
+        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+        assert report.step == slam.k == ref.k
+        assert_same_leaves(slam, ref)
+        if len(ref.leaves) > MAX_LEAVES:
+            break
