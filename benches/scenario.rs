@@ -147,3 +147,54 @@ pub fn walk(world: &World, steps: usize, sd: f64, seed: u64) -> Walk {
         steps: out,
     }
 }
+
+/// The true hypothesis of a walk after all its steps (MODEL.md section 6): vertices numbered
+/// by first visit, slot `j` of vertex `x` the world slot `(s_x + j) mod deg(x)`, `s_x` the
+/// slot `x` was first entered by. Returns `(slots, vertex, arrival)` in the form of
+/// `Snapshot::slots`.
+pub fn true_hypothesis(world: &World, walk: &Walk) -> (topo_slam_core::Rotation, u32, u32) {
+    let n = world.twin.len();
+    let mut id = vec![u32::MAX; n];
+    let mut first = vec![0u32; n];
+    let mut order = vec![0usize];
+    id[0] = 0;
+    let (mut x, mut arrival) = (0usize, 0u32);
+    let mut explored = vec![Vec::new(); n];
+    for (x, row) in world.twin.iter().enumerate() {
+        explored[x] = vec![false; row.len()];
+    }
+    for &(u, _, _, _) in &walk.steps {
+        let d = world.twin[x].len() as i64;
+        let s = ((i64::from(arrival) + u).rem_euclid(d)) as usize;
+        let (w, t) = world.twin[x][s];
+        explored[x][s] = true;
+        explored[w as usize][t as usize] = true;
+        if id[w as usize] == u32::MAX {
+            id[w as usize] = order.len() as u32;
+            first[w as usize] = t;
+            order.push(w as usize);
+        }
+        x = w as usize;
+        arrival = t;
+    }
+    let local = |x: usize, s: u32| {
+        let d = world.twin[x].len() as u32;
+        (s + d - first[x]) % d
+    };
+    let slots = order
+        .iter()
+        .map(|&x| {
+            let d = world.twin[x].len() as u32;
+            (0..d)
+                .map(|j| {
+                    let s = (first[x] + j) % d;
+                    explored[x][s as usize].then(|| {
+                        let (w, t) = world.twin[x][s as usize];
+                        (id[w as usize], local(w as usize, t))
+                    })
+                })
+                .collect()
+        })
+        .collect();
+    (slots, id[x], local(x, arrival))
+}

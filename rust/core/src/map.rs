@@ -7,41 +7,11 @@
 
 /// Marks an unexplored slot.
 pub const UNEXPLORED: u32 = u32::MAX;
-/// A stat that no delta entry holds: written by a fresh node.
-pub(crate) const NO_ENTRY: u32 = u32::MAX;
-
-/// Where the value of a vertex or edge statistic came from: the stack depth of the node that
-/// wrote it and the index of the entry in that node's delta. Merging a node into its parent
-/// uses it to overwrite the parent's entry in place rather than search for it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct Writer {
-    pub depth: u32,
-    pub entry: u32,
-}
-
-const NO_WRITER: Writer = Writer {
-    depth: u32::MAX,
-    entry: NO_ENTRY,
-};
-
 #[derive(Clone, Copy, Debug)]
 enum Undo {
-    Vertex {
-        x: u32,
-        count: u32,
-        writer: Writer,
-    },
-    Edge {
-        e: u32,
-        count: u32,
-        from_slot: u32,
-        writer: Writer,
-    },
-    Slot {
-        s: u32,
-        twin: u32,
-        edge: u32,
-    },
+    Vertex { x: u32, count: u32 },
+    Edge { e: u32, count: u32, from_slot: u32 },
+    Slot { s: u32, twin: u32, edge: u32 },
 }
 
 /// Sizes of the map, restored as a whole when a node is taken back.
@@ -70,7 +40,6 @@ pub struct Map {
     offset: Vec<u32>,
     vcount: Vec<u32>,
     vmean: Vec<f64>,
-    vwriter: Vec<Writer>,
     // per slot
     twin: Vec<u32>,
     slot_edge: Vec<u32>,
@@ -79,7 +48,6 @@ pub struct Map {
     ecount: Vec<u32>,
     emean: Vec<f64>,
     from_slot: Vec<u32>,
-    ewriter: Vec<Writer>,
     // undo log
     undo: Vec<Undo>,
     undo_means: Vec<f64>,
@@ -95,14 +63,12 @@ impl Map {
             offset: Vec::new(),
             vcount: Vec::new(),
             vmean: Vec::new(),
-            vwriter: Vec::new(),
             twin: Vec::new(),
             slot_edge: Vec::new(),
             owner: Vec::new(),
             ecount: Vec::new(),
             emean: Vec::new(),
             from_slot: Vec::new(),
-            ewriter: Vec::new(),
             undo: Vec::new(),
             undo_means: Vec::new(),
         }
@@ -182,14 +148,6 @@ impl Map {
     pub fn edge_from_slot(&self, e: u32) -> u32 {
         self.from_slot[e as usize]
     }
-    #[inline]
-    pub(crate) fn vertex_writer(&self, x: u32) -> Writer {
-        self.vwriter[x as usize]
-    }
-    #[inline]
-    pub(crate) fn edge_writer(&self, e: u32) -> Writer {
-        self.ewriter[e as usize]
-    }
 
     pub(crate) fn mark(&self) -> Mark {
         Mark {
@@ -203,19 +161,17 @@ impl Map {
     pub(crate) fn rewind(&mut self, mark: Mark) {
         while self.undo.len() > mark.undo {
             match self.undo.pop().expect("undo log is longer than the mark") {
-                Undo::Vertex { x, count, writer } => {
+                Undo::Vertex { x, count } => {
                     let (d, xi) = (self.d_v, x as usize);
                     let n = self.undo_means.len() - d;
                     copy_short(&mut self.vmean[xi * d..(xi + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
                     self.vcount[xi] = count;
-                    self.vwriter[xi] = writer;
                 }
                 Undo::Edge {
                     e,
                     count,
                     from_slot,
-                    writer,
                 } => {
                     let (d, ei) = (self.d_e, e as usize);
                     let n = self.undo_means.len() - d;
@@ -223,7 +179,6 @@ impl Map {
                     self.undo_means.truncate(n);
                     self.ecount[ei] = count;
                     self.from_slot[ei] = from_slot;
-                    self.ewriter[ei] = writer;
                 }
                 Undo::Slot { s, twin, edge } => {
                     self.twin[s as usize] = twin;
@@ -243,14 +198,10 @@ impl Map {
             self.degree.resize(xi + 1, 0);
             self.offset.resize(xi + 1, 0);
             self.vcount.resize(xi + 1, 0);
-            self.vwriter.resize(xi + 1, NO_WRITER);
             self.vmean.resize((xi + 1) * self.d_v, 0.0);
         }
         self.degree[xi] = degree;
         self.offset[xi] = off;
-        // A vertex pushed here starts with no statistics of its own; its writer entry is
-        // whatever delta pushes it.
-        self.vwriter[xi] = NO_WRITER;
         let end = (off + degree) as usize;
         if self.twin.len() < end {
             self.twin.resize(end, UNEXPLORED);
@@ -267,12 +218,11 @@ impl Map {
     }
 
     /// Set a vertex's statistics, logging the old ones.
-    pub(crate) fn set_vertex_stats(&mut self, x: u32, count: u32, mean: &[f64], writer: Writer) {
+    pub(crate) fn set_vertex_stats(&mut self, x: u32, count: u32, mean: &[f64]) {
         let (d, xi) = (self.d_v, x as usize);
         self.undo.push(Undo::Vertex {
             x,
             count: self.vcount[xi],
-            writer: self.vwriter[xi],
         });
         copy_logged(
             &mut self.vmean[xi * d..(xi + 1) * d],
@@ -280,30 +230,20 @@ impl Map {
             &mut self.undo_means,
         );
         self.vcount[xi] = count;
-        self.vwriter[xi] = writer;
     }
 
     /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones.
-    pub(crate) fn set_edge(
-        &mut self,
-        e: u32,
-        count: u32,
-        from_slot: u32,
-        mean: &[f64],
-        writer: Writer,
-    ) {
+    pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64]) {
         let (d, ei) = (self.d_e, e as usize);
         if self.ecount.len() <= ei {
             self.ecount.resize(ei + 1, 0);
             self.from_slot.resize(ei + 1, 0);
-            self.ewriter.resize(ei + 1, NO_WRITER);
             self.emean.resize((ei + 1) * d, 0.0);
         }
         self.undo.push(Undo::Edge {
             e,
             count: self.ecount[ei],
             from_slot: self.from_slot[ei],
-            writer: self.ewriter[ei],
         });
         copy_logged(
             &mut self.emean[ei * d..(ei + 1) * d],
@@ -312,7 +252,6 @@ impl Map {
         );
         self.ecount[ei] = count;
         self.from_slot[ei] = from_slot;
-        self.ewriter[ei] = writer;
         self.extent.edges = self.extent.edges.max(e + 1);
     }
 
@@ -332,11 +271,9 @@ impl Map {
     pub fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         (self.degree.capacity() + self.offset.capacity() + self.vcount.capacity()) * 4
-            + self.vwriter.capacity() * size_of::<Writer>()
             + (self.vmean.capacity() + self.emean.capacity() + self.undo_means.capacity()) * 8
             + (self.twin.capacity() + self.slot_edge.capacity() + self.owner.capacity()) * 4
             + (self.ecount.capacity() + self.from_slot.capacity()) * 4
-            + self.ewriter.capacity() * size_of::<Writer>()
             + self.undo.capacity() * size_of::<Undo>()
     }
 }

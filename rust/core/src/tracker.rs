@@ -258,10 +258,10 @@ impl Tracker {
         let mut scratch = Scratch::new(self.d_e.unwrap_or(0), self.d_v);
         self.tree.reset_cursor(&mut self.map);
         for &leaf in &self.leaves {
-            self.tree.goto(&mut self.map, leaf);
+            self.tree.goto_parent(&mut self.map, leaf);
             expand(
                 &mut self.tree,
-                &self.map,
+                &mut self.map,
                 &self.options,
                 leaf,
                 inputs,
@@ -363,7 +363,8 @@ impl Tracker {
         self.tree.reset_cursor(&mut self.map);
         for (i, rank) in chosen {
             let leaf = self.leaves[i];
-            self.tree.goto(&mut self.map, leaf);
+            self.tree.goto_parent(&mut self.map, leaf);
+            self.tree.apply_leaf(&mut self.map, leaf);
             let node = self.tree.node(leaf);
             out[rank] = Some(Hypothesis {
                 vertex: node.vertex,
@@ -436,10 +437,9 @@ impl Scratch {
 /// Algorithm 1 for one leaf, with the degree, gate and planarity tests applied as children
 /// are made.
 #[allow(clippy::too_many_arguments)]
-#[inline(never)]
 fn expand(
     tree: &mut Tree,
-    map: &Map,
+    map: &mut Map,
     opts: &Options,
     leaf: NodeId,
     inp: &Inputs<'_>,
@@ -450,41 +450,45 @@ fn expand(
     let node = tree.node(leaf);
     let (v, alpha, ll, ext) = (node.vertex, node.arrival, node.log_lik, node.extent);
     let gated = |d2: f64| opts.gate.is_some_and(|g| d2 > g);
-    let deg_v = map.degree(v);
+
+    // Look the departure up without writing the leaf into the map: most leaves only move.
+    let view = tree.view(map, leaf);
+    let here = view.vertex(v);
+    let deg_v = here.degree;
     // Reduce `u` first: `alpha + u` could overflow for extreme offsets.
     let beta = ((i64::from(alpha) + inp.u.rem_euclid(i64::from(deg_v))) % i64::from(deg_v)) as u32;
-    let s = map.offset(v) + beta;
-    let t = map.twin(s);
-
+    let s = here.offset + beta;
+    let (t, e) = view.slot(s);
     if t != UNEXPLORED {
         // Explored: one child, moved along the edge.
         report.created += 1;
-        let w = map.owner(t);
-        if opts.degree_test && map.degree(w) != inp.degree {
+        let w = view.owner(t);
+        let there = view.vertex(w);
+        if opts.degree_test && there.degree != inp.degree {
             report.pruned_degree += 1;
             return;
         }
-        let e = map.slot_edge(s);
-        let (ec, vc) = (map.edge_count(e), map.vertex_count(w));
-        let d2e = opts.edge_noise.d2(inp.z_e, map.edge_mean(e), ec);
-        let d2v = opts.vertex_noise.d2(inp.z_v, map.vertex_mean(w), vc);
+        let edge = view.edge(e);
+        let d2e = opts.edge_noise.d2(inp.z_e, edge.mean, edge.count);
+        let d2v = opts.vertex_noise.d2(inp.z_v, there.mean, there.count);
         if gated(d2e) || gated(d2v) {
             report.pruned_gate += 1;
             return;
         }
-        updated_mean(&mut scratch.edge_mean, map.edge_mean(e), inp.z_e, ec + 1);
+        updated_mean(&mut scratch.edge_mean, edge.mean, inp.z_e, edge.count + 1);
         updated_mean(
             &mut scratch.vertex_mean,
-            map.vertex_mean(w),
+            there.mean,
             inp.z_v,
-            vc + 1,
+            there.count + 1,
         );
+        let arrival = t - there.offset;
         brood.offer(
             tree,
             leaf,
             ChildSpec {
                 vertex: w,
-                arrival: t - map.offset(w),
+                arrival,
                 extent: ext,
                 log_lik: ll - 0.5 * d2e - 0.5 * d2v,
                 change: Change::Move { edge: e },
@@ -494,6 +498,10 @@ fn expand(
         );
         return;
     }
+    tree.apply_leaf(map, leaf);
+    let map = &*map;
+    let deg_v = map.degree(v);
+    let s = map.offset(v) + beta;
 
     // Unexplored: a new vertex, then every loop closure onto an unexplored slot.
     let off_v = map.offset(v);

@@ -4,13 +4,17 @@
 //! working [`Map`] is positioned at it.
 //!
 //! Positioning walks the tree in leaf order (which is depth-first order, MODEL.md section
-//! 6), applying changes on the way down and undoing them on the way up, so one pass over
-//! all leaves costs the size of the live tree. On the way, a node with a single live child
-//! is merged into that child: chains never build up, every internal node branches, and the
-//! live tree holds fewer than two nodes per leaf.
+//! 6), applying the changes of branching ancestors on the way down and undoing them on the
+//! way up, so one pass over all leaves costs the size of the live tree. A leaf itself is
+//! not applied: its changes are an overlay that lookups consult first ([`View`]), and only
+//! a leaf whose expansion needs its whole map (an unexplored departure) is written in. On
+//! the way, a node with a single live child is folded into that child: chains never build
+//! up, every internal node branches, and the live tree holds fewer than two nodes per leaf.
+
+use std::collections::HashMap;
 
 use crate::arena::{Arena, Id};
-use crate::map::{copy_short, Extent, Map, Mark, Writer, NO_ENTRY};
+use crate::map::{copy_short, Extent, Map, Mark, UNEXPLORED};
 
 pub type NodeId = Id<Node>;
 
@@ -23,11 +27,12 @@ pub(crate) enum Change {
     NewVertex { slot: u32, degree: u32 },
     /// Closed a loop: twinned the unexplored global slots `slot` and `twin`.
     Closure { slot: u32, twin: u32 },
-    /// Absolute values of everything this node changed, after merging chains.
+    /// Absolute values of everything this node changed, after folding chains.
     Merged(Box<Delta>),
 }
 
-/// Absolute values written by a node: set semantics, one entry per key.
+/// Absolute values written by a node: set semantics, one entry per key. Vertices it
+/// creates come in increasing id order (the order they were discovered).
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Delta {
     vertices: Vec<VertexEntry>,
@@ -41,6 +46,7 @@ pub(crate) struct Delta {
 struct VertexEntry {
     x: u32,
     degree: u32,
+    offset: u32,
     count: u32,
 }
 
@@ -58,13 +64,306 @@ struct EdgeEntry {
     from_slot: u32,
 }
 
+/// Folding a delta with more entries than this into another indexes the target first.
+const SCAN_LIMIT: usize = 16;
+
 impl Delta {
+    fn clear(&mut self) {
+        self.vertices.clear();
+        self.vertex_means.clear();
+        self.slots.clear();
+        self.edges.clear();
+        self.edge_means.clear();
+    }
+
+    fn len(&self) -> usize {
+        self.vertices.len() + self.slots.len() + self.edges.len()
+    }
+
     fn heap_bytes(&self) -> usize {
         use std::mem::size_of;
         self.vertices.capacity() * size_of::<VertexEntry>()
             + self.slots.capacity() * size_of::<SlotEntry>()
             + self.edges.capacity() * size_of::<EdgeEntry>()
             + (self.vertex_means.capacity() + self.edge_means.capacity()) * 8
+    }
+
+    #[inline]
+    fn find_vertex(&self, x: u32) -> Option<usize> {
+        self.vertices.iter().position(|v| v.x == x)
+    }
+
+    #[inline]
+    fn find_edge(&self, e: u32) -> Option<usize> {
+        self.edges.iter().position(|v| v.e == e)
+    }
+
+    #[inline]
+    fn find_slot(&self, s: u32) -> Option<&SlotEntry> {
+        self.slots.iter().find(|v| v.s == s)
+    }
+
+    /// Write a vertex entry at index `at` (an existing entry for the key) or append it.
+    fn put_vertex(&mut self, at: Option<usize>, v: VertexEntry, mean: &[f64]) {
+        let d = mean.len();
+        match at {
+            Some(i) => {
+                self.vertices[i] = v;
+                copy_short(&mut self.vertex_means[i * d..(i + 1) * d], mean);
+            }
+            None => {
+                self.vertices.push(v);
+                self.vertex_means.extend_from_slice(mean);
+            }
+        }
+    }
+
+    fn put_edge(&mut self, at: Option<usize>, e: EdgeEntry, mean: &[f64]) {
+        let d = mean.len();
+        match at {
+            Some(i) => {
+                self.edges[i] = e;
+                copy_short(&mut self.edge_means[i * d..(i + 1) * d], mean);
+            }
+            None => {
+                self.edges.push(e);
+                self.edge_means.extend_from_slice(mean);
+            }
+        }
+    }
+
+    /// Fold `later` (written on top of `self`) into `self`: its entries win.
+    fn absorb(&mut self, later: &Delta, d_e: usize, d_v: usize) {
+        // Slots are written once along a path, so they never collide.
+        self.slots.extend_from_slice(&later.slots);
+        if later.len() <= SCAN_LIMIT {
+            for (i, v) in later.vertices.iter().enumerate() {
+                let at = self.find_vertex(v.x);
+                self.put_vertex(at, *v, &later.vertex_means[i * d_v..(i + 1) * d_v]);
+            }
+            for (i, e) in later.edges.iter().enumerate() {
+                let at = self.find_edge(e.e);
+                self.put_edge(at, *e, &later.edge_means[i * d_e..(i + 1) * d_e]);
+            }
+            return;
+        }
+        let index: HashMap<u32, usize> = self
+            .vertices
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (v.x, i))
+            .collect();
+        for (i, v) in later.vertices.iter().enumerate() {
+            let at = index.get(&v.x).copied();
+            self.put_vertex(at, *v, &later.vertex_means[i * d_v..(i + 1) * d_v]);
+        }
+        let index: HashMap<u32, usize> = self
+            .edges
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (e.e, i))
+            .collect();
+        for (i, e) in later.edges.iter().enumerate() {
+            let at = index.get(&e.e).copied();
+            self.put_edge(at, *e, &later.edge_means[i * d_e..(i + 1) * d_e]);
+        }
+    }
+
+    /// Write this delta into the map (the map must be at the state it was written on).
+    fn apply(&self, map: &mut Map, d_e: usize, d_v: usize) {
+        for (i, v) in self.vertices.iter().enumerate() {
+            if v.x >= map.num_vertices() {
+                debug_assert_eq!(v.offset, map.num_slots());
+                map.push_vertex(v.x, v.degree);
+            }
+            map.set_vertex_stats(v.x, v.count, &self.vertex_means[i * d_v..(i + 1) * d_v]);
+        }
+        for s in &self.slots {
+            map.set_slot(s.s, s.twin, s.edge);
+        }
+        for (i, e) in self.edges.iter().enumerate() {
+            map.set_edge(
+                e.e,
+                e.count,
+                e.from_slot,
+                &self.edge_means[i * d_e..(i + 1) * d_e],
+            );
+        }
+    }
+}
+
+/// A vertex's record as a [`View`] sees it.
+#[derive(Clone, Copy)]
+pub(crate) struct VertexRef<'a> {
+    pub degree: u32,
+    pub offset: u32,
+    pub count: u32,
+    pub mean: &'a [f64],
+}
+
+/// An edge's record as a [`View`] sees it.
+#[derive(Clone, Copy)]
+pub(crate) struct EdgeRef<'a> {
+    pub count: u32,
+    pub from_slot: u32,
+    pub mean: &'a [f64],
+}
+
+/// A node's map without writing it: its own delta over the working map positioned at its
+/// parent. Lookups scan the (short) delta first.
+pub(crate) struct View<'a> {
+    map: &'a Map,
+    over: &'a Delta,
+    d_e: usize,
+    d_v: usize,
+}
+
+impl<'a> View<'a> {
+    #[inline]
+    pub fn vertex(&self, x: u32) -> VertexRef<'a> {
+        match self.over.find_vertex(x) {
+            Some(i) => {
+                let v = self.over.vertices[i];
+                VertexRef {
+                    degree: v.degree,
+                    offset: v.offset,
+                    count: v.count,
+                    mean: &self.over.vertex_means[i * self.d_v..(i + 1) * self.d_v],
+                }
+            }
+            None => VertexRef {
+                degree: self.map.degree(x),
+                offset: self.map.offset(x),
+                count: self.map.vertex_count(x),
+                mean: self.map.vertex_mean(x),
+            },
+        }
+    }
+
+    #[inline]
+    pub fn edge(&self, e: u32) -> EdgeRef<'a> {
+        match self.over.find_edge(e) {
+            Some(i) => {
+                let r = self.over.edges[i];
+                EdgeRef {
+                    count: r.count,
+                    from_slot: r.from_slot,
+                    mean: &self.over.edge_means[i * self.d_e..(i + 1) * self.d_e],
+                }
+            }
+            None => EdgeRef {
+                count: self.map.edge_count(e),
+                from_slot: self.map.edge_from_slot(e),
+                mean: self.map.edge_mean(e),
+            },
+        }
+    }
+
+    /// `(twin, edge)` of global slot `s`, `UNEXPLORED` for both when unexplored.
+    #[inline]
+    pub fn slot(&self, s: u32) -> (u32, u32) {
+        match self.over.find_slot(s) {
+            Some(e) => (e.twin, e.edge),
+            None if s < self.map.num_slots() => (self.map.twin(s), self.map.slot_edge(s)),
+            // A slot of a vertex the delta created and did not explore.
+            None => (UNEXPLORED, UNEXPLORED),
+        }
+    }
+
+    /// The vertex owning global slot `s`.
+    #[inline]
+    pub fn owner(&self, s: u32) -> u32 {
+        if s < self.map.num_slots() {
+            return self.map.owner(s);
+        }
+        self.over
+            .vertices
+            .iter()
+            .find(|v| v.offset <= s && s < v.offset + v.degree && v.x >= self.map.num_vertices())
+            .map(|v| v.x)
+            .expect("a slot beyond the map belongs to a vertex the delta created")
+    }
+}
+
+/// The changes a fresh node makes, as absolute entries appended to `out`, with `base` the
+/// map as its parent has it.
+fn entries_of(
+    base: &View<'_>,
+    node: &Node,
+    change: &Change,
+    em: &[f64],
+    vm: &[f64],
+    out: &mut Delta,
+) {
+    // A new edge (new vertex or closure) takes the next edge id.
+    let new_edge = node.extent.edges.wrapping_sub(1);
+    let revisit = |out: &mut Delta, x: u32| {
+        let v = base.vertex(x);
+        let entry = VertexEntry {
+            x,
+            count: v.count + 1,
+            ..v.entry(x)
+        };
+        let at = out.find_vertex(x);
+        out.put_vertex(at, entry, vm);
+    };
+    let link = |out: &mut Delta, slot: u32, twin: u32| {
+        out.slots.push(SlotEntry {
+            s: slot,
+            twin,
+            edge: new_edge,
+        });
+        out.slots.push(SlotEntry {
+            s: twin,
+            twin: slot,
+            edge: new_edge,
+        });
+        let entry = EdgeEntry {
+            e: new_edge,
+            count: 1,
+            from_slot: slot,
+        };
+        out.put_edge(None, entry, em);
+    };
+    match *change {
+        Change::Move { edge } => {
+            let r = base.edge(edge);
+            let entry = EdgeEntry {
+                e: edge,
+                count: r.count + 1,
+                from_slot: r.from_slot,
+            };
+            let at = out.find_edge(edge);
+            out.put_edge(at, entry, em);
+            revisit(out, node.vertex);
+        }
+        Change::NewVertex { slot, degree } => {
+            let offset = node.extent.slots - degree;
+            let entry = VertexEntry {
+                x: node.vertex,
+                degree,
+                offset,
+                count: 1,
+            };
+            out.put_vertex(None, entry, vm);
+            link(out, slot, offset);
+        }
+        Change::Closure { slot, twin } => {
+            link(out, slot, twin);
+            revisit(out, node.vertex);
+        }
+        Change::Merged(_) => unreachable!("merged nodes hold their entries"),
+    }
+}
+
+impl VertexRef<'_> {
+    fn entry(&self, x: u32) -> VertexEntry {
+        VertexEntry {
+            x,
+            degree: self.degree,
+            offset: self.offset,
+            count: self.count,
+        }
     }
 }
 
@@ -106,6 +405,9 @@ pub struct Tree {
     root: NodeId,
     stack: Vec<Frame>,
     path: Vec<NodeId>,
+    /// Entries of a fresh node, rebuilt where they are needed.
+    scratch: Delta,
+    empty: Delta,
 }
 
 /// The parts of a child that the expansion decides.
@@ -127,6 +429,7 @@ impl Tree {
             vertices: vec![VertexEntry {
                 x: 0,
                 degree,
+                offset: 0,
                 count: 1,
             }],
             vertex_means: z_v0.to_vec(),
@@ -155,17 +458,19 @@ impl Tree {
             root,
             stack: Vec::new(),
             path: Vec::new(),
+            scratch: Delta::default(),
+            empty: Delta::default(),
         }
-    }
-
-    pub fn root(&self) -> NodeId {
-        self.root
     }
 
     /// The edge dimension; fixed by the first step when the edge noise did not fix it.
     pub(crate) fn set_edge_dim(&mut self, d_e: usize) {
         debug_assert_eq!(self.nodes.len(), 1, "only the root may exist");
         self.d_e = d_e;
+    }
+
+    pub fn root(&self) -> NodeId {
+        self.root
     }
 
     pub fn node(&self, id: NodeId) -> &Node {
@@ -198,7 +503,7 @@ impl Tree {
         map.clear();
     }
 
-    /// Add a child of `parent` (which must be the leaf the map is positioned at).
+    /// Add a child of `parent`, a leaf of the current level.
     pub(crate) fn add_child(&mut self, parent: NodeId, spec: ChildSpec<'_>) -> NodeId {
         let id = self.nodes.alloc(Node {
             parent: Some(parent),
@@ -239,9 +544,10 @@ impl Tree {
         }
     }
 
-    /// Position `map` at `leaf`: undo up to the deepest ancestor on the stack, then apply
-    /// down. Visiting leaves in tree order costs the size of the tree in all.
-    pub(crate) fn goto(&mut self, map: &mut Map, leaf: NodeId) {
+    /// Position `map` at `leaf`'s parent: undo up to the deepest ancestor on the stack,
+    /// then apply the branching ancestors below it, folding single-child ones into their
+    /// child. Visiting leaves in tree order costs the size of the tree in all.
+    pub(crate) fn goto_parent(&mut self, map: &mut Map, leaf: NodeId) {
         self.path.clear();
         let mut n = leaf;
         let base = loop {
@@ -260,376 +566,135 @@ impl Tree {
             let frame = self.stack.pop().expect("stack holds the frames above base");
             map.rewind(frame.mark);
         }
-        while let Some(id) = self.path.pop() {
-            self.push(map, id);
+        // `path` runs leaf first; pop from the top down, stopping at the leaf.
+        while self.path.len() > 1 {
+            let n = self.path.pop().expect("path is not empty");
+            if self.nodes[n].live_children == 1 {
+                let child = *self.path.last().expect("the child is next on the path");
+                self.fold(map, n, child);
+            } else {
+                self.push(map, n);
+            }
+        }
+        debug_assert_eq!(self.path.as_slice(), &[leaf]);
+    }
+
+    /// Write `leaf` into the map too (after [`Tree::goto_parent`]).
+    pub(crate) fn apply_leaf(&mut self, map: &mut Map, leaf: NodeId) {
+        self.push(map, leaf);
+    }
+
+    /// `leaf`'s map as its own changes over the map at its parent (after `goto_parent`).
+    pub(crate) fn view<'a>(&'a mut self, map: &'a Map, leaf: NodeId) -> View<'a> {
+        let (d_e, d_v) = (self.d_e, self.d_v);
+        let stride = self.stride();
+        let node = &self.nodes[leaf];
+        let over = match &node.change {
+            Change::Merged(delta) => &**delta,
+            fresh => {
+                self.scratch.clear();
+                let base = View {
+                    map,
+                    over: &self.empty,
+                    d_e,
+                    d_v,
+                };
+                let m = &self.means[leaf.index() * stride..(leaf.index() + 1) * stride];
+                let (em, vm) = m.split_at(d_e);
+                entries_of(&base, node, fresh, em, vm, &mut self.scratch);
+                &self.scratch
+            }
+        };
+        View {
+            map,
+            over,
+            d_e,
+            d_v,
         }
     }
 
+    /// Apply a node in a frame of its own.
     fn push(&mut self, map: &mut Map, id: NodeId) {
-        if let Some(top) = self.stack.last() {
-            let p = top.node;
-            debug_assert!(self.nodes[id].parent == Some(p));
-            if self.nodes[p].live_children == 1 {
-                self.merge_into_parent(map, p, id);
-                return;
-            }
-        }
         let depth = self.stack.len() as u32;
         self.stack.push(Frame {
             node: id,
             mark: map.mark(),
         });
-        let node = &mut self.nodes[id];
-        node.depth = depth;
-        if node.live_children == 1 && !matches!(node.change, Change::Merged(_)) {
-            // Its only child comes next on this path and will be merged into it.
-            self.apply_as_merged(map, id, depth);
-        } else {
-            self.apply_own(map, id, depth);
+        self.nodes[id].depth = depth;
+        let (d_e, d_v) = (self.d_e, self.d_v);
+        let stride = self.stride();
+        let node = &self.nodes[id];
+        match &node.change {
+            Change::Merged(delta) => delta.apply(map, d_e, d_v),
+            fresh => {
+                self.scratch.clear();
+                let base = View {
+                    map,
+                    over: &self.empty,
+                    d_e,
+                    d_v,
+                };
+                let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
+                let (em, vm) = m.split_at(d_e);
+                entries_of(&base, node, fresh, em, vm, &mut self.scratch);
+                self.scratch.apply(map, d_e, d_v);
+            }
         }
         debug_assert_eq!(map.extent(), self.nodes[id].extent);
     }
 
-    /// Write a node's own change into the map, in its own frame at `depth`.
-    fn apply_own(&mut self, map: &mut Map, id: NodeId, depth: u32) {
+    /// Fold `parent`, which has `child` as its only live child, into `child`: the child
+    /// takes the parent's place with the changes of both. The map is at the parent's
+    /// parent; nothing is written to it.
+    fn fold(&mut self, map: &Map, parent: NodeId, child: NodeId) {
+        let (d_e, d_v) = (self.d_e, self.d_v);
         let stride = self.stride();
-        let node = &self.nodes[id];
-        match &node.change {
-            Change::Merged(delta) => {
-                for (i, v) in delta.vertices.iter().enumerate() {
-                    if v.x >= map.num_vertices() {
-                        map.push_vertex(v.x, v.degree);
-                    }
-                    let mean = &delta.vertex_means[i * self.d_v..(i + 1) * self.d_v];
-                    let w = Writer {
-                        depth,
-                        entry: i as u32,
-                    };
-                    map.set_vertex_stats(v.x, v.count, mean, w);
-                }
-                for s in &delta.slots {
-                    map.set_slot(s.s, s.twin, s.edge);
-                }
-                for (i, e) in delta.edges.iter().enumerate() {
-                    let mean = &delta.edge_means[i * self.d_e..(i + 1) * self.d_e];
-                    let w = Writer {
-                        depth,
-                        entry: i as u32,
-                    };
-                    map.set_edge(e.e, e.count, e.from_slot, mean, w);
-                }
-            }
-            fresh => {
-                let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
-                let (em, vm) = m.split_at(self.d_e);
-                let w = Writer {
-                    depth,
-                    entry: NO_ENTRY,
-                };
-                apply_fresh(map, node, fresh, em, vm, |map, op| op.write(map, w));
-            }
-        }
-    }
-
-    /// Apply a fresh node that is about to become a merge target, writing its values as
-    /// absolute entries of a new delta (nothing at `depth` is in any delta yet).
-    fn apply_as_merged(&mut self, map: &mut Map, id: NodeId, depth: u32) {
-        let mut delta = Delta::default();
-        let stride = self.stride();
-        let node = &self.nodes[id];
-        let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
-        let (em, vm) = m.split_at(self.d_e);
-        apply_fresh(map, node, &node.change, em, vm, |map, op| {
-            op.absorb(map, &mut delta, depth)
-        });
-        self.nodes[id].change = Change::Merged(Box::new(delta));
-    }
-
-    /// Apply `child` as part of its parent's frame (the stack's top), fold its change into
-    /// the parent's delta, and let the child take the parent's place in the tree.
-    fn merge_into_parent(&mut self, map: &mut Map, parent: NodeId, child: NodeId) {
-        let depth = (self.stack.len() - 1) as u32;
-        let Change::Merged(mut delta) = std::mem::replace(
+        let mut delta = match std::mem::replace(
             &mut self.nodes[parent].change,
             Change::Merged(Box::default()),
-        ) else {
-            unreachable!("a node with one child is made merged when pushed");
+        ) {
+            Change::Merged(d) => d,
+            fresh => {
+                let mut d = Box::<Delta>::default();
+                let base = View {
+                    map,
+                    over: &self.empty,
+                    d_e,
+                    d_v,
+                };
+                let m = &self.means[parent.index() * stride..(parent.index() + 1) * stride];
+                let (em, vm) = m.split_at(d_e);
+                entries_of(&base, &self.nodes[parent], &fresh, em, vm, &mut d);
+                d
+            }
         };
-        let stride = self.stride();
         let node = &self.nodes[child];
         match &node.change {
-            Change::Merged(src) => {
-                for (i, v) in src.vertices.iter().enumerate() {
-                    let mean = &src.vertex_means[i * self.d_v..(i + 1) * self.d_v];
-                    Op::Vertex {
-                        x: v.x,
-                        push_degree: (v.x >= map.num_vertices()).then_some(v.degree),
-                        count: v.count,
-                        mean,
-                    }
-                    .absorb(map, &mut delta, depth);
-                }
-                for s in &src.slots {
-                    Op::Slot {
-                        s: s.s,
-                        twin: s.twin,
-                        edge: s.edge,
-                    }
-                    .absorb(map, &mut delta, depth);
-                }
-                for (i, e) in src.edges.iter().enumerate() {
-                    let mean = &src.edge_means[i * self.d_e..(i + 1) * self.d_e];
-                    Op::Edge {
-                        e: e.e,
-                        count: e.count,
-                        from_slot: e.from_slot,
-                        mean,
-                    }
-                    .absorb(map, &mut delta, depth);
-                }
-            }
+            Change::Merged(later) => delta.absorb(later, d_e, d_v),
             fresh => {
+                self.scratch.clear();
+                let base = View {
+                    map,
+                    over: &delta,
+                    d_e,
+                    d_v,
+                };
                 let m = &self.means[child.index() * stride..(child.index() + 1) * stride];
-                let (em, vm) = m.split_at(self.d_e);
-                apply_fresh(map, node, fresh, em, vm, |map, op| {
-                    op.absorb(map, &mut delta, depth)
-                });
+                let (em, vm) = m.split_at(d_e);
+                entries_of(&base, node, fresh, em, vm, &mut self.scratch);
+                delta.absorb(&self.scratch, d_e, d_v);
             }
         }
-        debug_assert_eq!(map.extent(), self.nodes[child].extent);
         let grandparent = self.nodes[parent].parent;
         {
             let c = &mut self.nodes[child];
             c.change = Change::Merged(delta);
             c.parent = grandparent;
-            c.depth = depth;
         }
-        self.stack.last_mut().expect("parent is on the stack").node = child;
         self.nodes[parent].live_children = 0;
         self.nodes.free(parent);
         if self.root == parent {
             self.root = child;
         }
     }
-}
-
-/// One write to the map, as a fresh node or a delta describes it.
-enum Op<'a> {
-    Vertex {
-        x: u32,
-        /// `Some(degree)` when the write creates the vertex.
-        push_degree: Option<u32>,
-        count: u32,
-        mean: &'a [f64],
-    },
-    Slot {
-        s: u32,
-        twin: u32,
-        edge: u32,
-    },
-    Edge {
-        e: u32,
-        count: u32,
-        from_slot: u32,
-        mean: &'a [f64],
-    },
-}
-
-impl Op<'_> {
-    fn write(&self, map: &mut Map, w: Writer) {
-        match *self {
-            Op::Vertex {
-                x,
-                push_degree,
-                count,
-                mean,
-            } => {
-                if let Some(d) = push_degree {
-                    map.push_vertex(x, d);
-                }
-                map.set_vertex_stats(x, count, mean, w);
-            }
-            Op::Slot { s, twin, edge } => map.set_slot(s, twin, edge),
-            Op::Edge {
-                e,
-                count,
-                from_slot,
-                mean,
-            } => map.set_edge(e, count, from_slot, mean, w),
-        }
-    }
-
-    /// Write into the map within the frame at `depth` and fold into that frame's `delta`:
-    /// overwrite the entry the frame already holds for the key, or append one.
-    fn absorb(&self, map: &mut Map, delta: &mut Delta, depth: u32) {
-        match *self {
-            Op::Vertex {
-                x,
-                push_degree,
-                count,
-                mean,
-            } => {
-                if let Some(d) = push_degree {
-                    map.push_vertex(x, d);
-                }
-                let old = map.vertex_writer(x);
-                let entry = if push_degree.is_none() && old.depth == depth && old.entry != NO_ENTRY
-                {
-                    let i = old.entry as usize;
-                    delta.vertices[i].count = count;
-                    let d_v = mean.len();
-                    copy_short(&mut delta.vertex_means[i * d_v..(i + 1) * d_v], mean);
-                    old.entry
-                } else {
-                    let i = delta.vertices.len() as u32;
-                    delta.vertices.push(VertexEntry {
-                        x,
-                        degree: map.degree(x),
-                        count,
-                    });
-                    delta.vertex_means.extend_from_slice(mean);
-                    i
-                };
-                map.set_vertex_stats(x, count, mean, Writer { depth, entry });
-            }
-            Op::Slot { s, twin, edge } => {
-                delta.slots.push(SlotEntry { s, twin, edge });
-                map.set_slot(s, twin, edge);
-            }
-            Op::Edge {
-                e,
-                count,
-                from_slot,
-                mean,
-            } => {
-                let is_new = e >= map.num_edges();
-                let old = if is_new {
-                    None
-                } else {
-                    Some(map.edge_writer(e))
-                };
-                let entry = match old {
-                    Some(w) if w.depth == depth && w.entry != NO_ENTRY => {
-                        let i = w.entry as usize;
-                        delta.edges[i].count = count;
-                        delta.edges[i].from_slot = from_slot;
-                        let d_e = mean.len();
-                        copy_short(&mut delta.edge_means[i * d_e..(i + 1) * d_e], mean);
-                        w.entry
-                    }
-                    _ => {
-                        let i = delta.edges.len() as u32;
-                        delta.edges.push(EdgeEntry {
-                            e,
-                            count,
-                            from_slot,
-                        });
-                        delta.edge_means.extend_from_slice(mean);
-                        i
-                    }
-                };
-                map.set_edge(e, count, from_slot, mean, Writer { depth, entry });
-            }
-        }
-    }
-}
-
-/// The writes a fresh node makes, in order, with the map positioned at its parent.
-fn apply_fresh(
-    map: &mut Map,
-    node: &Node,
-    change: &Change,
-    edge_mean: &[f64],
-    vertex_mean: &[f64],
-    mut sink: impl FnMut(&mut Map, Op<'_>),
-) {
-    // A new edge (new vertex or closure) takes the next edge id.
-    let new_edge = node.extent.edges.wrapping_sub(1);
-    match *change {
-        Change::Move { edge } => {
-            let (count, from_slot) = (map.edge_count(edge) + 1, map.edge_from_slot(edge));
-            sink(
-                map,
-                Op::Edge {
-                    e: edge,
-                    count,
-                    from_slot,
-                    mean: edge_mean,
-                },
-            );
-            let count = map.vertex_count(node.vertex) + 1;
-            sink(
-                map,
-                Op::Vertex {
-                    x: node.vertex,
-                    push_degree: None,
-                    count,
-                    mean: vertex_mean,
-                },
-            );
-        }
-        Change::NewVertex { slot, degree } => {
-            let s0 = map.num_slots();
-            sink(
-                map,
-                Op::Vertex {
-                    x: node.vertex,
-                    push_degree: Some(degree),
-                    count: 1,
-                    mean: vertex_mean,
-                },
-            );
-            link(map, slot, s0, new_edge, edge_mean, &mut sink);
-        }
-        Change::Closure { slot, twin } => {
-            link(map, slot, twin, new_edge, edge_mean, &mut sink);
-            let count = map.vertex_count(node.vertex) + 1;
-            sink(
-                map,
-                Op::Vertex {
-                    x: node.vertex,
-                    push_degree: None,
-                    count,
-                    mean: vertex_mean,
-                },
-            );
-        }
-        Change::Merged(_) => unreachable!("merged nodes are applied from their entries"),
-    }
-}
-
-/// Twin two unexplored slots along a new edge departed by `slot`.
-fn link(
-    map: &mut Map,
-    slot: u32,
-    twin: u32,
-    edge: u32,
-    mean: &[f64],
-    sink: &mut impl FnMut(&mut Map, Op<'_>),
-) {
-    sink(
-        map,
-        Op::Slot {
-            s: slot,
-            twin,
-            edge,
-        },
-    );
-    sink(
-        map,
-        Op::Slot {
-            s: twin,
-            twin: slot,
-            edge,
-        },
-    );
-    sink(
-        map,
-        Op::Edge {
-            e: edge,
-            count: 1,
-            from_slot: slot,
-            mean,
-        },
-    );
 }

@@ -1,0 +1,148 @@
+//! Figures of the fixed office-floor scenarios (the benches' and more): peak leaves,
+//! children made and scored, what each test removed, time, and tree memory per leaf at the
+//! peak, with and without the planarity test.
+//!
+//!     cargo run --release -p topo_slam_core --example scenarios
+
+#[path = "../../../benches/scenario.rs"]
+mod scenario;
+
+use std::time::Instant;
+use topo_slam_core::{Noise, Options, Tracker};
+
+struct Figures {
+    steps: usize,
+    peak: u64,
+    created: u64,
+    scored: u64,
+    planarity: u64,
+    gate: u64,
+    posterior: u64,
+    seconds: f64,
+    bytes_per_leaf: f64,
+    vertices_at_peak: u32,
+    lost: Option<String>,
+}
+
+fn run(walk: &scenario::Walk, opts: Options) -> Figures {
+    let mut t = Tracker::new(walk.initial_degree, &[walk.z_v0], opts).unwrap();
+    let mut f = Figures {
+        steps: 0,
+        peak: 0,
+        created: 0,
+        scored: 0,
+        planarity: 0,
+        gate: 0,
+        posterior: 0,
+        seconds: 0.0,
+        bytes_per_leaf: 0.0,
+        vertices_at_peak: 0,
+        lost: None,
+    };
+    let start = Instant::now();
+    for &(u, d, ze, zv) in &walk.steps {
+        let r = match t.step(u, d, &[ze], &[zv]) {
+            Ok(r) => r,
+            Err(e) => {
+                f.lost = Some(e.to_string());
+                break;
+            }
+        };
+        f.steps += 1;
+        f.created += r.created;
+        f.scored += r.created - r.pruned_degree;
+        f.planarity += r.pruned_planarity;
+        f.gate += r.pruned_gate;
+        f.posterior += r.pruned_posterior;
+        if r.leaves > f.peak {
+            f.peak = r.leaves;
+            f.bytes_per_leaf = t.tree_bytes() as f64 / r.leaves as f64;
+            f.vertices_at_peak = t.hypotheses(Some(1))[0].map.slots.len() as u32;
+        }
+    }
+    f.seconds = start.elapsed().as_secs_f64();
+    f
+}
+
+fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
+    Options {
+        gate,
+        posterior_threshold: tau,
+        planarity,
+        ..Options::new(
+            Noise::isotropic("edge_noise", sd * sd).unwrap(),
+            Noise::isotropic("vertex_noise", sd * sd).unwrap(),
+        )
+    }
+}
+
+fn main() {
+    let cases: Vec<(&str, scenario::World, usize, f64, Option<f64>, f64)> = vec![
+        (
+            "office 5x4, paper tests",
+            scenario::office(5, 4, 0.6, 0.5, 7),
+            300,
+            0.1,
+            Some(16.0),
+            1e-6,
+        ),
+        (
+            "office 7x5, paper tests",
+            scenario::office(7, 5, 0.6, 0.4, 11),
+            400,
+            0.15,
+            Some(16.0),
+            1e-6,
+        ),
+        (
+            "office 8x6, tau 1e-9",
+            scenario::office(8, 6, 0.6, 0.5, 7),
+            300,
+            0.2,
+            Some(16.0),
+            1e-9,
+        ),
+        (
+            "office 5x4, exhaustive",
+            scenario::office(5, 4, 0.6, 0.5, 7),
+            22,
+            0.1,
+            None,
+            0.0,
+        ),
+    ];
+    println!(
+        "| scenario | planarity | steps | peak leaves | created | scored | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes/leaf at peak (map vertices) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for Case {
+        name,
+        world,
+        steps,
+        sd,
+        gate,
+        tau,
+    } in &cases
+    {
+        let walk = scenario::walk(world, *steps, *sd, 1);
+        for planarity in [true, false] {
+            let f = run(&walk, options(*sd, *gate, *tau, planarity));
+            println!(
+                "| {name} | {} | {}{} | {} | {} | {} | {} | {} | {} | {:.4} | {:.2} | {:.0} ({}) |",
+                if planarity { "on" } else { "off" },
+                f.steps,
+                f.lost.as_ref().map(|_| " (lost)").unwrap_or(""),
+                f.peak,
+                f.created,
+                f.scored,
+                f.planarity,
+                f.gate,
+                f.posterior,
+                f.seconds,
+                f.scored as f64 / f.seconds / 1e6,
+                f.bytes_per_leaf,
+                f.vertices_at_peak,
+            );
+        }
+    }
+}

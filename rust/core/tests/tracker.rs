@@ -1,0 +1,105 @@
+//! The core on the benches' fixed office-floor scenarios: the truth survives exhaustive
+//! tracking, results are deterministic, the incremental planarity test agrees with the full
+//! one, and the tree stays small.
+
+#[path = "../../../benches/scenario.rs"]
+mod scenario;
+
+use topo_slam_core::planarity::genus;
+use topo_slam_core::{Noise, Options, Tracker};
+
+fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
+    Options {
+        gate,
+        posterior_threshold: tau,
+        planarity,
+        ..Options::new(
+            Noise::isotropic("edge_noise", sd * sd).unwrap(),
+            Noise::isotropic("vertex_noise", sd * sd).unwrap(),
+        )
+    }
+}
+
+fn run(walk: &scenario::Walk, steps: usize, opts: Options) -> Tracker {
+    let mut t = Tracker::new(walk.initial_degree, &[walk.z_v0], opts).unwrap();
+    for &(u, d, ze, zv) in &walk.steps[..steps] {
+        t.step(u, d, &[ze], &[zv]).unwrap();
+    }
+    t
+}
+
+#[test]
+fn truth_is_a_leaf_without_risky_tests() {
+    let world = scenario::office(4, 3, 0.6, 0.5, 5);
+    for seed in 0..4 {
+        let walk = scenario::walk(&world, 16, 0.1, seed);
+        let mut t = run(&walk, walk.steps.len(), options(0.1, None, 0.0, true));
+        let (slots, v, a) = scenario::true_hypothesis(&world, &walk);
+        let found = t
+            .hypotheses(None)
+            .iter()
+            .any(|h| h.map.slots == slots && h.vertex == v && h.arrival_edge == a);
+        assert!(found, "seed {seed}: the true hypothesis is not a leaf");
+    }
+}
+
+#[test]
+fn same_inputs_give_the_same_leaves_bit_for_bit() {
+    let world = scenario::office(5, 4, 0.6, 0.5, 7);
+    let walk = scenario::walk(&world, 120, 0.15, 9);
+    let a = run(&walk, 120, options(0.15, Some(16.0), 1e-6, true)).hypotheses(None);
+    let b = run(&walk, 120, options(0.15, Some(16.0), 1e-6, true)).hypotheses(None);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.map, y.map);
+        assert_eq!(x.log_posterior.to_bits(), y.log_posterior.to_bits());
+        assert_eq!((x.vertex, x.arrival_edge), (y.vertex, y.arrival_edge));
+    }
+}
+
+#[test]
+fn incremental_planarity_agrees_with_the_full_check() {
+    let world = scenario::office(4, 3, 0.6, 0.5, 3);
+    for seed in 0..3 {
+        let walk = scenario::walk(&world, 12, 0.1, seed);
+        for k in 1..=walk.steps.len() {
+            let mut on = run(&walk, k, options(0.1, None, 0.0, true));
+            let mut off = run(&walk, k, options(0.1, None, 0.0, false));
+            let key =
+                |h: &topo_slam_core::Hypothesis| (h.map.slots.clone(), h.vertex, h.arrival_edge);
+            let mut planar: Vec<_> = off
+                .hypotheses(None)
+                .iter()
+                .filter(|h| genus(&h.map.slots) == Ok(0))
+                .map(key)
+                .collect();
+            let mut kept: Vec<_> = on.hypotheses(None).iter().map(key).collect();
+            planar.sort();
+            kept.sort();
+            assert_eq!(kept, planar, "seed {seed}, step {k}");
+        }
+    }
+}
+
+#[test]
+fn the_live_tree_has_fewer_than_two_nodes_per_leaf() {
+    let world = scenario::office(5, 4, 0.6, 0.5, 7);
+    let walk = scenario::walk(&world, 200, 0.2, 4);
+    let mut t = Tracker::new(
+        walk.initial_degree,
+        &[walk.z_v0],
+        options(0.2, Some(16.0), 1e-6, true),
+    )
+    .unwrap();
+    for &(u, d, ze, zv) in &walk.steps {
+        t.step(u, d, &[ze], &[zv]).unwrap();
+    }
+    // Reading every leaf walks the tree and folds what is left.
+    t.hypotheses(None);
+    assert!(
+        t.num_nodes() < 2 * t.num_leaves(),
+        "{} nodes for {} leaves",
+        t.num_nodes(),
+        t.num_leaves()
+    );
+}
