@@ -76,40 +76,51 @@ fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
     }
 }
 
+/// A scenario: a floor, a walk length and noise, and the risky tests' settings.
+struct Case {
+    name: &'static str,
+    world: scenario::World,
+    steps: usize,
+    sd: f64,
+    gate: Option<f64>,
+    tau: f64,
+}
+
 fn main() {
-    let cases: Vec<(&str, scenario::World, usize, f64, Option<f64>, f64)> = vec![
-        (
-            "office 5x4, paper tests",
-            scenario::office(5, 4, 0.6, 0.5, 7),
-            300,
-            0.1,
-            Some(16.0),
-            1e-6,
-        ),
-        (
-            "office 7x5, paper tests",
-            scenario::office(7, 5, 0.6, 0.4, 11),
-            400,
-            0.15,
-            Some(16.0),
-            1e-6,
-        ),
-        (
-            "office 8x6, tau 1e-9",
-            scenario::office(8, 6, 0.6, 0.5, 7),
-            300,
-            0.2,
-            Some(16.0),
-            1e-9,
-        ),
-        (
-            "office 5x4, exhaustive",
-            scenario::office(5, 4, 0.6, 0.5, 7),
-            22,
-            0.1,
-            None,
-            0.0,
-        ),
+    let office = scenario::office;
+    let cases = [
+        Case {
+            name: "office 5x4, paper tests",
+            world: office(5, 4, 0.6, 0.5, 7),
+            steps: 300,
+            sd: 0.1,
+            gate: Some(16.0),
+            tau: 1e-6,
+        },
+        Case {
+            name: "office 7x5, paper tests",
+            world: office(7, 5, 0.6, 0.4, 11),
+            steps: 400,
+            sd: 0.15,
+            gate: Some(16.0),
+            tau: 1e-6,
+        },
+        Case {
+            name: "office 8x6, tau 1e-9",
+            world: office(8, 6, 0.6, 0.5, 7),
+            steps: 300,
+            sd: 0.2,
+            gate: Some(16.0),
+            tau: 1e-9,
+        },
+        Case {
+            name: "office 5x4, exhaustive",
+            world: office(5, 4, 0.6, 0.5, 7),
+            steps: 22,
+            sd: 0.1,
+            gate: None,
+            tau: 0.0,
+        },
     ];
     println!(
         "| scenario | planarity | steps | peak leaves | created | scored | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes/leaf at peak (map vertices) |"
