@@ -4,7 +4,7 @@ reference of MODEL.md, and print children per second, peak memory and the ratio.
     python benches/compare_reference.py [--world default|planar] [--steps N] [--seed S]
 
 Both see the same walk and the same options, and must end with the same leaves (checked).
-Engine memory is the hypothesis tree's own accounting (`TopoSlam.tree_bytes`, allocated
+Engine memory is the hypothesis tree's own accounting (`TopoSlam.memory()`, allocated
 bytes); the reference's is Python's `tracemalloc` peak. Timing is wall-clock on this
 machine, so run it on an idle one and repeat.
 """
@@ -64,7 +64,9 @@ def main(argv=None):
     options = dict(edge_noise=args.sd**2, vertex_noise=args.sd**2, planarity=True)
 
     engine = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
-    e_time, e_created, e_scored, e_peak, e_bytes = drive(engine, walk, lambda: engine.tree_bytes)
+    e_time, e_created, e_scored, e_peak, e_bytes = drive(
+        engine, walk, lambda: engine.memory()["allocated_bytes"]
+    )
 
     ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
     tracemalloc.start()

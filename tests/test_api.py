@@ -5,7 +5,7 @@ A rejected call must raise ``ValueError`` or ``TypeError`` whose message names t
 offending argument, and must leave the tracker exactly as it was. "Exactly" is checked
 bit for bit on the observable state (``k``, the leaves in order with their keys, scores,
 means and counts, the measurement dimensions) and by stepping on afterwards: the tracker
-then behaves as if the bad call had never happened. ``num_nodes`` and ``tree_bytes`` are
+then behaves as if the bad call had never happened. ``num_nodes`` and ``memory()`` are
 not part of that state: the tree merges single-child chains whenever it is traversed,
 reads included.
 """

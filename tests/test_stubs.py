@@ -358,6 +358,10 @@ def _conforms(value, ann: ast.expr) -> bool:  # noqa: C901 - one case per annota
             return isinstance(value, np.ndarray) and value.dtype == dtype
         if head == "list":
             return type(value) is list and all(_conforms(v, args[0]) for v in value)
+        if head == "dict":
+            return type(value) is dict and all(
+                _conforms(k, args[0]) and _conforms(v, args[1]) for k, v in value.items()
+            )
         if head == "tuple":
             if type(value) is not tuple:
                 return False

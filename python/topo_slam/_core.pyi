@@ -140,9 +140,8 @@ class TopoSlam:
     @property
     def num_nodes(self) -> int:
         """Nodes alive in the hypothesis tree: the leaves and their branching ancestors."""
-    @property
-    def tree_bytes(self) -> int:
-        """Bytes the hypothesis tree holds."""
+    def memory(self) -> dict[str, int]:
+        """Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``."""
     @property
     def gate(self) -> float | None:
         """The gate on squared Mahalanobis distances, or ``None`` when disabled."""

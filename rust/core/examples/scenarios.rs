@@ -20,6 +20,7 @@ struct Figures {
     posterior: u64,
     seconds: f64,
     bytes_per_leaf: f64,
+    live_per_leaf: f64,
     vertices_at_peak: u32,
     lost: Option<String>,
 }
@@ -36,6 +37,7 @@ fn run(walk: &scenario::Walk, opts: Options) -> Figures {
         posterior: 0,
         seconds: 0.0,
         bytes_per_leaf: 0.0,
+        live_per_leaf: 0.0,
         vertices_at_peak: 0,
         lost: None,
     };
@@ -56,7 +58,9 @@ fn run(walk: &scenario::Walk, opts: Options) -> Figures {
         f.posterior += r.pruned_posterior;
         if r.leaves > f.peak {
             f.peak = r.leaves;
-            f.bytes_per_leaf = t.tree_bytes() as f64 / r.leaves as f64;
+            let m = t.memory();
+            f.bytes_per_leaf = m.allocated_bytes as f64 / r.leaves as f64;
+            f.live_per_leaf = m.live_bytes as f64 / r.leaves as f64;
             f.vertices_at_peak = t.hypotheses(Some(1))[0].map.slots.len() as u32;
         }
     }
@@ -123,7 +127,7 @@ fn main() {
         },
     ];
     println!(
-        "| scenario | planarity | steps | peak leaves | created | scored | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes/leaf at peak (map vertices) |"
+        "| scenario | planarity | steps | peak leaves | created | scored | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes per leaf at peak: allocated / live (map vertices) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for Case {
@@ -139,7 +143,7 @@ fn main() {
         for planarity in [true, false] {
             let f = run(&walk, options(*sd, *gate, *tau, planarity));
             println!(
-                "| {name} | {} | {}{} | {} | {} | {} | {} | {} | {} | {:.4} | {:.2} | {:.0} ({}) |",
+                "| {name} | {} | {}{} | {} | {} | {} | {} | {} | {} | {:.4} | {:.2} | {:.0} / {:.0} ({}) |",
                 if planarity { "on" } else { "off" },
                 f.steps,
                 f.lost.as_ref().map(|_| " (lost)").unwrap_or(""),
@@ -152,6 +156,7 @@ fn main() {
                 f.seconds,
                 f.scored as f64 / f.seconds / 1e6,
                 f.bytes_per_leaf,
+                f.live_per_leaf,
                 f.vertices_at_peak,
             );
         }

@@ -18,3 +18,4 @@ pub use error::{Error, Result};
 pub use map::{Rotation, Snapshot, UNEXPLORED};
 pub use noise::Noise;
 pub use tracker::{Hypothesis, Options, StepReport, Tracker};
+pub use tree::Memory;

@@ -6,7 +6,7 @@ use crate::map::{Extent, Map, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
 use crate::planarity::Faces;
 use crate::scoring::log_sum_exp;
-use crate::tree::{Change, ChildSpec, NodeId, Tree};
+use crate::tree::{Change, ChildSpec, Memory, NodeId, Tree};
 
 /// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
 /// request.
@@ -211,9 +211,9 @@ impl Tracker {
     pub fn num_nodes(&self) -> usize {
         self.tree.num_nodes()
     }
-    /// Bytes the hypothesis tree holds.
-    pub fn tree_bytes(&self) -> usize {
-        self.tree.heap_bytes()
+    /// Memory the hypothesis tree holds.
+    pub fn memory(&self) -> Memory {
+        self.tree.memory()
     }
 
     /// Check one step's inputs without changing anything.

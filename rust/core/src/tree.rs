@@ -88,6 +88,14 @@ impl Delta {
             + (self.vertex_means.capacity() + self.edge_means.capacity()) * 8
     }
 
+    fn live_bytes(&self) -> usize {
+        use std::mem::size_of;
+        self.vertices.len() * size_of::<VertexEntry>()
+            + self.slots.len() * size_of::<SlotEntry>()
+            + self.edges.len() * size_of::<EdgeEntry>()
+            + (self.vertex_means.len() + self.edge_means.len()) * 8
+    }
+
     #[inline]
     fn find_vertex(&self, x: u32) -> Option<usize> {
         self.vertices.iter().position(|v| v.x == x)
@@ -410,6 +418,18 @@ pub struct Tree {
     empty: Delta,
 }
 
+/// Memory the tree holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Memory {
+    /// Nodes alive: the leaves and their branching ancestors.
+    pub nodes: usize,
+    /// Bytes the live nodes and their deltas use.
+    pub live_bytes: usize,
+    /// Bytes allocated for them, including room kept for reuse (freed node slots, the
+    /// growth margin of vectors); what the process holds.
+    pub allocated_bytes: usize,
+}
+
 /// The parts of a child that the expansion decides.
 pub(crate) struct ChildSpec<'a> {
     pub vertex: u32,
@@ -485,16 +505,22 @@ impl Tree {
         self.d_e + self.d_v
     }
 
-    /// Bytes the tree holds: node table, fresh means and merged deltas.
-    pub fn heap_bytes(&self) -> usize {
-        let mut b = self.nodes.table_bytes() + self.means.capacity() * 8;
-        // Walking all nodes is a query, not part of a step.
+    /// What the tree holds. Walking all nodes is a query, not part of a step.
+    pub fn memory(&self) -> Memory {
+        use std::mem::size_of;
+        let per_node = size_of::<Option<Node>>() + self.stride() * 8;
+        let mut m = Memory {
+            nodes: self.nodes.len(),
+            live_bytes: self.nodes.len() * per_node,
+            allocated_bytes: self.nodes.table_bytes() + self.means.capacity() * 8,
+        };
         for n in self.nodes.iter() {
             if let Change::Merged(d) = &n.change {
-                b += std::mem::size_of::<Delta>() + d.heap_bytes();
+                m.live_bytes += size_of::<Delta>() + d.live_bytes();
+                m.allocated_bytes += size_of::<Delta>() + d.heap_bytes();
             }
         }
-        b
+        m
     }
 
     /// Forget the cursor: the tree is about to change shape outside a traversal.

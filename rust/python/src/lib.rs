@@ -12,7 +12,7 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
+use pyo3::types::{PyDict, PyTuple};
 use topo_slam_core as core;
 
 create_exception!(
@@ -372,10 +372,15 @@ impl TopoSlam {
         self.tracker.num_nodes()
     }
 
-    /// Bytes the hypothesis tree holds.
-    #[getter]
-    fn tree_bytes(&self) -> usize {
-        self.tracker.tree_bytes()
+    /// Memory the hypothesis tree holds: ``nodes`` (alive), ``live_bytes`` (what they use)
+    /// and ``allocated_bytes`` (what is allocated for them, reuse margins included).
+    fn memory<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let m = self.tracker.memory();
+        let d = PyDict::new(py);
+        d.set_item("nodes", m.nodes)?;
+        d.set_item("live_bytes", m.live_bytes)?;
+        d.set_item("allocated_bytes", m.allocated_bytes)?;
+        Ok(d)
     }
 
     #[getter]
