@@ -17,6 +17,10 @@ class TrackingLost(RuntimeError):
     """No leaf survives a step; the Reference is left exactly as before the step."""
 
 
+class LimitExceeded(RuntimeError):
+    """A step would exceed max_hypotheses with on_limit="raise"; nothing changes."""
+
+
 def noise_matrix(noise, dim):
     """MODEL §2: a scalar variance means var * I; a 1-D sequence is the diagonal; a 2-D
     (dim, dim) array is the covariance itself."""
@@ -190,7 +194,11 @@ class Reference:
         degree_test=True,
         allow_self_loops=False,
         planarity=False,
+        max_hypotheses=None,
+        on_limit="keep_best",
     ):
+        self.max_hypotheses = max_hypotheses
+        self.on_limit = on_limit
         self.edge_noise = edge_noise
         self.vertex_noise = vertex_noise
         self.gate = gate
@@ -280,6 +288,7 @@ class Reference:
             "pruned_gate": 0,
             "pruned_planarity": 0,
             "pruned_posterior": 0,
+            "pruned_limit": 0,
             "leaves": 0,
         }
         survivors = []
@@ -352,6 +361,16 @@ class Reference:
                 )
             survivors = kept
             log_post = _log_normalise(kept_log_post)
+        # Limit (beyond MODEL.md, the engine's max_hypotheses): keep the most probable,
+        # ties in Algorithm-1 order, in Algorithm-1 order; renormalise.
+        if self.max_hypotheses is not None and len(survivors) > self.max_hypotheses:
+            if self.on_limit == "raise":
+                raise LimitExceeded(f"step {big_k} exceeds max_hypotheses")
+            ranked = sorted(range(len(survivors)), key=lambda i: -log_post[i])
+            best = sorted(ranked[: self.max_hypotheses])
+            counts["pruned_limit"] = len(survivors) - len(best)
+            survivors = [survivors[i] for i in best]
+            log_post = _log_normalise([log_post[i] for i in best])
         for h, lp in zip(survivors, log_post):
             h.log_posterior = lp
 

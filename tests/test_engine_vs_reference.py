@@ -6,6 +6,7 @@ combination of tests on and off.
 """
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from hypothesis import strategies as st
 import topo_slam
 from topo_slam.simulation import random_walk, random_world
 
-from reference import Reference
+from reference import LimitExceeded, Reference
 from reference import TrackingLost as RefTrackingLost
 
 # Stop a case before the exhaustive tree gets too big for the slow reference.
@@ -26,6 +27,7 @@ COUNTS = (
     "pruned_gate",
     "pruned_planarity",
     "pruned_posterior",
+    "pruned_limit",
     "leaves",
 )
 
@@ -74,6 +76,9 @@ noises = st.sampled_from(
     tau=st.sampled_from([0.0, 1e-6, 0.02]),
     allow_self_loops=st.booleans(),
     planarity=st.booleans(),
+    limit=st.sampled_from(
+        [None, (1, "keep_best"), (4, "keep_best"), (20, "keep_best"), (6, "raise")]
+    ),
 )
 def test_engine_agrees_with_reference(
     seed,
@@ -86,6 +91,7 @@ def test_engine_agrees_with_reference(
     tau,
     allow_self_loops,
     planarity,
+    limit,
 ):
     rng = np.random.default_rng(seed)
     _, edge_noise, vertex_noise = noise
@@ -109,19 +115,29 @@ def test_engine_agrees_with_reference(
         allow_self_loops=allow_self_loops,
         planarity=planarity,
     )
+    if limit is not None:
+        options.update(max_hypotheses=limit[0], on_limit=limit[1])
     slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
     ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
     assert_same_leaves(slam, ref)
     for u, degree, z_e, z_v in walk.steps():
         try:
             expected = ref.step(int(u), int(degree), z_e, z_v)
-        except RefTrackingLost:
+        except (RefTrackingLost, LimitExceeded) as lost:
             before = engine_leaves(slam).keys()
-            with pytest.raises(topo_slam.TrackingLost):
+            expected_error = (
+                topo_slam.TrackingLost
+                if isinstance(lost, RefTrackingLost)
+                else topo_slam.HypothesisLimitExceeded
+            )
+            with pytest.raises(expected_error):
                 slam.step(int(u), int(degree), z_e, z_v)
             assert slam.k == ref.k and engine_leaves(slam).keys() == before
             break
-        report = slam.step(int(u), int(degree), z_e, z_v)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            report = slam.step(int(u), int(degree), z_e, z_v)
+        assert bool(caught) == (expected["pruned_limit"] > 0), "a cut must warn, only a cut"
         assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
         assert report.step == slam.k == ref.k
         assert_same_leaves(slam, ref)

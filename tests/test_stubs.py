@@ -238,7 +238,8 @@ def test_properties_are_read_only(slam):
         "Hypothesis": slam.best(),
         "StepReport": _core.TopoSlam(1, 1.0, edge_noise=1, vertex_noise=1).step(0, 1, 1, 1),
     }
-    assert set(objects) == {n for n in STUB_CLASSES if not n.startswith("Tracking")}
+    exceptions = {n for n in STUB_CLASSES if issubclass(getattr(_core, n), Exception)}
+    assert set(objects) == set(STUB_CLASSES) - exceptions
     for cls_name, obj in objects.items():
         for member in _properties(cls_name):
             before = getattr(obj, member)
@@ -353,6 +354,8 @@ def _conforms(value, ann: ast.expr) -> bool:  # noqa: C901 - one case per annota
     if isinstance(ann, ast.Subscript):
         head = ast.unparse(ann.value)
         args = ann.slice.elts if isinstance(ann.slice, ast.Tuple) else [ann.slice]
+        if head == "Literal":
+            return any(type(value) is type(a.value) and value == a.value for a in args)
         if head == "NDArray":
             dtype = getattr(np, ast.unparse(args[0]).removeprefix("np."))
             return isinstance(value, np.ndarray) and value.dtype == dtype

@@ -5,7 +5,23 @@ Loop Closing on Edge-Ordered Graphs" (IROS 2009). The tree of hypotheses lives i
 (``topo_slam._core``); this package adds simulation, export and the command line.
 """
 
-from topo_slam._core import Hypothesis, StepReport, TopoSlam, TrackingLost, genus, is_planar
+from topo_slam._core import (
+    Hypothesis,
+    HypothesisLimitExceeded,
+    StepReport,
+    TopoSlam,
+    TrackingLost,
+    genus,
+    is_planar,
+)
 
-__all__ = ["Hypothesis", "StepReport", "TopoSlam", "TrackingLost", "genus", "is_planar"]
+__all__ = [
+    "Hypothesis",
+    "HypothesisLimitExceeded",
+    "StepReport",
+    "TopoSlam",
+    "TrackingLost",
+    "genus",
+    "is_planar",
+]
 __version__ = "0.1.0"

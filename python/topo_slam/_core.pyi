@@ -1,16 +1,27 @@
 """Multi-hypothesis topological SLAM on edge-ordered graphs: the Rust engine (stubs)."""
 
 from collections.abc import Sequence
-from typing import Any, ClassVar, final
+from typing import Any, ClassVar, Literal, final
 
 import networkx as nx
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Hypothesis", "StepReport", "TopoSlam", "TrackingLost", "genus", "is_planar"]
+__all__ = [
+    "Hypothesis",
+    "HypothesisLimitExceeded",
+    "StepReport",
+    "TopoSlam",
+    "TrackingLost",
+    "genus",
+    "is_planar",
+]
 
 class TrackingLost(RuntimeError):
     """No hypothesis survived a step; the tracker is left at its last completed step."""
+
+class HypothesisLimitExceeded(RuntimeError):
+    """A step would exceed ``max_hypotheses`` with ``on_limit="raise"``; nothing changed."""
 
 @final
 class StepReport:
@@ -35,6 +46,9 @@ class StepReport:
     @property
     def pruned_posterior(self) -> int:
         """Children dropped by the posterior threshold."""
+    @property
+    def pruned_limit(self) -> int:
+        """Leaves cut by ``max_hypotheses`` (the least probable)."""
     @property
     def leaves(self) -> int:
         """Leaves after the step."""
@@ -110,6 +124,8 @@ class TopoSlam:
         degree_test: bool = True,
         allow_self_loops: bool = False,
         planarity: bool = True,
+        max_hypotheses: int | None = None,
+        on_limit: Literal["keep_best", "raise"] = "keep_best",
     ) -> TopoSlam:
         """Start at a place with ``initial_degree`` corridors and its measurement."""
     def step(
@@ -157,6 +173,12 @@ class TopoSlam:
     @property
     def planarity(self) -> bool:
         """Whether the edge-ordered planarity test is on."""
+    @property
+    def max_hypotheses(self) -> int | None:
+        """At most this many leaves after a step, or ``None``."""
+    @property
+    def on_limit(self) -> Literal["keep_best", "raise"]:
+        """What a step that would exceed ``max_hypotheses`` does."""
     @property
     def edge_dim(self) -> int | None:
         """Dimension of edge measurements (``None`` until fixed by the noise or first step)."""

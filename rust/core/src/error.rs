@@ -9,6 +9,13 @@ pub enum Error {
     InvalidArgument { name: &'static str, message: String },
     /// The step would leave no hypothesis alive; the tracker is left as it was before the step.
     TrackingLost { step: usize, reason: String },
+    /// The step would leave more than `max_hypotheses` leaves and the tracker was told to
+    /// fail rather than cut; it is left as it was before the step.
+    LimitExceeded {
+        step: usize,
+        leaves: usize,
+        max: usize,
+    },
 }
 
 impl Error {
@@ -27,6 +34,11 @@ impl fmt::Display for Error {
             Error::TrackingLost { step, reason } => write!(
                 f,
                 "tracking lost at step {step}: {reason}; the tracker is left at step {}",
+                step - 1
+            ),
+            Error::LimitExceeded { step, leaves, max } => write!(
+                f,
+                "step {step} would leave {leaves} hypotheses, more than max_hypotheses = {max}; the tracker is left at step {}",
                 step - 1
             ),
         }

@@ -17,5 +17,5 @@ mod tree;
 pub use error::{Error, Result};
 pub use map::{Rotation, Snapshot, UNEXPLORED};
 pub use noise::Noise;
-pub use tracker::{Hypothesis, Options, StepReport, Tracker};
+pub use tracker::{Hypothesis, OnLimit, Options, StepReport, Tracker};
 pub use tree::Memory;

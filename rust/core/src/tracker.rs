@@ -25,6 +25,20 @@ pub struct Options {
     pub allow_self_loops: bool,
     /// Edge-ordered planarity (4.3).
     pub planarity: bool,
+    /// At most this many leaves after a step; `None` for no limit.
+    pub max_hypotheses: Option<usize>,
+    /// What a step that would exceed `max_hypotheses` does.
+    pub on_limit: OnLimit,
+}
+
+/// What a step does when it would leave more than `max_hypotheses` leaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnLimit {
+    /// Keep the most probable (ties in tree order), count the rest in
+    /// `StepReport::pruned_limit` and renormalise.
+    KeepBest,
+    /// Fail with [`Error::LimitExceeded`], leaving the tracker as it was.
+    Raise,
 }
 
 impl Options {
@@ -38,6 +52,8 @@ impl Options {
             degree_test: true,
             allow_self_loops: false,
             planarity: true,
+            max_hypotheses: None,
+            on_limit: OnLimit::KeepBest,
         }
     }
 
@@ -49,6 +65,12 @@ impl Options {
                     format!("must be a squared Mahalanobis distance >= 0 (16 is the paper's 4 sigma), or None to disable; got {g}"),
                 ));
             }
+        }
+        if self.max_hypotheses == Some(0) {
+            return Err(Error::invalid(
+                "max_hypotheses",
+                "must be >= 1 (or None for no limit)",
+            ));
         }
         let t = self.posterior_threshold;
         if !(0.0..1.0).contains(&t) {
@@ -72,6 +94,8 @@ pub struct StepReport {
     pub pruned_gate: u64,
     pub pruned_planarity: u64,
     pub pruned_posterior: u64,
+    /// Leaves cut by `max_hypotheses` (the least probable).
+    pub pruned_limit: u64,
     /// Leaves after the step.
     pub leaves: u64,
 }
@@ -309,6 +333,19 @@ impl Tracker {
             self.discard(&brood);
             return Err(lost("the posterior test removed every hypothesis"));
         }
+        let mut cut = Vec::new();
+        if let Some(max) = self.options.max_hypotheses.filter(|&m| leaves.len() > m) {
+            if self.options.on_limit == OnLimit::Raise {
+                self.discard(&brood);
+                return Err(Error::LimitExceeded {
+                    step: k,
+                    leaves: leaves.len(),
+                    max,
+                });
+            }
+            (leaves, posts, cut) = keep_best(leaves, posts, max);
+            report.pruned_limit = cut.len() as u64;
+        }
 
         // Commit: nothing below can fail.
         for (&c, &u) in brood.children.iter().zip(&brood.scores) {
@@ -318,7 +355,10 @@ impl Tracker {
                 }
             }
         }
-        if report.pruned_posterior > 0 {
+        for c in cut {
+            self.tree.release(c, false);
+        }
+        if report.pruned_posterior + report.pruned_limit > 0 {
             let z = log_sum_exp(posts.iter().copied());
             posts.iter_mut().for_each(|p| *p -= z);
         }
@@ -379,6 +419,31 @@ impl Tracker {
             .map(|h| h.expect("every rank is filled"))
             .collect()
     }
+}
+
+/// Split leaves (tree order) into the `max` most probable, still in tree order, and the
+/// rest. Ties rank in tree order.
+fn keep_best(
+    leaves: Vec<NodeId>,
+    posts: Vec<f64>,
+    max: usize,
+) -> (Vec<NodeId>, Vec<f64>, Vec<NodeId>) {
+    let mut order: Vec<usize> = (0..leaves.len()).collect();
+    order.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
+    let mut keep = vec![false; leaves.len()];
+    for &i in &order[..max] {
+        keep[i] = true;
+    }
+    let (mut kept, mut kept_posts, mut cut) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, (c, p)) in leaves.into_iter().zip(posts).enumerate() {
+        if keep[i] {
+            kept.push(c);
+            kept_posts.push(p);
+        } else {
+            cut.push(c);
+        }
+    }
+    (kept, kept_posts, cut)
 }
 
 /// The children of one step that passed tests 1-3, in tree order, with their unnormalised

@@ -216,3 +216,17 @@ pub fn rotation(slots: &Bound<'_, PyAny>) -> PyResult<core::Rotation> {
     }
     Ok(out)
 }
+
+/// `on_limit`: `"keep_best"` or `"raise"`.
+pub fn on_limit(obj: &Bound<'_, PyAny>) -> PyResult<core::OnLimit> {
+    let name: String = obj
+        .extract()
+        .map_err(|_| type_error("on_limit", "\"keep_best\" or \"raise\"", obj))?;
+    match name.as_str() {
+        "keep_best" => Ok(core::OnLimit::KeepBest),
+        "raise" => Ok(core::OnLimit::Raise),
+        _ => Err(PyValueError::new_err(format!(
+            "on_limit must be \"keep_best\" or \"raise\", got {name:?}"
+        ))),
+    }
+}

@@ -21,12 +21,19 @@ create_exception!(
     PyRuntimeError,
     "No hypothesis survived a step; the tracker is left at its last completed step."
 );
+create_exception!(
+    topo_slam,
+    HypothesisLimitExceeded,
+    PyRuntimeError,
+    "A step would exceed max_hypotheses with on_limit='raise'; the tracker is left at its last completed step."
+);
 
 /// The one place where core errors become Python exceptions.
 pub(crate) fn to_py(err: core::Error) -> PyErr {
     match err {
         e @ core::Error::InvalidArgument { .. } => PyValueError::new_err(e.to_string()),
         e @ core::Error::TrackingLost { .. } => TrackingLost::new_err(e.to_string()),
+        e @ core::Error::LimitExceeded { .. } => HypothesisLimitExceeded::new_err(e.to_string()),
     }
 }
 
@@ -42,6 +49,8 @@ pub struct StepReport {
     pruned_gate: u64,
     pruned_planarity: u64,
     pruned_posterior: u64,
+    /// Leaves cut by `max_hypotheses` (the least probable).
+    pruned_limit: u64,
     /// Leaves after the step.
     leaves: u64,
 }
@@ -55,6 +64,7 @@ impl From<core::StepReport> for StepReport {
             pruned_gate: r.pruned_gate,
             pruned_planarity: r.pruned_planarity,
             pruned_posterior: r.pruned_posterior,
+            pruned_limit: r.pruned_limit,
             leaves: r.leaves,
         }
     }
@@ -64,13 +74,14 @@ impl From<core::StepReport> for StepReport {
 impl StepReport {
     fn __repr__(&self) -> String {
         format!(
-            "StepReport(step={}, created={}, pruned_degree={}, pruned_gate={}, pruned_planarity={}, pruned_posterior={}, leaves={})",
+            "StepReport(step={}, created={}, pruned_degree={}, pruned_gate={}, pruned_planarity={}, pruned_posterior={}, pruned_limit={}, leaves={})",
             self.step,
             self.created,
             self.pruned_degree,
             self.pruned_gate,
             self.pruned_planarity,
             self.pruned_posterior,
+            self.pruned_limit,
             self.leaves
         )
     }
@@ -212,6 +223,20 @@ impl TopoSlam {
     }
 }
 
+/// Cutting hypotheses to `max_hypotheses` may drop the truth: never silently.
+fn warn_if_cut(py: Python<'_>, reports: &[core::StepReport]) -> PyResult<()> {
+    let cut: u64 = reports.iter().map(|r| r.pruned_limit).sum();
+    if cut == 0 {
+        return Ok(());
+    }
+    let steps = reports.iter().filter(|r| r.pruned_limit > 0).count();
+    let msg = format!(
+        "max_hypotheses cut {cut} hypotheses in {steps} step(s); see StepReport.pruned_limit"
+    );
+    let category = py.get_type::<pyo3::exceptions::PyRuntimeWarning>();
+    PyErr::warn(py, &category, &std::ffi::CString::new(msg)?, 1)
+}
+
 /// How often a long `run` looks for Ctrl-C.
 const SIGNAL_CHECK: Duration = Duration::from_millis(50);
 
@@ -221,8 +246,9 @@ impl TopoSlam {
     #[pyo3(signature = (initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise,
                         gate = Given::Default, posterior_threshold = Given::Default,
                         degree_test = Given::Default, allow_self_loops = Given::Default,
-                        planarity = Given::Default),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True)")]
+                        planarity = Given::Default, max_hypotheses = Given::Default,
+                        on_limit = Given::Default),
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best')")]
     #[allow(clippy::too_many_arguments)]
     fn new(
         initial_degree: &Bound<'_, PyAny>,
@@ -234,6 +260,8 @@ impl TopoSlam {
         degree_test: Given<'_>,
         allow_self_loops: Given<'_>,
         planarity: Given<'_>,
+        max_hypotheses: Given<'_>,
+        on_limit: Given<'_>,
     ) -> PyResult<Self> {
         let defaults = core::Options::new(
             core::Noise::isotropic("edge_noise", 1.0).map_err(to_py)?,
@@ -264,6 +292,19 @@ impl TopoSlam {
                 defaults.allow_self_loops,
             )?,
             planarity: switch(planarity, "planarity", defaults.planarity)?,
+            max_hypotheses: match max_hypotheses {
+                Given::Value(v) if !v.is_none() => {
+                    let m = convert::int(&v, "max_hypotheses")?;
+                    Some(usize::try_from(m).map_err(|_| {
+                        PyValueError::new_err("max_hypotheses must be >= 1 (or None for no limit)")
+                    })?)
+                }
+                _ => defaults.max_hypotheses,
+            },
+            on_limit: match on_limit {
+                Given::Default => defaults.on_limit,
+                Given::Value(v) => convert::on_limit(&v)?,
+            },
         };
         let tracker = core::Tracker::new(initial_degree, &z_v0, options).map_err(to_py)?;
         Ok(TopoSlam { tracker })
@@ -284,9 +325,11 @@ impl TopoSlam {
         let z_e = convert::vector(edge_measurement, "edge_measurement")?;
         let z_v = convert::vector(vertex_measurement, "vertex_measurement")?;
         let tracker = &mut self.tracker;
-        py.detach(|| tracker.step(u, degree, &z_e, &z_v))
-            .map(StepReport::from)
-            .map_err(to_py)
+        let report = py
+            .detach(|| tracker.step(u, degree, &z_e, &z_v))
+            .map_err(to_py)?;
+        warn_if_cut(py, std::slice::from_ref(&report))?;
+        Ok(report.into())
     }
 
     /// Whole sequences, one row per step, in one call with the GIL released. Every row is
@@ -328,9 +371,9 @@ impl TopoSlam {
         if let Some(e) = interrupt {
             return Err(e);
         }
-        result
-            .map(|r| r.into_iter().map(StepReport::from).collect())
-            .map_err(to_py)
+        let reports = result.map_err(to_py)?;
+        warn_if_cut(py, &reports)?;
+        Ok(reports.into_iter().map(StepReport::from).collect())
     }
 
     /// Steps taken.
@@ -403,6 +446,17 @@ impl TopoSlam {
     fn planarity(&self) -> bool {
         self.tracker.options().planarity
     }
+    #[getter]
+    fn max_hypotheses(&self) -> Option<usize> {
+        self.tracker.options().max_hypotheses
+    }
+    #[getter]
+    fn on_limit(&self) -> &'static str {
+        match self.tracker.options().on_limit {
+            core::OnLimit::KeepBest => "keep_best",
+            core::OnLimit::Raise => "raise",
+        }
+    }
     /// Dimension of edge measurements (`None` until the first step when the edge noise is a
     /// scalar).
     #[getter]
@@ -439,5 +493,7 @@ fn is_planar(slots: &Bound<'_, PyAny>) -> PyResult<bool> {
 #[pymodule]
 mod _core {
     #[pymodule_export]
-    use super::{genus, is_planar, Hypothesis, StepReport, TopoSlam, TrackingLost};
+    use super::{
+        genus, is_planar, Hypothesis, HypothesisLimitExceeded, StepReport, TopoSlam, TrackingLost,
+    };
 }
