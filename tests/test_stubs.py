@@ -399,7 +399,8 @@ def _no_arg_members(cls_name: str):
         if not isinstance(node, ast.FunctionDef) or member.startswith("__"):
             continue
         a = node.args
-        required = len(a.posonlyargs) + len(a.args) - len(a.defaults) - 1
+        bound = 0 if "staticmethod" in _decorators(node) else 1  # self
+        required = len(a.posonlyargs) + len(a.args) - len(a.defaults) - bound
         if required == 0 and all(d is not None for d in a.kw_defaults):
             yield member
 
@@ -413,7 +414,13 @@ def test_every_return_annotation_is_checked_somewhere():
             if isinstance(node, ast.FunctionDef) and not member.startswith("__"):
                 if member not in set(_no_arg_members(cname)):
                     needs_arguments.add((cname, member))
-    assert needs_arguments == {("TopoSlam", "step"), ("TopoSlam", "run")}
+    assert needs_arguments == {
+        ("TopoSlam", "step"),
+        ("TopoSlam", "run"),
+        ("TopoSlam", "save"),
+        ("TopoSlam", "load"),
+        ("TopoSlam", "_from_checkpoint"),
+    }
     assert set(STUB_FUNCTIONS) == {"genus", "is_planar"}
 
 
@@ -433,6 +440,14 @@ def test_tracker_values_conform_before_the_first_step():
         value = value() if callable(value) else value
         assert _conforms(value, _returns("TopoSlam", member)), (member, value)
     assert s.edge_dim is None
+
+
+def test_checkpoint_values_conform(slam, tmp_path):
+    path = tmp_path / "t.topo"
+    assert _conforms(slam.save(path), _returns("TopoSlam", "save"))
+    assert _conforms(_core.TopoSlam.load(path), _returns("TopoSlam", "load"))
+    restored = _core.TopoSlam._from_checkpoint(path.read_bytes())
+    assert _conforms(restored, _returns("TopoSlam", "_from_checkpoint"))
 
 
 def test_step_and_run_values_conform():

@@ -1,5 +1,6 @@
 """Multi-hypothesis topological SLAM on edge-ordered graphs: the Rust engine (stubs)."""
 
+import os
 from collections.abc import Sequence
 from typing import Any, ClassVar, Literal, final
 
@@ -150,6 +151,16 @@ class TopoSlam:
         """The most probable leaf."""
     def __len__(self) -> int:
         """Number of leaves."""
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Save the whole tracker to ``path`` (versioned checkpoint, replaced atomically)."""
+    @staticmethod
+    def load(path: str | os.PathLike[str]) -> TopoSlam:
+        """A tracker saved by ``save``; ``ValueError`` for a bad or newer file."""
+    def __reduce__(self) -> tuple[Any, tuple[bytes]]:
+        """Pickling and ``copy.deepcopy`` go through the checkpoint format."""
+    @staticmethod
+    def _from_checkpoint(data: bytes) -> TopoSlam:
+        """A tracker from checkpoint bytes (what unpickling calls)."""
     @property
     def k(self) -> int:
         """Steps taken."""

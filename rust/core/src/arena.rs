@@ -9,7 +9,7 @@ use std::num::NonZeroU32;
 pub struct Id<T>(NonZeroU32, PhantomData<fn() -> T>);
 
 impl<T> Id<T> {
-    fn new(index: u32) -> Self {
+    pub(crate) fn new(index: u32) -> Self {
         let plus_one = index.checked_add(1).expect("more than 2^32 - 1 hypotheses");
         Id(
             NonZeroU32::new(plus_one).expect("index + 1 is never zero"),
@@ -85,6 +85,15 @@ impl<T> Arena<T> {
     /// The items alive, in index order.
     pub fn iter(&self) -> impl Iterator<Item = &T> {
         self.items.iter().flatten()
+    }
+
+    /// The ids alive, in index order.
+    pub fn ids(&self) -> impl Iterator<Item = Id<T>> + '_ {
+        self.items
+            .iter()
+            .enumerate()
+            .filter(|(_, item)| item.is_some())
+            .map(|(i, _)| Id::new(i as u32))
     }
 
     /// Bytes of the item table itself (not of what items own on the heap).

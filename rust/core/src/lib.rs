@@ -6,6 +6,7 @@
 //! planarity and posterior. This crate has no Python in it; `topo_slam_py` binds it.
 
 mod arena;
+pub mod checkpoint;
 pub mod error;
 pub mod map;
 pub mod noise;

@@ -1,6 +1,7 @@
 //! The tracker: per step, expand every leaf (Algorithm 1, MODEL.md section 3), score the
 //! children (section 5) and prune them (section 4).
 
+use crate::checkpoint::{self, Decoder, Encoder};
 use crate::error::{Error, Result};
 use crate::map::{Extent, Map, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
@@ -752,5 +753,201 @@ fn at_row(e: Error, row: usize) -> Error {
             message: format!("row {row} {message}"),
         },
         other => other,
+    }
+}
+
+// Checkpoints (crate::checkpoint): options, dimensions, step count, tree, leaves.
+impl Tracker {
+    /// The whole tracker as bytes; [`Tracker::from_bytes`] gives it back.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Encoder::default();
+        for noise in [&self.options.edge_noise, &self.options.vertex_noise] {
+            match noise {
+                Noise::Isotropic { variance } => {
+                    out.u8(0);
+                    out.f64(*variance);
+                }
+                Noise::Full {
+                    dim, covariance, ..
+                } => {
+                    out.u8(1);
+                    out.u32(*dim as u32);
+                    out.f64s(covariance);
+                }
+            }
+        }
+        out.u8(u8::from(self.options.gate.is_some()));
+        out.f64(self.options.gate.unwrap_or(0.0));
+        out.f64(self.options.posterior_threshold);
+        out.u8(u8::from(self.options.degree_test)
+            | u8::from(self.options.allow_self_loops) << 1
+            | u8::from(self.options.planarity) << 2);
+        out.u8(u8::from(self.options.max_hypotheses.is_some()));
+        out.u64(self.options.max_hypotheses.unwrap_or(0) as u64);
+        out.u8(match self.options.on_limit {
+            OnLimit::KeepBest => 0,
+            OnLimit::Raise => 1,
+        });
+        out.u32(self.d_e.map_or(u32::MAX, |d| d as u32));
+        out.u32(self.d_v as u32);
+        out.u64(self.k as u64);
+        let order = self.tree.encode(&mut out);
+        out.u32(self.leaves.len() as u32);
+        for (leaf, &p) in self.leaves.iter().zip(&self.log_post) {
+            out.u32(order[&leaf.index()]);
+            out.f64(p);
+        }
+        checkpoint::seal(out.bytes)
+    }
+
+    /// A tracker from [`Tracker::to_bytes`]. A truncated, damaged or newer-version input
+    /// is refused with an error naming `checkpoint`.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Tracker> {
+        let payload = checkpoint::open(bytes)?;
+        let mut input = Decoder::new(payload);
+        let mut noises = Vec::new();
+        for name in ["edge_noise", "vertex_noise"] {
+            noises.push(
+                match input.u8()? {
+                    0 => Noise::isotropic(name, input.f64()?),
+                    1 => {
+                        let dim = input.count(0)?;
+                        let m = input.f64s(dim.saturating_mul(dim))?;
+                        Noise::matrix(name, dim, &m)
+                    }
+                    _ => return Err(input.fail("unknown noise kind")),
+                }
+                .map_err(|e| input.fail(&e.to_string()))?,
+            );
+        }
+        let vertex_noise = noises.pop().expect("two noises");
+        let edge_noise = noises.pop().expect("two noises");
+        let has_gate = input.u8()? != 0;
+        let gate = input.f64()?;
+        let gate = has_gate.then_some(gate);
+        let posterior_threshold = input.f64()?;
+        let flags = input.u8()?;
+        let has_max = input.u8()? != 0;
+        let max = input.u64()?;
+        let on_limit = match input.u8()? {
+            0 => OnLimit::KeepBest,
+            1 => OnLimit::Raise,
+            _ => return Err(input.fail("unknown on_limit")),
+        };
+        let options = Options {
+            edge_noise,
+            vertex_noise,
+            gate,
+            posterior_threshold,
+            degree_test: flags & 1 != 0,
+            allow_self_loops: flags & 2 != 0,
+            planarity: flags & 4 != 0,
+            max_hypotheses: has_max.then_some(max as usize),
+            on_limit,
+        };
+        options.validate().map_err(|e| input.fail(&e.to_string()))?;
+        let d_e = match input.u32()? {
+            u32::MAX => None,
+            d => Some(d as usize),
+        };
+        let d_v = input.u32()? as usize;
+        let k = input.u64()? as usize;
+        let dims_ok = d_v >= 1
+            && d_e != Some(0)
+            && options.vertex_noise.dim().is_none_or(|d| d == d_v)
+            && options.edge_noise.dim().is_none_or(|d| Some(d) == d_e);
+        if !dims_ok {
+            return Err(input.fail("its measurement dimensions disagree with its noise"));
+        }
+        let (tree, ids) = Tree::decode(&mut input, d_v)?;
+        if tree.d_e() != d_e.unwrap_or(0) {
+            return Err(input.fail("its tree's edge dimension disagrees"));
+        }
+        let n = input.count(12)?;
+        let mut leaves = Vec::with_capacity(n);
+        let mut log_post = Vec::with_capacity(n);
+        for _ in 0..n {
+            let i = input.u32()? as usize;
+            let leaf = *ids
+                .get(i)
+                .ok_or_else(|| input.fail("a leaf is not a node"))?;
+            leaves.push(leaf);
+            log_post.push(input.f64()?);
+        }
+        input.finish()?;
+        let childless = ids
+            .iter()
+            .filter(|&&id| tree.node(id).live_children() == 0)
+            .count();
+        let mut seen = std::collections::HashSet::new();
+        let leaves_ok = !leaves.is_empty()
+            && childless == leaves.len()
+            && leaves
+                .iter()
+                .all(|&l| tree.node(l).live_children() == 0 && seen.insert(l.index()))
+            && log_post
+                .iter()
+                .all(|p| p.is_finite() || *p == f64::NEG_INFINITY);
+        if !leaves_ok {
+            return Err(input.fail("its leaves are not the tree's leaves"));
+        }
+        let mut tracker = Tracker {
+            map: Map::new(d_e.unwrap_or(0), d_v),
+            options,
+            d_e,
+            d_v,
+            k,
+            tree,
+            leaves,
+            log_post,
+        };
+        tracker.check_maps().map_err(|what| input.fail(what))?;
+        Ok(tracker)
+    }
+
+    /// Materialise every leaf and check that it is a map: twins in range and mutual, the
+    /// state on the map, statistics sane. A file that passed its checksum but was not
+    /// written by `to_bytes` could otherwise make later steps index outside the map.
+    fn check_maps(&mut self) -> std::result::Result<(), &'static str> {
+        let k = self.k;
+        let all = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.hypotheses(None)))
+            .map_err(|_| "its hypotheses do not form maps")?;
+        for h in &all {
+            let slots = &h.map.slots;
+            let twins_ok = slots.iter().enumerate().all(|(x, row)| {
+                !row.is_empty()
+                    && row.iter().enumerate().all(|(s, t)| match *t {
+                        None => true,
+                        Some((w, b)) => slots
+                            .get(w as usize)
+                            .and_then(|r| r.get(b as usize))
+                            .is_some_and(|back| {
+                                *back == Some((x as u32, s as u32))
+                                    && (w, b) != (x as u32, s as u32)
+                            }),
+                    })
+            });
+            let explored: usize = slots.iter().flatten().filter(|t| t.is_some()).count();
+            let state_ok = slots.get(h.vertex as usize).is_some_and(|row| {
+                (h.arrival_edge as usize) < row.len()
+                    && (k == 0 || row[h.arrival_edge as usize].is_some())
+            });
+            let stats_ok = h
+                .map
+                .vertex_counts
+                .iter()
+                .chain(&h.map.edge_counts)
+                .all(|&c| c >= 1)
+                && h.map
+                    .vertex_means
+                    .iter()
+                    .chain(&h.map.edge_means)
+                    .all(|m| m.is_finite())
+                && h.log_likelihood.is_finite();
+            if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {
+                return Err("its hypotheses do not form maps");
+            }
+        }
+        Ok(())
     }
 }

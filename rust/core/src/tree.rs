@@ -14,6 +14,8 @@
 use std::collections::HashMap;
 
 use crate::arena::{Arena, Id};
+use crate::checkpoint::{Decoder, Encoder};
+use crate::error::Result;
 use crate::map::{copy_short, Extent, Map, Mark, UNEXPLORED};
 
 pub type NodeId = Id<Node>;
@@ -505,6 +507,10 @@ impl Tree {
         self.d_e + self.d_v
     }
 
+    pub(crate) fn d_e(&self) -> usize {
+        self.d_e
+    }
+
     /// What the tree holds. Walking all nodes is a query, not part of a step.
     pub fn memory(&self) -> Memory {
         use std::mem::size_of;
@@ -723,4 +729,263 @@ impl Tree {
             self.root = child;
         }
     }
+}
+
+// Checkpoints (format in docs/checkpoint-format.md): nodes in an order where every parent
+// comes before its children, renumbered from 0 (the root).
+impl Tree {
+    /// Write the tree; returns each live node's position in the written order, by arena
+    /// index, so that the leaves can be written as positions.
+    pub(crate) fn encode(&self, out: &mut Encoder) -> HashMap<usize, u32> {
+        let mut order: HashMap<usize, u32> = HashMap::with_capacity(self.nodes.len());
+        let mut listed = Vec::with_capacity(self.nodes.len());
+        let mut chain = Vec::new();
+        for id in self.nodes.ids() {
+            let mut n = Some(id);
+            while let Some(x) = n.filter(|x| !order.contains_key(&x.index())) {
+                chain.push(x);
+                n = self.nodes[x].parent;
+            }
+            while let Some(x) = chain.pop() {
+                order.insert(x.index(), listed.len() as u32);
+                listed.push(x);
+            }
+        }
+        out.u32(self.d_e as u32);
+        out.u32(listed.len() as u32);
+        let stride = self.stride();
+        for &id in &listed {
+            let n = &self.nodes[id];
+            out.u32(n.parent.map_or(u32::MAX, |p| order[&p.index()]));
+            for v in [
+                n.vertex,
+                n.arrival,
+                n.extent.vertices,
+                n.extent.edges,
+                n.extent.slots,
+            ] {
+                out.u32(v);
+            }
+            out.f64(n.log_lik);
+            let means = || &self.means[id.index() * stride..(id.index() + 1) * stride];
+            match &n.change {
+                Change::Move { edge } => {
+                    out.u8(0);
+                    out.u32(*edge);
+                    out.f64s(means());
+                }
+                Change::NewVertex { slot, degree } => {
+                    out.u8(1);
+                    out.u32(*slot);
+                    out.u32(*degree);
+                    out.f64s(means());
+                }
+                Change::Closure { slot, twin } => {
+                    out.u8(2);
+                    out.u32(*slot);
+                    out.u32(*twin);
+                    out.f64s(means());
+                }
+                Change::Merged(d) => {
+                    out.u8(3);
+                    out.u32(d.vertices.len() as u32);
+                    for v in &d.vertices {
+                        [v.x, v.degree, v.offset, v.count]
+                            .into_iter()
+                            .for_each(|x| out.u32(x));
+                    }
+                    out.f64s(&d.vertex_means);
+                    out.u32(d.slots.len() as u32);
+                    for e in &d.slots {
+                        [e.s, e.twin, e.edge].into_iter().for_each(|x| out.u32(x));
+                    }
+                    out.u32(d.edges.len() as u32);
+                    for e in &d.edges {
+                        [e.e, e.count, e.from_slot]
+                            .into_iter()
+                            .for_each(|x| out.u32(x));
+                    }
+                    out.f64s(&d.edge_means);
+                }
+            }
+        }
+        order
+    }
+
+    /// Read a tree written by [`Tree::encode`]; returns it with the ids in written order.
+    /// Checks what can be checked locally (parents first, sizes, ids in range); the
+    /// tracker then materialises every leaf to check the maps themselves.
+    pub(crate) fn decode(input: &mut Decoder<'_>, d_v: usize) -> Result<(Tree, Vec<NodeId>)> {
+        let d_e = input.u32()? as usize;
+        let stride = d_e + d_v;
+        let n = input.count(29)?;
+        if n == 0 {
+            return Err(input.fail("it holds no hypothesis"));
+        }
+        let mut tree = Tree {
+            nodes: Arena::default(),
+            means: Vec::new(),
+            d_e,
+            d_v,
+            root: Id::new(0),
+            stack: Vec::new(),
+            path: Vec::new(),
+            scratch: Delta::default(),
+            empty: Delta::default(),
+        };
+        let mut ids: Vec<NodeId> = Vec::with_capacity(n);
+        for i in 0..n {
+            let parent = input.u32()?;
+            let parent = match (i, parent) {
+                (0, u32::MAX) => None,
+                (0, _) => return Err(input.fail("its first node is not the root")),
+                (_, p) if (p as usize) < i => Some(ids[p as usize]),
+                _ => return Err(input.fail("a node comes before its parent")),
+            };
+            let mut f = [0u32; 5];
+            for x in &mut f {
+                *x = input.u32()?;
+            }
+            let extent = Extent {
+                vertices: f[2],
+                edges: f[3],
+                slots: f[4],
+            };
+            let log_lik = input.f64()?;
+            let mut fresh_means = None;
+            let change = match input.u8()? {
+                0 => Change::Move { edge: input.u32()? },
+                1 => Change::NewVertex {
+                    slot: input.u32()?,
+                    degree: input.u32()?,
+                },
+                2 => Change::Closure {
+                    slot: input.u32()?,
+                    twin: input.u32()?,
+                },
+                3 => {
+                    let mut d = Delta::default();
+                    for _ in 0..input.count(16)? {
+                        let mut v = [0u32; 4];
+                        for x in &mut v {
+                            *x = input.u32()?;
+                        }
+                        d.vertices.push(VertexEntry {
+                            x: v[0],
+                            degree: v[1],
+                            offset: v[2],
+                            count: v[3],
+                        });
+                    }
+                    d.vertex_means = input.f64s(d.vertices.len() * d_v)?;
+                    for _ in 0..input.count(12)? {
+                        let (a, b, c) = (input.u32()?, input.u32()?, input.u32()?);
+                        d.slots.push(SlotEntry {
+                            s: a,
+                            twin: b,
+                            edge: c,
+                        });
+                    }
+                    for _ in 0..input.count(12)? {
+                        let (a, b, c) = (input.u32()?, input.u32()?, input.u32()?);
+                        d.edges.push(EdgeEntry {
+                            e: a,
+                            count: b,
+                            from_slot: c,
+                        });
+                    }
+                    d.edge_means = input.f64s(d.edges.len() * d_e)?;
+                    check_delta(&d, extent).map_err(|what| input.fail(what))?;
+                    Change::Merged(Box::new(d))
+                }
+                _ => return Err(input.fail("a node has an unknown kind of change")),
+            };
+            if !matches!(change, Change::Merged(_)) {
+                fresh_means = Some(input.f64s(stride)?);
+                let Some(p) = parent else {
+                    return Err(input.fail("the root is not a merged node"));
+                };
+                check_fresh(&change, extent, tree.nodes[p].extent)
+                    .map_err(|what| input.fail(what))?;
+            }
+            if f[0] >= extent.vertices {
+                return Err(input.fail("a node's vertex is outside its map"));
+            }
+            let id = tree.nodes.alloc(Node {
+                parent,
+                live_children: 0,
+                depth: u32::MAX,
+                vertex: f[0],
+                arrival: f[1],
+                extent,
+                log_lik,
+                change,
+            });
+            if let Some(p) = parent {
+                tree.nodes[p].live_children += 1;
+            }
+            if let Some(m) = fresh_means {
+                let end = (id.index() + 1) * stride;
+                if tree.means.len() < end {
+                    tree.means.resize(end, 0.0);
+                }
+                tree.means[id.index() * stride..end].copy_from_slice(&m);
+            }
+            ids.push(id);
+        }
+        tree.root = ids[0];
+        Ok((tree, ids))
+    }
+}
+
+/// A fresh node's change must fit its parent's map and its own size.
+fn check_fresh(
+    change: &Change,
+    ext: Extent,
+    parent: Extent,
+) -> std::result::Result<(), &'static str> {
+    let ok = match *change {
+        Change::Move { edge } => edge < parent.edges && ext == parent,
+        Change::NewVertex { slot, degree } => {
+            slot < parent.slots
+                && degree >= 1
+                && ext.vertices == parent.vertices + 1
+                && ext.edges == parent.edges + 1
+                && Some(ext.slots) == parent.slots.checked_add(degree)
+        }
+        Change::Closure { slot, twin } => {
+            slot < parent.slots
+                && twin < parent.slots
+                && slot != twin
+                && ext.vertices == parent.vertices
+                && ext.edges == parent.edges + 1
+                && ext.slots == parent.slots
+        }
+        Change::Merged(_) => true,
+    };
+    ok.then_some(())
+        .ok_or("a node's change does not fit its parent's map")
+}
+
+/// A merged delta's ids must lie in its node's map.
+fn check_delta(d: &Delta, ext: Extent) -> std::result::Result<(), &'static str> {
+    let vertices_ok = d.vertices.iter().all(|v| {
+        v.x < ext.vertices
+            && v.degree >= 1
+            && v.count >= 1
+            && v.offset
+                .checked_add(v.degree)
+                .is_some_and(|end| end <= ext.slots)
+    });
+    let slots_ok = d
+        .slots
+        .iter()
+        .all(|s| s.s < ext.slots && s.twin < ext.slots && s.edge < ext.edges);
+    let edges_ok = d
+        .edges
+        .iter()
+        .all(|e| e.e < ext.edges && e.count >= 1 && e.from_slot < ext.slots);
+    (vertices_ok && slots_ok && edges_ok)
+        .then_some(())
+        .ok_or("a node's changes lie outside its map")
 }

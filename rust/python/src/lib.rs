@@ -12,7 +12,7 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::types::{PyBytes, PyDict, PyTuple};
 use topo_slam_core as core;
 
 create_exception!(
@@ -210,6 +210,12 @@ pub struct TopoSlam {
 }
 
 impl TopoSlam {
+    fn from_checkpoint(py: Python<'_>, bytes: &[u8]) -> PyResult<Self> {
+        py.detach(|| core::Tracker::from_bytes(bytes))
+            .map(|tracker| TopoSlam { tracker })
+            .map_err(to_py)
+    }
+
     fn leaves(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
         let (d_e, d_v) = (
             self.tracker.edge_dim().unwrap_or(0),
@@ -374,6 +380,57 @@ impl TopoSlam {
         let reports = result.map_err(to_py)?;
         warn_if_cut(py, &reports)?;
         Ok(reports.into_iter().map(StepReport::from).collect())
+    }
+
+    /// Save the whole tracker (tree, options, step count) to `path` in the versioned
+    /// checkpoint format (docs/checkpoint-format.md). The file is written beside its
+    /// destination and renamed over it, so a failed save never leaves half a file in
+    /// place of a good one.
+    fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let tracker = &self.tracker;
+        py.detach(|| {
+            let bytes = tracker.to_bytes();
+            let name = path.file_name().ok_or_else(|| {
+                std::io::Error::new(std::io::ErrorKind::InvalidInput, "path names no file")
+            })?;
+            let mut tmp_name = std::ffi::OsString::from(".");
+            tmp_name.push(name);
+            tmp_name.push(format!(".{}.tmp", std::process::id()));
+            let tmp = path.with_file_name(tmp_name);
+            let write = || -> std::io::Result<()> {
+                use std::io::Write;
+                let mut f = std::fs::File::create(&tmp)?;
+                f.write_all(&bytes)?;
+                f.sync_all()?;
+                std::fs::rename(&tmp, &path)
+            };
+            write().inspect_err(|_| {
+                let _ = std::fs::remove_file(&tmp);
+            })
+        })
+        .map_err(PyErr::from)
+    }
+
+    /// A tracker saved by `save`. A truncated, damaged or newer-version file raises
+    /// `ValueError`.
+    #[staticmethod]
+    fn load(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+        let bytes = py.detach(|| std::fs::read(&path))?;
+        Self::from_checkpoint(py, &bytes)
+    }
+
+    /// Pickling (and `copy.deepcopy`) use the checkpoint format.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let py = slf.py();
+        let bytes = PyBytes::new(py, &slf.borrow().tracker.to_bytes());
+        Ok((slf.get_type().getattr("_from_checkpoint")?, (bytes,)))
+    }
+
+    #[staticmethod]
+    fn _from_checkpoint(py: Python<'_>, data: &[u8]) -> PyResult<Self> {
+        Self::from_checkpoint(py, data)
     }
 
     /// Steps taken.

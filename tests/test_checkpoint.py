@@ -1,0 +1,187 @@
+"""Checkpoints: `TopoSlam.save` / `TopoSlam.load` (and pickling) keep the whole tracker, so
+that loading and stepping on gives exactly what never stopping gives; bad files are refused
+with a clear error."""
+
+import copy
+import pickle
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import topo_slam
+from topo_slam.simulation import random_planar_world, random_walk
+
+OPTION_SETS = [
+    dict(edge_noise=0.04, vertex_noise=0.04),
+    dict(edge_noise=[0.04, 0.09], vertex_noise=[[0.04, 0.01], [0.01, 0.03]], gate=None),
+    dict(edge_noise=0.04, vertex_noise=0.04, posterior_threshold=0.0, planarity=False),
+    dict(edge_noise=0.04, vertex_noise=0.04, max_hypotheses=5, allow_self_loops=True),
+    dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        degree_test=False,
+        max_hypotheses=50,
+        on_limit="raise",
+        gate=9.0,
+    ),
+]
+
+
+def walk_for(options, seed, steps):
+    rng = np.random.default_rng(seed)
+    d_e = np.ndim(options["edge_noise"]) and len(options["edge_noise"])
+    d_v = np.ndim(options["vertex_noise"]) and len(options["vertex_noise"])
+    world = random_planar_world(
+        rng,
+        8,
+        edge_values=[np.full(max(d_e, 1), v) for v in (1.0, 2.0)],
+        vertex_values=[np.full(max(d_v, 1), v) for v in (1.0, 1.5)],
+    )
+    return random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+
+
+def state(slam):
+    return (
+        slam.k,
+        [
+            (
+                h.key(),
+                h.log_posterior,
+                h.log_likelihood,
+                h.edges,
+                h.vertex_means.tobytes(),
+                h.edge_means.tobytes(),
+                h.vertex_counts.tobytes(),
+                h.edge_counts.tobytes(),
+            )
+            for h in slam.hypotheses()
+        ],
+    )
+
+
+def drive(slam, steps):
+    """Step on; the reports, or the exception type that stopped it."""
+    out = []
+    for u, degree, z_e, z_v in steps:
+        try:
+            out.append(slam.step(int(u), int(degree), z_e, z_v))
+        except (topo_slam.TrackingLost, topo_slam.HypothesisLimitExceeded) as e:
+            out.append(type(e))
+            break
+    return out
+
+
+@pytest.mark.filterwarnings("ignore:max_hypotheses cut")
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    options=st.sampled_from(OPTION_SETS),
+    steps=st.integers(2, 25),
+    data=st.data(),
+)
+def test_load_and_continue_equals_never_stopping(tmp_path_factory, seed, options, steps, data):
+    walk = walk_for(options, seed, steps)
+    cut = data.draw(st.integers(0, steps), label="save after step")
+    all_steps = list(walk.steps())
+    start = (walk.initial_degree, walk.initial_vertex_measurement)
+    straight = topo_slam.TopoSlam(*start, **options)
+    stopped = topo_slam.TopoSlam(*start, **options)
+    first = drive(straight, all_steps[:cut])
+    assert drive(stopped, all_steps[:cut]) == first
+    if first and not isinstance(first[-1], topo_slam.StepReport):
+        return
+    path = tmp_path_factory.mktemp("ckpt") / "tracker.topo"
+    stopped.save(path)
+    loaded = topo_slam.TopoSlam.load(path)
+    assert state(loaded) == state(stopped)
+    for attr in (
+        "gate",
+        "posterior_threshold",
+        "degree_test",
+        "allow_self_loops",
+        "planarity",
+        "max_hypotheses",
+        "on_limit",
+        "edge_dim",
+        "vertex_dim",
+    ):
+        assert getattr(loaded, attr) == getattr(stopped, attr), attr
+    assert drive(loaded, all_steps[cut:]) == drive(straight, all_steps[cut:])
+    assert state(loaded) == state(straight)
+
+
+def test_pickle_and_deepcopy_round_trip():
+    options = OPTION_SETS[1]
+    walk = walk_for(options, 7, 12)
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    drive(slam, list(walk.steps()))
+    for clone in (pickle.loads(pickle.dumps(slam)), copy.deepcopy(slam)):
+        assert state(clone) == state(slam)
+        assert clone is not slam
+
+
+@pytest.fixture()
+def saved(tmp_path):
+    options = OPTION_SETS[0]
+    walk = walk_for(options, 3, 15)
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    drive(slam, list(walk.steps()))
+    path = tmp_path / "good.topo"
+    slam.save(path)
+    return slam, path
+
+
+def test_truncated_files_are_refused(saved, tmp_path):
+    slam, path = saved
+    data = path.read_bytes()
+    bad = tmp_path / "bad.topo"
+    for cut in sorted({0, 1, 7, 8, 12, 23, 24, 25, len(data) // 2, len(data) - 9, len(data) - 1}):
+        bad.write_bytes(data[:cut])
+        with pytest.raises(ValueError, match="checkpoint"):
+            topo_slam.TopoSlam.load(bad)
+
+
+@given(position=st.integers(0, 10**9), bit=st.integers(0, 7))
+def test_damaged_files_are_refused(tmp_path_factory, position, bit):
+    options = OPTION_SETS[0]
+    walk = walk_for(options, 3, 10)
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    drive(slam, list(walk.steps()))
+    path = tmp_path_factory.mktemp("dmg") / "t.topo"
+    slam.save(path)
+    data = bytearray(path.read_bytes())
+    data[position % len(data)] ^= 1 << bit
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="checkpoint"):
+        topo_slam.TopoSlam.load(path)
+
+
+def test_a_newer_version_is_refused_with_a_clear_message(saved):
+    _, path = saved
+    data = bytearray(path.read_bytes())
+    data[8:12] = (99).to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="newer"):
+        topo_slam.TopoSlam.load(path)
+
+
+def test_other_files_are_refused(tmp_path):
+    p = tmp_path / "x.topo"
+    p.write_text("not a checkpoint at all, just text that is long enough")
+    with pytest.raises(ValueError, match="magic"):
+        topo_slam.TopoSlam.load(p)
+    with pytest.raises(FileNotFoundError):
+        topo_slam.TopoSlam.load(tmp_path / "missing.topo")
+
+
+def test_save_replaces_atomically_and_leaves_no_temporary_file(saved, tmp_path):
+    slam, path = saved
+    before = path.read_bytes()
+    slam.save(path)
+    assert path.read_bytes() == before  # same tracker, same bytes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.topo"]
+    with pytest.raises(OSError):
+        slam.save(tmp_path / "no-such-dir" / "t.topo")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.topo"]
+    assert path.read_bytes() == before
