@@ -16,6 +16,8 @@ pub enum Error {
         leaves: usize,
         max: usize,
     },
+    /// The caller's interrupt check said stop; the tracker is left at step `step - 1`.
+    Interrupted { step: usize },
 }
 
 impl Error {
@@ -34,6 +36,11 @@ impl fmt::Display for Error {
             Error::TrackingLost { step, reason } => write!(
                 f,
                 "tracking lost at step {step}: {reason}; the tracker is left at step {}",
+                step - 1
+            ),
+            Error::Interrupted { step } => write!(
+                f,
+                "interrupted during step {step}; the tracker is left at step {}",
                 step - 1
             ),
             Error::LimitExceeded { step, leaves, max } => write!(

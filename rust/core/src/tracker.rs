@@ -9,6 +9,9 @@ use crate::planarity::Faces;
 use crate::scoring::log_sum_exp;
 use crate::tree::{Change, ChildSpec, Memory, NodeId, Tree};
 
+/// How many leaves a step expands between two questions to its interrupt check.
+const INTERRUPT_EVERY: usize = 512;
+
 /// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
 /// request.
 pub const MAX_DEGREE: i64 = 1 << 16;
@@ -250,6 +253,19 @@ impl Tracker {
 
     /// One step of the filter. On error nothing changes.
     pub fn step(&mut self, u: i64, degree: i64, z_e: &[f64], z_v: &[f64]) -> Result<StepReport> {
+        self.step_interruptible(u, degree, z_e, z_v, &mut || false)
+    }
+
+    /// [`Tracker::step`] that asks `interrupted` now and then while it expands; when it
+    /// says yes the step is abandoned with [`Error::Interrupted`] and nothing changes.
+    pub fn step_interruptible(
+        &mut self,
+        u: i64,
+        degree: i64,
+        z_e: &[f64],
+        z_v: &[f64],
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<StepReport> {
         self.check_step(degree, z_e, z_v)?;
         let fixing_dim = self.d_e.is_none();
         if fixing_dim {
@@ -263,7 +279,7 @@ impl Tracker {
             z_e,
             z_v,
         };
-        let result = self.expand_and_prune(&inputs);
+        let result = self.expand_and_prune(&inputs, interrupted);
         if result.is_err() && fixing_dim {
             self.d_e = None;
             self.tree.set_edge_dim(0);
@@ -272,7 +288,11 @@ impl Tracker {
         result
     }
 
-    fn expand_and_prune(&mut self, inputs: &Inputs<'_>) -> Result<StepReport> {
+    fn expand_and_prune(
+        &mut self,
+        inputs: &Inputs<'_>,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<StepReport> {
         let k = self.k + 1;
         let mut report = StepReport {
             step: k,
@@ -282,7 +302,14 @@ impl Tracker {
         let mut brood = Brood::new(k, tau);
         let mut scratch = Scratch::new(self.d_e.unwrap_or(0), self.d_v);
         self.tree.reset_cursor(&mut self.map);
-        for &leaf in &self.leaves {
+        for (i, &leaf) in self.leaves.iter().enumerate() {
+            if i % INTERRUPT_EVERY == INTERRUPT_EVERY - 1 && interrupted() {
+                self.tree.reset_cursor(&mut self.map);
+                for &c in brood.children.iter().flatten() {
+                    self.tree.release(c, false);
+                }
+                return Err(Error::Interrupted { step: k });
+            }
             self.tree.goto_parent(&mut self.map, leaf);
             expand(
                 &mut self.tree,
@@ -671,15 +698,16 @@ fn expand(
 impl Tracker {
     /// Run whole sequences: `us` and `degrees` of length `K`, `z_e` and `z_v` row-major with
     /// `K` rows. Every row is checked before the first step, so a rejected call changes
-    /// nothing. `keep_going` is asked after each step; when it says no, the run stops there.
-    /// On a lost track the tracker stays at the last completed step.
+    /// nothing. `interrupted` is asked between steps and now and then within them (see
+    /// [`Tracker::step_interruptible`]). On a lost track or an interrupt the tracker stays
+    /// at the last completed step.
     pub fn run(
         &mut self,
         us: &[i64],
         degrees: &[i64],
         z_e: &[f64],
         z_v: &[f64],
-        mut keep_going: impl FnMut(&StepReport) -> bool,
+        interrupted: &mut dyn FnMut() -> bool,
     ) -> Result<Vec<StepReport>> {
         let k = us.len();
         for (name, len) in [("degrees", degrees.len())] {
@@ -731,16 +759,17 @@ impl Tracker {
         }
         let mut reports = Vec::with_capacity(k);
         for i in 0..k {
-            let r = self.step(
+            if interrupted() {
+                return Err(Error::Interrupted { step: self.k + 1 });
+            }
+            let r = self.step_interruptible(
                 us[i],
                 degrees[i],
                 &z_e[i * d_e..(i + 1) * d_e],
                 &z_v[i * d_v..(i + 1) * d_v],
+                interrupted,
             )?;
             reports.push(r);
-            if !keep_going(&r) {
-                break;
-            }
         }
         Ok(reports)
     }

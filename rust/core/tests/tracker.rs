@@ -103,3 +103,36 @@ fn the_live_tree_has_fewer_than_two_nodes_per_leaf() {
         t.num_leaves()
     );
 }
+
+#[test]
+fn an_interrupted_step_or_run_changes_nothing() {
+    // The exhaustive tree of a walk, grown until a step is wide enough to ask its check.
+    let world = scenario::office(5, 4, 0.6, 0.5, 7);
+    let walk = scenario::walk(&world, 60, 0.1, 2);
+    let opts = options(0.1, None, 0.0, false);
+    let mut t = Tracker::new(walk.initial_degree, &[walk.z_v0], opts.clone()).unwrap();
+    while t.num_leaves() < 512 {
+        let (u, d, ze, zv) = walk.steps[t.k()];
+        t.step(u, d, &[ze], &[zv]).unwrap();
+    }
+    let k = t.k();
+    let before = t.hypotheses(None);
+    let (u, d, ze, zv) = walk.steps[k];
+    let err = t
+        .step_interruptible(u, d, &[ze], &[zv], &mut || true)
+        .unwrap_err();
+    assert_eq!(err, topo_slam_core::Error::Interrupted { step: k + 1 });
+    let rest = &walk.steps[k..k + 3];
+    let us: Vec<i64> = rest.iter().map(|s| s.0).collect();
+    let ds: Vec<i64> = rest.iter().map(|s| s.1).collect();
+    let zes: Vec<f64> = rest.iter().map(|s| s.2).collect();
+    let zvs: Vec<f64> = rest.iter().map(|s| s.3).collect();
+    let err = t.run(&us, &ds, &zes, &zvs, &mut || true).unwrap_err();
+    assert_eq!(err, topo_slam_core::Error::Interrupted { step: k + 1 });
+    assert_eq!(t.k(), k);
+    assert_eq!(t.hypotheses(None), before);
+    // And it steps on as if nothing had happened.
+    let mut straight = run(&walk, k + 3, opts);
+    t.run(&us, &ds, &zes, &zvs, &mut || false).unwrap();
+    assert_eq!(t.hypotheses(None), straight.hypotheses(None));
+}

@@ -10,7 +10,7 @@ mod convert;
 use convert::Given;
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyKeyboardInterrupt, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyTuple};
 use topo_slam_core as core;
@@ -34,6 +34,7 @@ pub(crate) fn to_py(err: core::Error) -> PyErr {
         e @ core::Error::InvalidArgument { .. } => PyValueError::new_err(e.to_string()),
         e @ core::Error::TrackingLost { .. } => TrackingLost::new_err(e.to_string()),
         e @ core::Error::LimitExceeded { .. } => HypothesisLimitExceeded::new_err(e.to_string()),
+        e @ core::Error::Interrupted { .. } => PyKeyboardInterrupt::new_err(e.to_string()),
     }
 }
 
@@ -243,8 +244,34 @@ fn warn_if_cut(py: Python<'_>, reports: &[core::StepReport]) -> PyResult<()> {
     PyErr::warn(py, &category, &std::ffi::CString::new(msg)?, 1)
 }
 
-/// How often a long `run` looks for Ctrl-C.
+/// How often heavy work looks for Ctrl-C.
 const SIGNAL_CHECK: Duration = Duration::from_millis(50);
+
+/// Run core work with the GIL released, looking for Ctrl-C (and other signals) about every
+/// `SIGNAL_CHECK`, and turn its errors into Python exceptions. A signal handler's
+/// exception (KeyboardInterrupt) is raised as it is; the work stops where the core says.
+fn detached<T: Send>(
+    py: Python<'_>,
+    work: impl FnOnce(&mut dyn FnMut() -> bool) -> core::Result<T> + Send,
+) -> PyResult<T> {
+    let mut signal: Option<PyErr> = None;
+    let result = py.detach(|| {
+        let mut last = Instant::now();
+        let mut interrupted = || {
+            if last.elapsed() < SIGNAL_CHECK {
+                return false;
+            }
+            last = Instant::now();
+            signal = Python::attach(|py| py.check_signals().err());
+            signal.is_some()
+        };
+        work(&mut interrupted)
+    });
+    match (result, signal) {
+        (Err(core::Error::Interrupted { .. }), Some(e)) => Err(e),
+        (result, _) => result.map_err(to_py),
+    }
+}
 
 #[pymethods]
 impl TopoSlam {
@@ -331,9 +358,9 @@ impl TopoSlam {
         let z_e = convert::vector(edge_measurement, "edge_measurement")?;
         let z_v = convert::vector(vertex_measurement, "vertex_measurement")?;
         let tracker = &mut self.tracker;
-        let report = py
-            .detach(|| tracker.step(u, degree, &z_e, &z_v))
-            .map_err(to_py)?;
+        let report = detached(py, |interrupted| {
+            tracker.step_interruptible(u, degree, &z_e, &z_v, interrupted)
+        })?;
         warn_if_cut(py, std::slice::from_ref(&report))?;
         Ok(report.into())
     }
@@ -362,22 +389,9 @@ impl TopoSlam {
             }
         }
         let tracker = &mut self.tracker;
-        let mut interrupt: Option<PyErr> = None;
-        let result = py.detach(|| {
-            let mut last = Instant::now();
-            tracker.run(&us, &degrees, &z_e, &z_v, |_| {
-                if last.elapsed() < SIGNAL_CHECK {
-                    return true;
-                }
-                last = Instant::now();
-                interrupt = Python::attach(|py| py.check_signals().err());
-                interrupt.is_none()
-            })
-        });
-        if let Some(e) = interrupt {
-            return Err(e);
-        }
-        let reports = result.map_err(to_py)?;
+        let reports = detached(py, |interrupted| {
+            tracker.run(&us, &degrees, &z_e, &z_v, interrupted)
+        })?;
         warn_if_cut(py, &reports)?;
         Ok(reports.into_iter().map(StepReport::from).collect())
     }
