@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 import topo_slam
-from topo_slam import simulation
+from topo_slam import maps, simulation
 
 __all__ = ["main"]
 
@@ -372,6 +372,10 @@ def run_demo(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------
 # Entry point
 # --------------------------------------------------------------------------------------
+
+
+# Subcommands defined beside what they drive.
+subcommand("gvg")(maps.add_cli)
 
 
 def build_parser() -> argparse.ArgumentParser:
