@@ -42,29 +42,35 @@ struct Case {
 fn cases() -> Vec<Case> {
     let floor = scenario::office(5, 4, 0.6, 0.5, 7);
     let big = scenario::office(7, 5, 0.6, 0.4, 11);
+    let wide = scenario::office(8, 6, 0.6, 0.5, 7);
     vec![
         // The paper's tests on an aliased office floor.
         Case {
-            name: "office-20-junctions/paper-defaults/300-steps",
+            name: "office-5x4/paper-tests/300-steps",
             walk: scenario::walk(&floor, 300, 0.1, 1),
             opts: options(0.1, Some(16.0), 1e-6, true),
         },
-        // A larger floor, more noise: a wide tree.
+        // A larger floor, more noise.
         Case {
-            name: "office-35-junctions/paper-defaults/400-steps",
-            walk: scenario::walk(&big, 400, 0.15, 2),
+            name: "office-7x5/paper-tests/400-steps",
+            walk: scenario::walk(&big, 400, 0.15, 1),
             opts: options(0.15, Some(16.0), 1e-6, true),
         },
-        // No risky test: the exhaustive tree, short.
+        // A lower threshold keeps a wide tree (about 2500 leaves at the peak).
         Case {
-            name: "office-20-junctions/exhaustive/14-steps",
-            walk: scenario::walk(&floor, 14, 0.1, 3),
+            name: "office-8x6/tau-1e-9/300-steps",
+            walk: scenario::walk(&wide, 300, 0.2, 1),
+            opts: options(0.2, Some(16.0), 1e-9, true),
+        },
+        // No risky test: the exhaustive tree, short, with and without planarity.
+        Case {
+            name: "office-5x4/exhaustive/22-steps",
+            walk: scenario::walk(&floor, 22, 0.1, 1),
             opts: options(0.1, None, 0.0, true),
         },
-        // As above without planarity: what the planarity test saves.
         Case {
-            name: "office-20-junctions/exhaustive-no-planarity/14-steps",
-            walk: scenario::walk(&floor, 14, 0.1, 3),
+            name: "office-5x4/exhaustive-no-planarity/22-steps",
+            walk: scenario::walk(&floor, 22, 0.1, 1),
             opts: options(0.1, None, 0.0, false),
         },
     ]

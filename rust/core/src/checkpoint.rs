@@ -108,8 +108,9 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// Frame a payload: header, payload, checksum.
-pub(crate) fn seal(payload: Vec<u8>) -> Vec<u8> {
+/// Frame a payload: header, payload, checksum. Public so that a fuzzer can reach the
+/// payload checks behind the checksum.
+pub fn seal(payload: Vec<u8>) -> Vec<u8> {
     let mut out = Vec::with_capacity(payload.len() + 32);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());

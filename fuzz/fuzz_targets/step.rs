@@ -1,0 +1,63 @@
+//! The tracker's step on arbitrary options and inputs: it may refuse them, but it must never
+//! panic, and what it accepts must leave normalised leaves whose maps are rotation systems.
+
+#![no_main]
+
+mod bytes;
+
+use bytes::Bytes;
+use libfuzzer_sys::fuzz_target;
+use topo_slam_core::{Noise, OnLimit, Options, Tracker};
+
+fn noise(b: &mut Bytes, name: &'static str, dim: usize) -> Option<Noise> {
+    match b.u8() % 3 {
+        0 => Noise::isotropic(name, b.f64()).ok(),
+        1 => Noise::diagonal(name, &(0..dim).map(|_| b.f64()).collect::<Vec<_>>()).ok(),
+        _ => Noise::matrix(name, dim, &(0..dim * dim).map(|_| b.f64()).collect::<Vec<_>>()).ok(),
+    }
+}
+
+fuzz_target!(|data: &[u8]| {
+    let mut b = Bytes(data);
+    let (d_e, d_v) = (1 + b.u8() as usize % 2, 1 + b.u8() as usize % 2);
+    let (Some(edge_noise), Some(vertex_noise)) = (noise(&mut b, "e", d_e), noise(&mut b, "v", d_v))
+    else {
+        return;
+    };
+    let flags = b.u8();
+    let options = Options {
+        gate: (flags & 1 != 0).then(|| b.f64()),
+        posterior_threshold: if flags & 2 != 0 { b.f64() } else { 0.0 },
+        degree_test: flags & 4 != 0,
+        allow_self_loops: flags & 8 != 0,
+        planarity: flags & 16 != 0,
+        // Bound the tree so that a case stays small.
+        max_hypotheses: Some(1 + b.u8() as usize * 8),
+        on_limit: if flags & 32 != 0 { OnLimit::Raise } else { OnLimit::KeepBest },
+        ..Options::new(edge_noise, vertex_noise)
+    };
+    let degree0 = i64::from(b.u8() % 7) - 1;
+    let z_v0: Vec<f64> = (0..d_v).map(|_| b.f64()).collect();
+    let Ok(mut t) = Tracker::new(degree0, &z_v0, options) else {
+        return;
+    };
+    for _ in 0..40 {
+        if b.is_empty() {
+            break;
+        }
+        let u = if b.u8() % 4 == 0 { b.i64() } else { i64::from(b.u8() % 5) };
+        let degree = if b.u8() % 8 == 0 { b.i64() } else { 1 + i64::from(b.u8() % 4) };
+        let z_e: Vec<f64> = (0..d_e).map(|_| b.f64()).collect();
+        let z_v: Vec<f64> = (0..d_v).map(|_| b.f64()).collect();
+        if t.step(u, degree, &z_e, &z_v).is_err() {
+            continue;
+        }
+        let leaves = t.hypotheses(None);
+        assert_eq!(leaves.len(), t.num_leaves());
+        let total: f64 = leaves.iter().map(|h| h.log_posterior.exp()).sum();
+        assert!((total - 1.0).abs() < 1e-6 || !total.is_finite(), "posteriors sum to {total}");
+        for h in &leaves {
+            assert!(topo_slam_core::planarity::genus(&h.map.slots).is_ok());
+        }
+    }
+});
