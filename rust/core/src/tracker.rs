@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::map::{Extent, Map, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
 use crate::planarity::Faces;
-use crate::scoring::log_sum_exp;
+use crate::scoring::log_normalise;
 use crate::tree::{Change, ChildSpec, Memory, NodeId, Tree};
 
 /// How many leaves a step expands between two questions to its interrupt check.
@@ -335,11 +335,10 @@ impl Tracker {
         }
         // Posterior (MODEL.md 5): log L - N log k, normalised over every child that passed
         // tests 1-3, including those already known to fail test 4.
-        let z = log_sum_exp(brood.scores.iter().copied());
-        if z == f64::NEG_INFINITY {
+        let Some(normalised) = log_normalise(&brood.scores) else {
             self.discard(&brood);
             return Err(lost("every hypothesis has zero likelihood"));
-        }
+        };
         let ln_tau = if tau > 0.0 {
             tau.ln()
         } else {
@@ -347,8 +346,7 @@ impl Tracker {
         };
         let mut leaves = Vec::with_capacity(brood.scores.len());
         let mut posts = Vec::with_capacity(brood.scores.len());
-        for (&c, &u) in brood.children.iter().zip(&brood.scores) {
-            let p = u - z;
+        for (&c, &p) in brood.children.iter().zip(&normalised) {
             if let Some(c) = c {
                 if p >= ln_tau {
                     leaves.push(c);
@@ -376,9 +374,9 @@ impl Tracker {
         }
 
         // Commit: nothing below can fail.
-        for (&c, &u) in brood.children.iter().zip(&brood.scores) {
+        for (&c, &p) in brood.children.iter().zip(&normalised) {
             if let Some(c) = c {
-                if u - z < ln_tau {
+                if p < ln_tau {
                     self.tree.release(c, false);
                 }
             }
@@ -387,8 +385,7 @@ impl Tracker {
             self.tree.release(c, false);
         }
         if report.pruned_posterior + report.pruned_limit > 0 {
-            let z = log_sum_exp(posts.iter().copied());
-            posts.iter_mut().for_each(|p| *p -= z);
+            posts = log_normalise(&posts).expect("the best survivor has a finite log");
         }
         for &old in &self.leaves {
             if self.tree.node(old).live_children() == 0 {

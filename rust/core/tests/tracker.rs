@@ -136,3 +136,30 @@ fn an_interrupted_step_or_run_changes_nothing() {
     t.run(&us, &ds, &zes, &zvs, &mut || false).unwrap();
     assert_eq!(t.hypotheses(None), straight.hypotheses(None));
 }
+
+#[test]
+fn posteriors_stay_normalised_at_extreme_log_likelihoods() {
+    // Found by the fuzzer: a variance of 2e-308 makes every log-likelihood about -1e308,
+    // where `x - (max + log sum)` loses the log sum and four equal leaves summed to 4.
+    let opts = Options {
+        gate: None,
+        posterior_threshold: 0.0,
+        degree_test: false,
+        allow_self_loops: true,
+        planarity: false,
+        ..Options::new(
+            Noise::isotropic("edge_noise", 2.2250738585072014e-308).unwrap(),
+            Noise::matrix("vertex_noise", 1, &[0.890869140625]).unwrap(),
+        )
+    };
+    let mut t = Tracker::new(4, &[1.0], opts).unwrap();
+    t.step(0, 4, &[15.999755859375], &[15.999755859375])
+        .unwrap();
+    t.step(0, 4, &[15.996826171875], &[0.7529296875]).unwrap();
+    let total: f64 = t
+        .hypotheses(None)
+        .iter()
+        .map(|h| h.log_posterior.exp())
+        .sum();
+    assert!((total - 1.0).abs() < 1e-12, "posteriors sum to {total}");
+}
