@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 import topo_slam
-from topo_slam import maps, simulation
+from topo_slam import experiments, maps, simulation
 
 __all__ = ["main"]
 
@@ -376,6 +376,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
 # Subcommands defined beside what they drive.
 subcommand("gvg")(maps.add_cli)
+subcommand("experiment")(experiments.add_experiment_parser)
+subcommand("sweep")(experiments.add_sweep_parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
