@@ -1204,3 +1204,29 @@ def test_nearly_symmetric_noise_is_accepted_and_symmetrised():
     s = make(edge_noise=r, initial_vertex_measurement=[1.0], vertex_noise=0.04)
     s.step(0, 3, [1.0, 2.0], 1.0)
     assert s.edge_dim == 2
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(gate=np.True_), "gate"),
+        (dict(posterior_threshold=np.False_), "posterior_threshold"),
+        (dict(gate=10**400), "gate"),
+        (dict(initial_vertex_measurement=[True, 2.0]), "initial_vertex_measurement"),
+        (dict(edge_noise=[[1.0, False], [0.0, 1.0]]), "edge_noise"),
+    ],
+)
+def test_bools_and_huge_numbers_are_refused_where_numbers_belong(kwargs, name):
+    # Found in review: numpy reads bools inside sequences (and numpy bools) as numbers.
+    args = dict(
+        initial_degree=3, initial_vertex_measurement=[1.0, 2.0], edge_noise=1.0, vertex_noise=1.0
+    )
+    args.update(kwargs)
+    with pytest.raises((TypeError, ValueError), match=name):
+        topo_slam.TopoSlam(**args)
+
+
+@pytest.mark.parametrize("slots", [[{(0, 1): 1}], [{1, 2}], {0: [None]}])
+def test_genus_refuses_mappings_and_sets(slots):
+    with pytest.raises(TypeError, match="slots"):
+        topo_slam.genus(slots)

@@ -185,3 +185,23 @@ def test_save_replaces_atomically_and_leaves_no_temporary_file(saved, tmp_path):
         slam.save(tmp_path / "no-such-dir" / "t.topo")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["good.topo"]
     assert path.read_bytes() == before
+
+
+def test_a_tracker_with_impossible_leaves_round_trips():
+    # Found in review: leaves of log-likelihood -inf (kept with gate and threshold off) made
+    # the loader refuse a tracker's own checkpoint.
+    slam = topo_slam.TopoSlam(
+        2,
+        0.0,
+        edge_noise=1.0,
+        vertex_noise=1.0,
+        gate=None,
+        posterior_threshold=0.0,
+        allow_self_loops=True,
+        planarity=False,
+        degree_test=False,
+    )
+    slam.step(1, 3, 1.0, 1.0)
+    slam.step(1, 2, -1e200, 1e200)
+    assert any(h.log_likelihood == float("-inf") for h in slam.hypotheses())
+    assert state(pickle.loads(pickle.dumps(slam))) == state(slam)

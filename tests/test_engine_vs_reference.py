@@ -143,3 +143,26 @@ def test_engine_agrees_with_reference(
         assert_same_leaves(slam, ref)
         if len(ref.leaves) > MAX_LEAVES:
             break
+
+
+def test_leaves_of_zero_likelihood_are_kept_when_the_posterior_test_is_off():
+    # Found in review: with every score so far -inf, `score - best` is NaN, and an early
+    # "certain to fail the posterior test" check once dropped children although tau = 0.
+    options = dict(
+        edge_noise=1.0,
+        vertex_noise=1.0,
+        gate=None,
+        posterior_threshold=0.0,
+        degree_test=False,
+        allow_self_loops=True,
+        planarity=False,
+    )
+    slam = topo_slam.TopoSlam(3, 1e200, **options)
+    ref = Reference(3, 1e200, **options)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the reference's overflow
+        for u, degree, z_e, z_v in [(0, 1, 1e200, 1e200), (2, 3, 0.0, 1e200)]:
+            expected = ref.step(u, degree, z_e, z_v)
+            report = slam.step(u, degree, z_e, z_v)
+            assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+    assert {h.key() for h in slam.hypotheses()} == {h.key() for h in ref.leaves}

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 import topo_slam
-from topo_slam import experiments, maps, simulation
+from topo_slam import experiments, logs, maps, simulation
 
 __all__ = ["main"]
 
@@ -378,6 +378,8 @@ def run_demo(args: argparse.Namespace) -> int:
 subcommand("gvg")(maps.add_cli)
 subcommand("experiment")(experiments.add_experiment_parser)
 subcommand("sweep")(experiments.add_sweep_parser)
+subcommand("run")(logs.add_cli)
+subcommand("simulate")(logs.add_simulate_cli)
 
 
 def build_parser() -> argparse.ArgumentParser:

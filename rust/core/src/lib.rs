@@ -8,10 +8,10 @@
 mod arena;
 pub mod checkpoint;
 pub mod error;
-pub mod map;
+mod map;
 pub mod noise;
 pub mod planarity;
-pub mod scoring;
+mod scoring;
 pub mod tracker;
 mod tree;
 

@@ -81,17 +81,8 @@ impl Map {
         self.undo_means.clear();
     }
 
-    pub fn d_e(&self) -> usize {
-        self.d_e
-    }
-    pub fn d_v(&self) -> usize {
-        self.d_v
-    }
     pub fn num_vertices(&self) -> u32 {
         self.extent.vertices
-    }
-    pub fn num_edges(&self) -> u32 {
-        self.extent.edges
     }
     pub fn num_slots(&self) -> u32 {
         self.extent.slots
@@ -265,16 +256,6 @@ impl Map {
         });
         self.twin[si] = twin;
         self.slot_edge[si] = edge;
-    }
-
-    /// Bytes held by the working map's buffers.
-    pub fn heap_bytes(&self) -> usize {
-        use std::mem::size_of;
-        (self.degree.capacity() + self.offset.capacity() + self.vcount.capacity()) * 4
-            + (self.vmean.capacity() + self.emean.capacity() + self.undo_means.capacity()) * 8
-            + (self.twin.capacity() + self.slot_edge.capacity() + self.owner.capacity()) * 4
-            + (self.ecount.capacity() + self.from_slot.capacity()) * 4
-            + self.undo.capacity() * size_of::<Undo>()
     }
 }
 

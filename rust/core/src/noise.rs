@@ -75,7 +75,8 @@ impl Noise {
         let sym: Vec<f64> = (0..dim * dim)
             .map(|ij| {
                 let (i, j) = (ij / dim, ij % dim);
-                0.5 * (m[i * dim + j] + m[j * dim + i])
+                // Halves first: the sum of two entries near f64::MAX would overflow.
+                0.5 * m[i * dim + j] + 0.5 * m[j * dim + i]
             })
             .collect();
         let chol = cholesky(dim, &sym).ok_or_else(|| {
@@ -103,20 +104,6 @@ impl Noise {
         match self {
             Noise::Isotropic { .. } => None,
             Noise::Full { dim, .. } => Some(*dim),
-        }
-    }
-
-    /// The covariance as a row-major `dim x dim` matrix.
-    pub fn covariance(&self, dim: usize) -> Vec<f64> {
-        match self {
-            Noise::Isotropic { variance } => {
-                let mut m = vec![0.0; dim * dim];
-                for i in 0..dim {
-                    m[i * dim + i] = *variance;
-                }
-                m
-            }
-            Noise::Full { covariance, .. } => covariance.clone(),
         }
     }
 

@@ -3,9 +3,10 @@
 //! connected component. Unexplored slots are pendant stubs: they keep their place in the
 //! cyclic order but are skipped when tracing.
 //!
-//! Two forms: [`genus`], a full check of any rotation system, and [`Faces`], the labels of a
-//! map's faces computed once per parent so that each of its loop closures is tested in
-//! O(1): joining two corners keeps a planar map planar iff they lie on the same face.
+//! Two forms share one face tracer: [`genus`], a full check of any rotation system, and
+//! [`Faces`], the incremental test of the expansion: a loop closure of a planar parent is
+//! planar iff its two corners lie on the same face, so one face is traced per parent (the
+//! departure corner's) and each closure then costs a scan of its vertex's slots.
 
 use crate::error::{Error, Result};
 use crate::map::{Map, UNEXPLORED};
@@ -20,12 +21,14 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
     let mut offset = Vec::with_capacity(n + 1);
     offset.push(0usize);
     for row in slots {
-        offset.push(offset.last().unwrap() + row.len());
+        offset.push(offset.last().expect("offsets start at 0") + row.len());
     }
     let total = offset[n];
     let mut twin = vec![NONE; total];
+    let mut owner = vec![0u32; total];
     for (x, row) in slots.iter().enumerate() {
         for (s, t) in row.iter().enumerate() {
+            owner[offset[x] + s] = x as u32;
             let Some((w, b)) = *t else { continue };
             let (w, b) = (w as usize, b as usize);
             if w >= n || b >= slots[w].len() {
@@ -49,17 +52,26 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
             twin[offset[x] + s] = (offset[w] + b) as u32;
         }
     }
-    let owner: Vec<u32> = (0..n)
-        .flat_map(|x| std::iter::repeat_n(x as u32, slots[x].len()))
-        .collect();
-    let succ = successors(
-        n,
-        |x| offset[x] as u32,
-        |x| slots[x].len() as u32,
-        |s| twin[s as usize],
-    );
-    let mut faces = vec![NONE; total];
-    let num_faces = trace_faces(|s| twin[s as usize], &succ, &mut faces);
+    // Faces, by tracing from every half-edge not yet on one.
+    let next = |t: u32| {
+        let x = owner[t as usize] as usize;
+        let (off, end) = (offset[x] as u32, offset[x + 1] as u32);
+        next_explored(off, end, t, |h| twin[h as usize] != NONE)
+            .expect("a slot that is a twin is explored")
+    };
+    let mut face = vec![NONE; total];
+    let mut faces = 0u32;
+    for start in 0..total as u32 {
+        if twin[start as usize] != NONE && face[start as usize] == NONE {
+            trace_face(
+                start,
+                |h| twin[h as usize],
+                next,
+                |h| face[h as usize] = faces,
+            );
+            faces += 1;
+        }
+    }
 
     // Components over explored edges (union-find on vertices).
     let mut parent: Vec<usize> = (0..n).collect();
@@ -72,10 +84,8 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
     }
     for s in 0..total {
         if twin[s] != NONE {
-            let (a, b) = (
-                find(&mut parent, owner[s] as usize),
-                find(&mut parent, owner[twin[s] as usize] as usize),
-            );
+            let a = find(&mut parent, owner[s] as usize);
+            let b = find(&mut parent, owner[twin[s] as usize] as usize);
             parent[a] = b;
         }
     }
@@ -87,14 +97,14 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
         let r = find(&mut parent, x);
         v[r] += 1;
     }
-    let mut counted = vec![false; num_faces as usize];
+    let mut counted = vec![false; faces as usize];
     for s in 0..total {
         if twin[s] == NONE {
             continue;
         }
         let r = find(&mut parent, owner[s] as usize);
         half[r] += 1;
-        let l = faces[s] as usize;
+        let l = face[s] as usize;
         if !counted[l] {
             counted[l] = true;
             f[r] += 1;
@@ -111,66 +121,31 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
     Ok(g as u32)
 }
 
-/// Per global slot: for an explored slot, the next explored slot after it at its vertex
-/// (itself when alone); for an unexplored slot, the next explored slot after it; `NONE` at
-/// a vertex with no explored slot.
-fn successors(
-    n: usize,
-    offset: impl Fn(usize) -> u32,
-    degree: impl Fn(usize) -> u32,
-    twin: impl Fn(u32) -> u32,
-) -> Vec<u32> {
-    let total = if n == 0 {
-        0
-    } else {
-        (offset(n - 1) + degree(n - 1)) as usize
-    };
-    let mut succ = vec![NONE; total];
-    fill_successors(n, offset, degree, twin, &mut succ);
-    succ
+/// The next explored slot after global slot `s` among the slots `off..end` of its vertex,
+/// cyclically (`s` itself when it is the only one), or `None` when none is explored.
+#[inline]
+fn next_explored(off: u32, end: u32, s: u32, explored: impl Fn(u32) -> bool) -> Option<u32> {
+    // Forward from the slot after `s`, wrapping once, without a division per slot.
+    (s + 1..end).chain(off..=s).find(|&t| explored(t))
 }
 
-fn fill_successors(
-    n: usize,
-    offset: impl Fn(usize) -> u32,
-    degree: impl Fn(usize) -> u32,
+/// Walk the face of explored half-edge `start` with `phi(h) = next(twin(h))`, visiting each
+/// of its half-edges once. `phi` is a permutation when twins are mutual, so this ends.
+#[inline]
+fn trace_face(
+    start: u32,
     twin: impl Fn(u32) -> u32,
-    succ: &mut [u32],
+    next: impl Fn(u32) -> u32,
+    mut visit: impl FnMut(u32),
 ) {
-    for x in 0..n {
-        let (off, d) = (offset(x), degree(x));
-        // Walk the cycle backwards twice so every slot sees the next explored one.
-        let mut next = NONE;
-        for i in (0..2 * d).rev() {
-            let s = off + i % d;
-            if i < d {
-                succ[s as usize] = next;
-            }
-            if twin(s) != NONE {
-                next = s;
-            }
+    let mut h = start;
+    loop {
+        visit(h);
+        h = next(twin(h));
+        if h == start {
+            break;
         }
-        // An explored slot alone at its vertex is its own successor: the walk above gives
-        // exactly that, since `next` wraps around to it.
     }
-}
-
-/// Label every explored half-edge with its face (`label` must be all `NONE` and as long as
-/// `succ`); returns the number of faces.
-fn trace_faces(twin: impl Fn(u32) -> u32, succ: &[u32], label: &mut [u32]) -> u32 {
-    let mut faces = 0;
-    for start in 0..label.len() as u32 {
-        if twin(start) == NONE || label[start as usize] != NONE {
-            continue;
-        }
-        let mut s = start;
-        while label[s as usize] == NONE {
-            label[s as usize] = faces;
-            s = succ[twin(s) as usize];
-        }
-        faces += 1;
-    }
-    faces
 }
 
 /// The face of one corner of the map the working map is positioned at, for testing the
@@ -178,30 +153,25 @@ fn trace_faces(twin: impl Fn(u32) -> u32, succ: &[u32], label: &mut [u32]) -> u3
 /// lies on the same face. Tracing the one face costs its length, not the map's size; the
 /// stamp buffer is kept between parents.
 #[derive(Default)]
-pub struct Faces {
+pub(crate) struct Faces {
     stamp: Vec<u32>,
     epoch: u32,
     /// The corner's vertex has no explored slot: it lies in every face.
     everywhere: bool,
 }
 
-/// The next explored slot after global slot `s` at its vertex (cyclically, `s` itself when
-/// it is the only one), or `None` when the vertex has no explored slot.
+/// The next explored slot after global slot `s` at its vertex in `map`.
 #[inline]
-fn next_explored(map: &Map, s: u32) -> Option<u32> {
+fn next_explored_in(map: &Map, s: u32) -> Option<u32> {
     let x = map.owner(s);
-    let (off, d) = (map.offset(x), map.degree(x));
-    let end = off + d;
-    // Scan forward from the slot after `s`, wrapping once, without a division per slot.
-    (s + 1..end)
-        .chain(off..=s)
-        .find(|&t| map.twin(t) != UNEXPLORED)
+    let off = map.offset(x);
+    next_explored(off, off + map.degree(x), s, |t| map.twin(t) != UNEXPLORED)
 }
 
 impl Faces {
     /// Mark the face that the corner of unexplored slot `slot` lies in: the face of the
     /// half-edge `(x, succ_x(slot))` (MODEL.md 4.3).
-    pub fn mark_corner(&mut self, map: &Map, slot: u32) {
+    pub(crate) fn mark_corner(&mut self, map: &Map, slot: u32) {
         let total = map.num_slots() as usize;
         if self.stamp.len() < total {
             self.stamp.resize(total, 0);
@@ -212,27 +182,26 @@ impl Faces {
             self.stamp.iter_mut().for_each(|x| *x = 0);
             self.epoch = 1;
         }
-        let Some(start) = next_explored(map, slot) else {
+        let Some(start) = next_explored_in(map, slot) else {
             self.everywhere = true;
             return;
         };
         self.everywhere = false;
-        let mut h = start;
-        loop {
-            self.stamp[h as usize] = self.epoch;
-            h = next_explored(map, map.twin(h)).expect("a twin's vertex has an explored slot");
-            if h == start {
-                break;
-            }
-        }
+        let (stamp, epoch) = (&mut self.stamp, self.epoch);
+        trace_face(
+            start,
+            |h| map.twin(h),
+            |t| next_explored_in(map, t).expect("a twin's vertex has an explored slot"),
+            |h| stamp[h as usize] = epoch,
+        );
     }
 
     /// Whether twinning the marked corner's slot with unexplored slot `other` keeps the map
     /// planar: `other`'s corner lies on the marked face, or one of them lies in every face.
     #[inline]
-    pub fn joinable(&self, map: &Map, other: u32) -> bool {
+    pub(crate) fn joinable(&self, map: &Map, other: u32) -> bool {
         self.everywhere
-            || match next_explored(map, other) {
+            || match next_explored_in(map, other) {
                 Some(h) => self.stamp[h as usize] == self.epoch,
                 None => true,
             }

@@ -201,22 +201,17 @@ impl Tracker {
         options.validate()?;
         let d_e = options.edge_noise.dim();
         let d_v = z_v0.len();
+        let tree = Tree::new(degree, z_v0, d_e.unwrap_or(0));
         Ok(Tracker {
-            tree: Tree::new(degree, z_v0, d_e.unwrap_or(0)),
-            map: Map::new(d_e.unwrap_or(0), d_v),
-            leaves: vec![],
+            leaves: vec![tree.root()],
             log_post: vec![0.0],
+            tree,
+            map: Map::new(d_e.unwrap_or(0), d_v),
             options,
             d_e,
             d_v,
             k: 0,
-        }
-        .with_root_leaf())
-    }
-
-    fn with_root_leaf(mut self) -> Self {
-        self.leaves = vec![self.tree.root()];
-        self
+        })
     }
 
     pub fn options(&self) -> &Options {
@@ -339,11 +334,7 @@ impl Tracker {
             self.discard(&brood);
             return Err(lost("every hypothesis has zero likelihood"));
         };
-        let ln_tau = if tau > 0.0 {
-            tau.ln()
-        } else {
-            f64::NEG_INFINITY
-        };
+        let ln_tau = brood.ln_tau;
         let mut leaves = Vec::with_capacity(brood.scores.len());
         let mut posts = Vec::with_capacity(brood.scores.len());
         for (&c, &p) in brood.children.iter().zip(&normalised) {
@@ -501,7 +492,9 @@ impl Brood {
     fn offer(&mut self, tree: &mut Tree, parent: NodeId, spec: ChildSpec<'_>) {
         let score = spec.log_lik - f64::from(spec.extent.vertices) * self.ln_k;
         self.best = self.best.max(score);
-        let child = (score - self.best >= self.ln_tau).then(|| tree.add_child(parent, spec));
+        // With the test off, build everything: `-inf - -inf` is NaN, which compares false.
+        let build = self.ln_tau == f64::NEG_INFINITY || score - self.best >= self.ln_tau;
+        let child = build.then(|| tree.add_child(parent, spec));
         self.children.push(child);
         self.scores.push(score);
     }
@@ -544,10 +537,10 @@ fn expand(
     // Look the departure up without writing the leaf into the map: most leaves only move.
     let view = tree.view(map, leaf);
     let here = view.vertex(v);
-    let deg_v = here.degree;
+    let (deg_v, off_v) = (here.degree, here.offset);
     // Reduce `u` first: `alpha + u` could overflow for extreme offsets.
     let beta = ((i64::from(alpha) + inp.u.rem_euclid(i64::from(deg_v))) % i64::from(deg_v)) as u32;
-    let s = here.offset + beta;
+    let s = off_v + beta;
     let (t, e) = view.slot(s);
     if t != UNEXPLORED {
         // Explored: one child, moved along the edge.
@@ -588,13 +581,10 @@ fn expand(
         );
         return;
     }
+    // Unexplored: a new vertex, then every loop closure onto an unexplored slot. Those need
+    // the whole map.
     tree.apply_leaf(map, leaf);
     let map = &*map;
-    let deg_v = map.degree(v);
-    let s = map.offset(v) + beta;
-
-    // Unexplored: a new vertex, then every loop closure onto an unexplored slot.
-    let off_v = map.offset(v);
     let unexplored_v = (off_v..off_v + deg_v)
         .filter(|&a| map.twin(a) == UNEXPLORED)
         .count() as u64;
@@ -707,13 +697,14 @@ impl Tracker {
         interrupted: &mut dyn FnMut() -> bool,
     ) -> Result<Vec<StepReport>> {
         let k = us.len();
-        for (name, len) in [("degrees", degrees.len())] {
-            if len != k {
-                return Err(Error::invalid(
-                    name,
-                    format!("has {len} entries but us has {k}; pass one per step"),
-                ));
-            }
+        if degrees.len() != k {
+            return Err(Error::invalid(
+                "degrees",
+                format!(
+                    "has {} entries but us has {k}; pass one per step",
+                    degrees.len()
+                ),
+            ));
         }
         if k == 0 {
             if !z_e.is_empty() || !z_v.is_empty() {
@@ -969,7 +960,8 @@ impl Tracker {
                     .iter()
                     .chain(&h.map.edge_means)
                     .all(|m| m.is_finite())
-                && h.log_likelihood.is_finite();
+                && !h.log_likelihood.is_nan()
+                && h.log_likelihood < f64::INFINITY;
             if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {
                 return Err("its hypotheses do not form maps");
             }

@@ -6,7 +6,7 @@
 use numpy::PyReadonlyArrayDyn;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyBytes, PyString};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyInt, PyList, PyString, PyTuple};
 use topo_slam_core as core;
 
 /// An argument that may be left out: `Default` when it was, whatever it was otherwise. Its
@@ -56,13 +56,28 @@ pub fn int(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<i64> {
     })
 }
 
+/// Whether `obj` is a bool, Python's or numpy's.
+fn is_bool(obj: &Bound<'_, PyAny>) -> bool {
+    obj.is_instance_of::<PyBool>()
+        || obj
+            .py()
+            .import("numpy")
+            .and_then(|np| np.getattr("bool_"))
+            .is_ok_and(|b| obj.is_instance(&b).unwrap_or(false))
+}
+
 /// A real number (not a bool).
 pub fn real(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
-    if obj.is_instance_of::<PyBool>() || obj.is_instance_of::<PyString>() {
+    if is_bool(obj) || obj.is_instance_of::<PyString>() {
         return Err(type_error(name, "a real number", obj));
     }
-    obj.extract::<f64>()
-        .map_err(|_| type_error(name, "a real number", obj))
+    obj.extract::<f64>().map_err(|_| {
+        if obj.is_instance_of::<PyInt>() {
+            PyValueError::new_err(format!("{name} is too large for a float"))
+        } else {
+            type_error(name, "a real number", obj)
+        }
+    })
 }
 
 /// `True` or `False` (Python's or numpy's).
@@ -71,16 +86,34 @@ pub fn switch(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<bool> {
         .map_err(|_| type_error(name, "True or False", obj))
 }
 
+/// Whether a (nested) list or tuple holds a bool anywhere.
+fn holds_bool(obj: &Bound<'_, PyAny>) -> bool {
+    if !(obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>()) {
+        return false;
+    }
+    obj.try_iter().is_ok_and(|items| {
+        items
+            .flatten()
+            .any(|item| item.is_instance_of::<PyBool>() || holds_bool(&item))
+    })
+}
+
 /// An argument's array through `numpy.asarray`, with its dtype kind, refusing what numpy
 /// would read as numbers by accident (strings, bytes, bools, `None`).
 fn ndarray<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<(Bound<'py, PyAny>, char)> {
     let what = "a number or an array of numbers";
     if obj.is_none()
-        || obj.is_instance_of::<PyBool>()
+        || is_bool(obj)
         || obj.is_instance_of::<PyString>()
         || obj.is_instance_of::<PyBytes>()
     {
         return Err(type_error(name, what, obj));
+    }
+    // numpy reads `[True, 2]` as the integers `[1, 2]`: refuse bools inside sequences too.
+    if holds_bool(obj) {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must hold numbers, not bools"
+        )));
     }
     let arr = obj
         .py()
@@ -185,13 +218,20 @@ pub fn rotation(slots: &Bound<'_, PyAny>) -> PyResult<core::Rotation> {
             "slots must be a sequence, per vertex, of sequences, per slot, of None or a (vertex, slot) pair of non-negative ints",
         )
     };
-    if slots.is_instance_of::<PyString>() || slots.is_instance_of::<PyBytes>() {
+    let not_a_sequence = |o: &Bound<'_, PyAny>| {
+        o.is_instance_of::<PyString>()
+            || o.is_instance_of::<PyBytes>()
+            || o.is_instance_of::<PyDict>()
+            || o.hasattr("__contains__").unwrap_or(false)
+                && !o.hasattr("__getitem__").unwrap_or(true)
+    };
+    if not_a_sequence(slots) {
         return Err(bad());
     }
     let mut out = Vec::new();
     for row in slots.try_iter().map_err(|_| bad())? {
         let row = row?;
-        if row.is_instance_of::<PyString>() || row.is_instance_of::<PyBytes>() {
+        if not_a_sequence(&row) {
             return Err(bad());
         }
         let mut r = Vec::new();

@@ -217,20 +217,22 @@ impl TopoSlam {
             .map_err(to_py)
     }
 
-    fn leaves(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
+    /// Materialising leaves is heavy (their maps), so it runs with the GIL released.
+    fn leaves(&mut self, py: Python<'_>, top: Option<usize>) -> Vec<Hypothesis> {
         let (d_e, d_v) = (
             self.tracker.edge_dim().unwrap_or(0),
             self.tracker.vertex_dim(),
         );
-        self.tracker
-            .hypotheses(top)
+        let tracker = &mut self.tracker;
+        py.detach(|| tracker.hypotheses(top))
             .into_iter()
             .map(|h| Hypothesis { h, d_e, d_v })
             .collect()
     }
 }
 
-/// Cutting hypotheses to `max_hypotheses` may drop the truth: never silently.
+/// Cutting hypotheses to `max_hypotheses` may drop the truth: never silently. The step has
+/// completed when this warns, so where warnings are errors, the error comes after it.
 fn warn_if_cut(py: Python<'_>, reports: &[core::StepReport]) -> PyResult<()> {
     let cut: u64 = reports.iter().map(|r| r.pruned_limit).sum();
     if cut == 0 {
@@ -461,7 +463,11 @@ impl TopoSlam {
     /// them: earlier parents first, a new vertex before loop closures, closures by vertex
     /// then slot). `top` keeps only the first `top`.
     #[pyo3(signature = (top = None))]
-    fn hypotheses(&mut self, top: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<Hypothesis>> {
+    fn hypotheses(
+        &mut self,
+        py: Python<'_>,
+        top: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Vec<Hypothesis>> {
         let top = match top {
             Some(t) if !t.is_none() => {
                 Some(usize::try_from(convert::int(t, "top")?).map_err(|_| {
@@ -470,12 +476,12 @@ impl TopoSlam {
             }
             _ => None,
         };
-        Ok(self.leaves(top))
+        Ok(self.leaves(py, top))
     }
 
     /// The most probable leaf.
-    fn best(&mut self) -> Hypothesis {
-        self.leaves(Some(1))
+    fn best(&mut self, py: Python<'_>) -> Hypothesis {
+        self.leaves(py, Some(1))
             .pop()
             .expect("a tracker always holds at least one leaf")
     }
