@@ -166,7 +166,7 @@ class TopoSlam:
         """Steps taken."""
     @property
     def num_nodes(self) -> int:
-        """Nodes alive in the hypothesis tree: the leaves and their branching ancestors."""
+        """Nodes alive in the tree: the leaves and their (not yet folded) ancestors."""
     def memory(self) -> dict[str, int]:
         """Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``."""
     @property

@@ -230,7 +230,8 @@ impl Tracker {
     pub fn vertex_dim(&self) -> usize {
         self.d_v
     }
-    /// Nodes alive in the tree (leaves and their branching ancestors).
+    /// Nodes alive in the tree: the leaves and their ancestors, single-child ones until the
+    /// next traversal folds them.
     pub fn num_nodes(&self) -> usize {
         self.tree.num_nodes()
     }
@@ -624,7 +625,9 @@ fn expand(
     let mut tested = 0u64;
     // The departure corner's face, traced when the first closure needs it.
     let mut faces_ready = false;
-    for x in 0..ext.vertices {
+    // No unexplored slot elsewhere: no closure, and no need to look at every vertex.
+    let vertices = if candidates == 0 { 0 } else { ext.vertices };
+    for x in 0..vertices {
         if x == v && !opts.allow_self_loops {
             continue;
         }

@@ -423,7 +423,7 @@ pub struct Tree {
 /// Memory the tree holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Memory {
-    /// Nodes alive: the leaves and their branching ancestors.
+    /// Nodes alive: the leaves and their ancestors.
     pub nodes: usize,
     /// Bytes the live nodes and their deltas use.
     pub live_bytes: usize,

@@ -486,7 +486,8 @@ impl TopoSlam {
             .expect("a tracker always holds at least one leaf")
     }
 
-    /// Nodes alive in the hypothesis tree: the leaves and their branching ancestors.
+    /// Nodes alive in the hypothesis tree: the leaves and their ancestors (single-child ones
+    /// are folded away when the next step, or a read of the leaves, walks past them).
     #[getter]
     fn num_nodes(&self) -> usize {
         self.tracker.num_nodes()
