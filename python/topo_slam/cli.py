@@ -13,14 +13,13 @@ together and prints.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from typing import Callable
 
 import numpy as np
 
 import topo_slam
-from topo_slam import experiments, logs, maps, simulation
+from topo_slam import argtypes, experiments, logs, maps, simulation
 
 __all__ = ["main"]
 
@@ -46,53 +45,6 @@ def subcommand(name: str):
 # --------------------------------------------------------------------------------------
 # Argument types (a bad value makes argparse exit with code 2)
 # --------------------------------------------------------------------------------------
-
-
-def _int_at_least(lo: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if value < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
-        return value
-
-    parse.__name__ = "integer"
-    return parse
-
-
-def _float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = _float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
-def _gate(text: str) -> float | None:
-    if text.strip().lower() == "none":
-        return None
-    value = _float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 or 'none', got {text!r}")
-    return value
-
-
-def _threshold(text: str) -> float:
-    value = _float(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1) (0 disables), got {text!r}")
-    return value
 
 
 # --------------------------------------------------------------------------------------
@@ -180,35 +132,37 @@ def _demo_parser(subparsers: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--steps", type=_int_at_least(1), default=d["steps"], help="edges to traverse")
+    p.add_argument(
+        "--steps", type=argtypes.int_at_least(1), default=d["steps"], help="edges to traverse"
+    )
     p.add_argument(
         "--seed",
-        type=_int_at_least(0),
+        type=argtypes.int_at_least(0),
         default=d["seed"],
         help="seed of numpy.random.default_rng for the walk and its noise",
     )
     p.add_argument(
         "--edge-sd",
-        type=_positive_float,
+        type=argtypes.positive_float,
         default=d["edge_sd"],
         help="noise sd of the edge-length measurements (m); the tracker uses sd^2",
     )
     p.add_argument(
         "--vertex-sd",
-        type=_positive_float,
+        type=argtypes.positive_float,
         default=d["vertex_sd"],
         help="noise sd of the clearance measurements (m); the tracker uses sd^2",
     )
     p.add_argument(
         "--gate",
-        type=_gate,
+        type=argtypes.gate,
         default=d["gate"],
         metavar="G|none",
         help="gate on the squared Mahalanobis distance (16 = 4 sigma), 'none' disables",
     )
     p.add_argument(
         "--threshold",
-        type=_threshold,
+        type=argtypes.threshold,
         default=d["threshold"],
         help="drop leaves with posterior below this (0 disables)",
     )
@@ -220,7 +174,7 @@ def _demo_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--every",
-        type=_int_at_least(1),
+        type=argtypes.int_at_least(1),
         default=d["every"],
         metavar="K",
         help="print a table row every K steps",

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 import topo_slam
-from topo_slam import worlds
+from topo_slam import argtypes, worlds
 from topo_slam.simulation import Walk, World
 
 __all__ = [
@@ -1028,22 +1028,6 @@ def sweep_table(rows: Sequence[dict]):
 # --------------------------------------------------------------------------------------
 
 
-def _gate_arg(text: str) -> float | None:
-    if text.strip().lower() == "none":
-        return None
-    value = float(text)
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"gate must be >= 0 or 'none', got {text!r}")
-    return value
-
-
-def _tau_arg(text: str) -> float:
-    value = float(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"threshold must be in [0, 1), got {text!r}")
-    return value
-
-
 def _onoff(text: str) -> bool:
     t = text.strip().lower()
     if t in ("on", "true", "1", "yes"):
@@ -1078,7 +1062,7 @@ def _add_tracker_args(p, multi: bool):
     p.add_argument(
         "--gate" + ("s" if multi else ""),
         dest="gate",
-        type=_gate_arg,
+        type=argtypes.gate,
         nargs=nargs,
         default=[16.0] if multi else 16.0,
         metavar="G|none",
@@ -1087,7 +1071,7 @@ def _add_tracker_args(p, multi: bool):
     p.add_argument(
         "--threshold" + ("s" if multi else ""),
         dest="threshold",
-        type=_tau_arg,
+        type=argtypes.threshold,
         nargs=nargs,
         default=[1e-6] if multi else 1e-6,
         metavar="TAU",

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 import topo_slam
-from topo_slam import simulation
+from topo_slam import argtypes, simulation
 
 __all__ = [
     "FORMAT_VERSION",
@@ -895,53 +895,6 @@ PROG = "topo-slam"
 DEFAULT_NOISE = 0.01  # variance (sd 0.1), when neither the option nor the log gives one
 
 
-def _int_at_least(lo: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if value < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
-        return value
-
-    parse.__name__ = "integer"
-    return parse
-
-
-def _float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = _float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
-def _gate(text: str) -> float | None:
-    if text.strip().lower() == "none":
-        return None
-    value = _float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 or 'none', got {text!r}")
-    return value
-
-
-def _threshold(text: str) -> float:
-    value = _float(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1) (0 disables), got {text!r}")
-    return value
-
-
 def _log_path(text: str) -> str:
     if Path(text).suffix.lower() not in SUFFIXES:
         raise argparse.ArgumentTypeError(f"must end in .jsonl or .npz, got {text!r}")
@@ -1001,7 +954,7 @@ def add_cli(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument(
         "--edge-noise",
-        type=_positive_float,
+        type=argtypes.positive_float,
         default=None,
         metavar="V",
         help="variance of the edge measurements (default: the log's meta.edge_noise,"
@@ -1009,7 +962,7 @@ def add_cli(subparsers) -> None:
     )
     p.add_argument(
         "--vertex-noise",
-        type=_positive_float,
+        type=argtypes.positive_float,
         default=None,
         metavar="V",
         help="variance of the vertex measurements (default: the log's meta.vertex_noise,"
@@ -1017,14 +970,14 @@ def add_cli(subparsers) -> None:
     )
     p.add_argument(
         "--gate",
-        type=_gate,
+        type=argtypes.gate,
         default=16.0,
         metavar="G|none",
         help="gate on the squared Mahalanobis distance (16 = 4 sigma), 'none' disables",
     )
     p.add_argument(
         "--threshold",
-        type=_threshold,
+        type=argtypes.threshold,
         default=1e-6,
         metavar="T",
         help="drop leaves with posterior below this (0 disables)",
@@ -1034,7 +987,7 @@ def add_cli(subparsers) -> None:
     )
     p.add_argument(
         "--max-hypotheses",
-        type=_int_at_least(1),
+        type=argtypes.int_at_least(1),
         default=None,
         metavar="N",
         help="keep at most N leaves after each step (default: no limit)",
@@ -1337,18 +1290,24 @@ def add_simulate_cli(subparsers) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--steps", type=_int_at_least(0), default=200, help="edges to traverse")
+    p.add_argument("--steps", type=argtypes.int_at_least(0), default=200, help="edges to traverse")
     p.add_argument(
-        "--seed", type=_int_at_least(0), default=0, help="seed of numpy.random.default_rng"
+        "--seed", type=argtypes.int_at_least(0), default=0, help="seed of numpy.random.default_rng"
     )
     p.add_argument(
         "--out", required=True, type=_log_path, metavar="LOG", help="log file, .jsonl or .npz"
     )
     p.add_argument(
-        "--edge-sd", type=_positive_float, default=0.1, help="noise sd of the edge lengths (m)"
+        "--edge-sd",
+        type=argtypes.positive_float,
+        default=0.1,
+        help="noise sd of the edge lengths (m)",
     )
     p.add_argument(
-        "--vertex-sd", type=_positive_float, default=0.1, help="noise sd of the clearances (m)"
+        "--vertex-sd",
+        type=argtypes.positive_float,
+        default=0.1,
+        help="noise sd of the clearances (m)",
     )
     p.add_argument(
         "--policy",

@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from topo_slam import argtypes
 from topo_slam.simulation import World
 
 __all__ = [
@@ -1330,23 +1331,6 @@ def load_world(path) -> GvgMap:
 # --------------------------------------------------------------------------------------
 
 
-def _nonneg_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
-    return value
-
-
-def _pos_float(text: str) -> float:
-    value = _nonneg_float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
 def add_cli(subparsers) -> None:
     """Add ``gvg`` to an argparse subparsers action (sets ``run=run_gvg``)."""
     d = DEFAULTS
@@ -1366,35 +1350,35 @@ def add_cli(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument(
         "--robot-radius",
-        type=_nonneg_float,
+        type=argtypes.nonnegative_float,
         default=d["robot_radius"],
         metavar="M",
         help="opening radius: gaps narrower than twice this are closed",
     )
     p.add_argument(
         "--min-spur",
-        type=_nonneg_float,
+        type=argtypes.nonnegative_float,
         default=d["min_spur"],
         metavar="M",
         help="dead-end edges shorter than this are removed",
     )
     p.add_argument(
         "--speck-area",
-        type=_nonneg_float,
+        type=argtypes.nonnegative_float,
         default=d["speck_area"],
         metavar="M2",
         help="obstacle islands smaller than this (square metres) are filled",
     )
     p.add_argument(
         "--merge-distance",
-        type=_nonneg_float,
+        type=argtypes.nonnegative_float,
         default=d["merge_distance"],
         metavar="M",
         help="merge junctions joined by an edge shorter than this (0: off)",
     )
     p.add_argument(
         "--resolution",
-        type=_pos_float,
+        type=argtypes.positive_float,
         default=None,
         metavar="M",
         help="metres per pixel of a plain image (a YAML file gives its own)",

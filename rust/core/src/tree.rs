@@ -619,23 +619,12 @@ impl Tree {
     /// `leaf`'s map as its own changes over the map at its parent (after `goto_parent`).
     pub(crate) fn view<'a>(&'a mut self, map: &'a Map, leaf: NodeId) -> View<'a> {
         let (d_e, d_v) = (self.d_e, self.d_v);
-        let stride = self.stride();
-        let node = &self.nodes[leaf];
-        let over = match &node.change {
+        if !matches!(self.nodes[leaf].change, Change::Merged(_)) {
+            self.fresh_entries(map, None, leaf);
+        }
+        let over = match &self.nodes[leaf].change {
             Change::Merged(delta) => &**delta,
-            fresh => {
-                self.scratch.clear();
-                let base = View {
-                    map,
-                    over: &self.empty,
-                    d_e,
-                    d_v,
-                };
-                let m = &self.means[leaf.index() * stride..(leaf.index() + 1) * stride];
-                let (em, vm) = m.split_at(d_e);
-                entries_of(&base, node, fresh, em, vm, &mut self.scratch);
-                &self.scratch
-            }
+            _ => &self.scratch,
         };
         View {
             map,
@@ -643,6 +632,24 @@ impl Tree {
             d_e,
             d_v,
         }
+    }
+
+    /// A fresh node's changes as absolute entries, in `self.scratch`: its parent's map is
+    /// the working map with `over` (the parent's own changes, when it is not written in).
+    fn fresh_entries(&mut self, map: &Map, over: Option<&Delta>, id: NodeId) {
+        let (d_e, d_v) = (self.d_e, self.d_v);
+        let stride = self.stride();
+        let base = View {
+            map,
+            over: over.unwrap_or(&self.empty),
+            d_e,
+            d_v,
+        };
+        let node = &self.nodes[id];
+        let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
+        let (em, vm) = m.split_at(d_e);
+        self.scratch.clear();
+        entries_of(&base, node, &node.change, em, vm, &mut self.scratch);
     }
 
     /// Apply a node in a frame of its own.
@@ -654,21 +661,10 @@ impl Tree {
         });
         self.nodes[id].depth = depth;
         let (d_e, d_v) = (self.d_e, self.d_v);
-        let stride = self.stride();
-        let node = &self.nodes[id];
-        match &node.change {
+        match &self.nodes[id].change {
             Change::Merged(delta) => delta.apply(map, d_e, d_v),
-            fresh => {
-                self.scratch.clear();
-                let base = View {
-                    map,
-                    over: &self.empty,
-                    d_e,
-                    d_v,
-                };
-                let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
-                let (em, vm) = m.split_at(d_e);
-                entries_of(&base, node, fresh, em, vm, &mut self.scratch);
+            _ => {
+                self.fresh_entries(map, None, id);
                 self.scratch.apply(map, d_e, d_v);
             }
         }
@@ -680,40 +676,22 @@ impl Tree {
     /// parent; nothing is written to it.
     fn fold(&mut self, map: &Map, parent: NodeId, child: NodeId) {
         let (d_e, d_v) = (self.d_e, self.d_v);
-        let stride = self.stride();
         let mut delta = match std::mem::replace(
             &mut self.nodes[parent].change,
             Change::Merged(Box::default()),
         ) {
             Change::Merged(d) => d,
             fresh => {
-                let mut d = Box::<Delta>::default();
-                let base = View {
-                    map,
-                    over: &self.empty,
-                    d_e,
-                    d_v,
-                };
-                let m = &self.means[parent.index() * stride..(parent.index() + 1) * stride];
-                let (em, vm) = m.split_at(d_e);
-                entries_of(&base, &self.nodes[parent], &fresh, em, vm, &mut d);
-                d
+                // Put the change back for a moment: the entries are read from the node.
+                self.nodes[parent].change = fresh;
+                self.fresh_entries(map, None, parent);
+                Box::new(std::mem::take(&mut self.scratch))
             }
         };
-        let node = &self.nodes[child];
-        match &node.change {
+        match &self.nodes[child].change {
             Change::Merged(later) => delta.absorb(later, d_e, d_v),
-            fresh => {
-                self.scratch.clear();
-                let base = View {
-                    map,
-                    over: &delta,
-                    d_e,
-                    d_v,
-                };
-                let m = &self.means[child.index() * stride..(child.index() + 1) * stride];
-                let (em, vm) = m.split_at(d_e);
-                entries_of(&base, node, fresh, em, vm, &mut self.scratch);
+            _ => {
+                self.fresh_entries(map, Some(&delta), child);
                 delta.absorb(&self.scratch, d_e, d_v);
             }
         }

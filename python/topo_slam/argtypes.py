@@ -1,0 +1,70 @@
+"""Argument types shared by the ``topo-slam`` subcommands: a bad value makes argparse exit
+with code 2 and a message that says what was expected."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+__all__ = ["gate", "int_at_least", "nonnegative_float", "positive_float", "real", "threshold"]
+
+
+def int_at_least(lo: int):
+    """An integer ``>= lo``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def real(text: str) -> float:
+    """A finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number ``>= 0``."""
+    value = real(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number ``> 0``."""
+    value = real(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def gate(text: str) -> float | None:
+    """A gate on squared Mahalanobis distances ``>= 0``, or ``none`` to disable it."""
+    if text.strip().lower() == "none":
+        return None
+    value = real(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 or 'none', got {text!r}")
+    return value
+
+
+def threshold(text: str) -> float:
+    """A posterior threshold in ``[0, 1)`` (0 disables)."""
+    value = real(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1) (0 disables), got {text!r}")
+    return value
