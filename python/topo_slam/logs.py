@@ -248,21 +248,8 @@ class MeasurementLog:
     # --- comparison -------------------------------------------------------------------
 
     def __eq__(self, other):
-        if not isinstance(other, MeasurementLog):
-            return NotImplemented
-        for f in dataclasses.fields(self):
-            x, y = getattr(self, f.name), getattr(other, f.name)
-            if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-                if not (
-                    isinstance(x, np.ndarray)
-                    and isinstance(y, np.ndarray)
-                    and x.shape == y.shape
-                    and np.array_equal(x, y)
-                ):
-                    return False
-            elif x != y:
-                return False
-        return True
+        # The simulator's field-by-field equality: arrays compare by shape and value.
+        return simulation._fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 
