@@ -74,38 +74,29 @@ EDGE_SD = 0.15  # m, distance travelled along an edge
 VERTEX_SD = 0.05  # m, range measured at a vertex
 TRIALS = 10  # recorded measurements per element
 
-COLUMNS = (
-    "step",
-    "leaves",
-    "created",
-    "pruned_degree",
-    "pruned_gate",
-    "pruned_planarity",
-    "pruned_posterior",
-    "truth_rank",
-    "truth_posterior",
-    "truth_log_posterior",
-    "best_is_truth",
-    "best_posterior",
-    "best_vertices",
-    "truth_vertices",
-    "truth_d2_edge",
-    "truth_d2_vertex",
-    "time",
-)
-_INT_COLUMNS = {
-    "step",
-    "leaves",
-    "created",
-    "pruned_degree",
-    "pruned_gate",
-    "pruned_planarity",
-    "pruned_posterior",
-    "truth_rank",
-    "best_vertices",
-    "truth_vertices",
+# The record's columns, in order, with the type of their values.
+_COLUMN_TYPES = {
+    "step": int,
+    "leaves": int,
+    "created": int,
+    "pruned_degree": int,
+    "pruned_gate": int,
+    "pruned_planarity": int,
+    "pruned_posterior": int,
+    "truth_rank": int,
+    "truth_posterior": float,
+    "truth_log_posterior": float,
+    "best_is_truth": bool,
+    "best_posterior": float,
+    "best_vertices": int,
+    "truth_vertices": int,
+    "truth_d2_edge": float,
+    "truth_d2_vertex": float,
+    "time": float,
 }
-_BOOL_COLUMNS = {"best_is_truth"}
+COLUMNS = tuple(_COLUMN_TYPES)
+_INT_COLUMNS = {c for c, t in _COLUMN_TYPES.items() if t is int}
+_BOOL_COLUMNS = {c for c, t in _COLUMN_TYPES.items() if t is bool}
 
 
 def _isatty() -> bool:
