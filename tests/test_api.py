@@ -760,8 +760,10 @@ def test_tracking_lost_in_run_stops_at_the_last_completed_step():
     e = call(s.run, [0, 0, 0], [1, 1, 1], [1.0, 1.0, 9.0], [1.0, 1.0, 1.0])
     assert isinstance(e, TrackingLost), e
     assert "step 4" in str(e)
-    ref.run([0, 0], [1, 1], [1.0, 1.0], [1.0, 1.0])
+    expected = ref.run([0, 0], [1, 1], [1.0, 1.0], [1.0, 1.0])
     assert s.k == 3 and snapshot(s) == snapshot(ref)
+    # The exception carries the reports of the steps that did complete.
+    assert e.reports == expected and [r.step for r in e.reports] == [2, 3]
 
 
 # --------------------------------------------------------------------------------------

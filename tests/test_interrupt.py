@@ -29,9 +29,10 @@ SCRIPT = textwrap.dedent(
     try:
         slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
         print("finished", flush=True)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         print("caught", flush=True)
         k = slam.k
+        assert len(e.reports) == k and all(r.step == i + 1 for i, r in enumerate(e.reports))
         # The tracker is exactly where k completed steps leave it.
         again = topo_slam.TopoSlam(*start, **options)
         again.run(walk.us[:k], walk.degrees[:k], walk.edge_measurements[:k],

@@ -689,8 +689,9 @@ impl Tracker {
     /// Run whole sequences: `us` and `degrees` of length `K`, `z_e` and `z_v` row-major with
     /// `K` rows. Every row is checked before the first step, so a rejected call changes
     /// nothing. `interrupted` is asked between steps and now and then within them (see
-    /// [`Tracker::step_interruptible`]). On a lost track or an interrupt the tracker stays
-    /// at the last completed step.
+    /// [`Tracker::step_interruptible`]). The report of every completed step is pushed to
+    /// `reports` as it completes; on a lost track or an interrupt the tracker stays at the
+    /// last completed step, and `reports` says how far it got.
     pub fn run(
         &mut self,
         us: &[i64],
@@ -698,7 +699,8 @@ impl Tracker {
         z_e: &[f64],
         z_v: &[f64],
         interrupted: &mut dyn FnMut() -> bool,
-    ) -> Result<Vec<StepReport>> {
+        reports: &mut Vec<StepReport>,
+    ) -> Result<()> {
         let k = us.len();
         if degrees.len() != k {
             return Err(Error::invalid(
@@ -713,7 +715,7 @@ impl Tracker {
             if !z_e.is_empty() || !z_v.is_empty() {
                 return Err(Error::invalid("us", "is empty but measurements were given"));
             }
-            return Ok(Vec::new());
+            return Ok(());
         }
         for (name, len) in [
             ("edge_measurements", z_e.len()),
@@ -748,7 +750,7 @@ impl Tracker {
             )
             .map_err(|e| at_row(e, i))?;
         }
-        let mut reports = Vec::with_capacity(k);
+        reports.reserve(k);
         for i in 0..k {
             if interrupted() {
                 return Err(Error::Interrupted { step: self.k + 1 });
@@ -762,7 +764,7 @@ impl Tracker {
             )?;
             reports.push(r);
         }
-        Ok(reports)
+        Ok(())
     }
 }
 

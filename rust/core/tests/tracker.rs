@@ -127,13 +127,19 @@ fn an_interrupted_step_or_run_changes_nothing() {
     let ds: Vec<i64> = rest.iter().map(|s| s.1).collect();
     let zes: Vec<f64> = rest.iter().map(|s| s.2).collect();
     let zvs: Vec<f64> = rest.iter().map(|s| s.3).collect();
-    let err = t.run(&us, &ds, &zes, &zvs, &mut || true).unwrap_err();
+    let mut reports = Vec::new();
+    let err = t
+        .run(&us, &ds, &zes, &zvs, &mut || true, &mut reports)
+        .unwrap_err();
     assert_eq!(err, topo_slam_core::Error::Interrupted { step: k + 1 });
+    assert!(reports.is_empty());
     assert_eq!(t.k(), k);
     assert_eq!(t.hypotheses(None), before);
     // And it steps on as if nothing had happened.
     let mut straight = run(&walk, k + 3, opts);
-    t.run(&us, &ds, &zes, &zvs, &mut || false).unwrap();
+    t.run(&us, &ds, &zes, &zvs, &mut || false, &mut reports)
+        .unwrap();
+    assert_eq!(reports.len(), 3);
     assert_eq!(t.hypotheses(None), straight.hypotheses(None));
 }
 

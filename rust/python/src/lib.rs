@@ -369,7 +369,8 @@ impl TopoSlam {
 
     /// Whole sequences, one row per step, in one call with the GIL released. Every row is
     /// checked first. Ctrl-C stops it within a step, leaving the tracker at the last
-    /// completed step.
+    /// completed step. When a step fails (or Ctrl-C stops the run), the exception's
+    /// `reports` attribute holds the reports of the steps that completed.
     fn run(
         &mut self,
         py: Python<'_>,
@@ -391,11 +392,18 @@ impl TopoSlam {
             }
         }
         let tracker = &mut self.tracker;
-        let reports = detached(py, |interrupted| {
-            tracker.run(&us, &degrees, &z_e, &z_v, interrupted)
-        })?;
-        warn_if_cut(py, &reports)?;
-        Ok(reports.into_iter().map(StepReport::from).collect())
+        let mut done = Vec::new();
+        let result = detached(py, |interrupted| {
+            tracker.run(&us, &degrees, &z_e, &z_v, interrupted, &mut done)
+        });
+        let reports: Vec<StepReport> = done.iter().copied().map(StepReport::from).collect();
+        if let Err(e) = result {
+            // The tracker moved on by the completed steps: say how far.
+            e.value(py).setattr("reports", reports)?;
+            return Err(e);
+        }
+        warn_if_cut(py, &done)?;
+        Ok(reports)
     }
 
     /// Save the whole tracker (tree, options, step count) to `path` in the versioned
