@@ -45,6 +45,7 @@ import numpy as np
 
 import topo_slam
 from topo_slam import argtypes, worlds
+from topo_slam.argtypes import positive_float
 from topo_slam.simulation import Walk, World
 
 __all__ = [
@@ -1041,13 +1042,6 @@ def _seeds_arg(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"seeds: N, A-B or a,b,c; got {text!r}") from None
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return value
-
-
 def _add_tracker_args(p, multi: bool):
     nargs = "+" if multi else None
     p.add_argument(
@@ -1115,10 +1109,10 @@ def add_experiment_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--world-seed", type=int, default=None, help="another world (default: 1)")
     p.add_argument(
-        "--edge-sd", type=_positive, default=EDGE_SD, help="sd of edge-length records (m)"
+        "--edge-sd", type=positive_float, default=EDGE_SD, help="sd of edge-length records (m)"
     )
     p.add_argument(
-        "--vertex-sd", type=_positive, default=VERTEX_SD, help="sd of clearance records (m)"
+        "--vertex-sd", type=positive_float, default=VERTEX_SD, help="sd of clearance records (m)"
     )
     p.add_argument("--format", choices=("json", "npz"), default="json", help="record format")
     _add_measurement_args(p)
@@ -1144,7 +1138,11 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--world", choices=WORLD_KINDS, default="office")
     p.add_argument("--seeds", type=_seeds_arg, default=list(range(10)), help="N, A-B or a,b,c")
     p.add_argument(
-        "--noise", type=_positive, nargs="+", default=[1.0], help="multipliers of the default sds"
+        "--noise",
+        type=positive_float,
+        nargs="+",
+        default=[1.0],
+        help="multipliers of the default sds",
     )
     p.add_argument("--sizes", type=int, nargs="+", default=[None], help="world sizes")
     p.add_argument(
