@@ -1,6 +1,7 @@
 //! Throughput of the tracker core on fixed scenarios (criterion). `cargo bench` runs them;
 //! each reports children per second, where a child is one that Algorithm 1 made and that
-//! was scored (created minus those the degree test dropped before scoring).
+//! was scored (created minus those the degree test dropped before scoring). The `tracker`
+//! group runs on one thread; `threads` runs the wide cases at 1 and 2 threads.
 
 mod scenario;
 
@@ -13,6 +14,7 @@ fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
         gate,
         posterior_threshold: tau,
         planarity,
+        threads: 1,
         ..Options::new(
             Noise::isotropic("edge_noise", var).unwrap(),
             Noise::isotropic("vertex_noise", var).unwrap(),
@@ -62,6 +64,12 @@ fn cases() -> Vec<Case> {
             walk: scenario::walk(&wide, 300, 0.2, 1),
             opts: options(0.2, Some(16.0), 1e-9, true),
         },
+        // A very low threshold: about 100,000 leaves at the peak, the threads' case.
+        Case {
+            name: "office-8x6/tau-1e-15/150-steps",
+            walk: scenario::walk(&wide, 150, 0.2, 1),
+            opts: options(0.2, Some(16.0), 1e-15, true),
+        },
         // No risky test: the exhaustive tree, short, with and without planarity.
         Case {
             name: "office-5x4/exhaustive/22-steps",
@@ -79,12 +87,31 @@ fn cases() -> Vec<Case> {
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("tracker");
     g.sample_size(10);
-    for case in cases() {
+    for case in cases()
+        .into_iter()
+        .filter(|c| !c.name.contains("tau-1e-15"))
+    {
         let scored = run(&case.walk, &case.opts);
         g.throughput(Throughput::Elements(scored));
         g.bench_with_input(BenchmarkId::from_parameter(case.name), &case, |b, case| {
             b.iter(|| run(&case.walk, &case.opts))
         });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("threads");
+    g.sample_size(10);
+    for case in cases().into_iter().filter(|c| c.name.contains("tau-1e-")) {
+        let scored = run(&case.walk, &case.opts);
+        g.throughput(Throughput::Elements(scored));
+        for threads in [1, 2] {
+            let opts = Options {
+                threads,
+                ..case.opts.clone()
+            };
+            let id = BenchmarkId::new(case.name, format!("{threads}-threads"));
+            g.bench_with_input(id, &opts, |b, opts| b.iter(|| run(&case.walk, opts)));
+        }
     }
     g.finish();
 }

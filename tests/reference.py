@@ -1,11 +1,13 @@
 """Pure-Python reference implementation of the multi-hypothesis topological SLAM model.
 
-Written only from ``/work/shared/MODEL.md`` (sections 1-6) and the paper (Tully, Kantor,
-Choset, Werner 2009: Algorithm 1, Eq. 4-5, section V). It is deliberately small, plain and
-slow: every hypothesis holds a full, independent copy of its map in Python lists, and the
-expansion follows Algorithm 1 literally. The fast engine is checked against it.
+Written only from ``/work/shared/MODEL.md`` (sections 1-6), the paper (Tully, Kantor,
+Choset, Werner 2009: Algorithm 1, Eq. 4-5, section V) and ``docs/beyond-the-paper.md``
+(the options ``p_slip``, ``likelihood``/``edge_prior``/``vertex_prior`` and ``revival``,
+whose defaults reproduce the paper). It is deliberately small, plain and slow: every
+hypothesis holds a full, independent copy of its map in Python lists, and the expansion
+follows Algorithm 1 literally. The fast engine is checked against it.
 
-Section references "MODEL §n" point to MODEL.md.
+Section references "MODEL §n" point to MODEL.md, "BEYOND" to docs/beyond-the-paper.md.
 """
 
 import math
@@ -14,7 +16,8 @@ import numpy as np
 
 
 class TrackingLost(RuntimeError):
-    """No leaf survives a step; the Reference is left exactly as before the step."""
+    """No leaf survives a step (and revival, if on, could not save it); the Reference,
+    dormant set and history included, is left exactly as before the step."""
 
 
 class LimitExceeded(RuntimeError):
@@ -42,6 +45,19 @@ def mahalanobis2(z, mu, count, noise):
     r = z - mu
     c = (1.0 + 1.0 / count) * noise
     return float(r @ np.linalg.solve(c, r))
+
+
+def log_det_2pi(cov):
+    """log det(2 pi cov) of a symmetric positive definite matrix."""
+    sign, logdet = np.linalg.slogdet(2.0 * math.pi * cov)
+    assert sign > 0, "covariance is not positive definite"
+    return float(logdet)
+
+
+def gaussian_logpdf(z, mean, cov):
+    """log N(z; mean, cov) = -1/2 r^T cov^-1 r - 1/2 log det(2 pi cov), r = z - mean."""
+    r = z - mean
+    return -0.5 * float(r @ np.linalg.solve(cov, r)) - 0.5 * log_det_2pi(cov)
 
 
 def is_planar(slots):
@@ -169,18 +185,63 @@ class RefHypothesis:
         )
 
 
-def _log_normalise(values):
-    """Log-sum-exp normalisation: subtract the max, exponentiate, sum, take the log."""
+def _log_sum_exp(values):
+    """Subtract the max, exponentiate, sum, take the log, add the max back."""
     m = max(values)
     total = 0.0
     for v in values:
         total += math.exp(v - m)
-    lse = m + math.log(total)
+    return m + math.log(total)
+
+
+def _log_normalise(values):
+    """Log-sum-exp normalisation: each value minus the log-sum-exp of all."""
+    lse = _log_sum_exp(values)
     return [v - lse for v in values]
 
 
+class DormantBranch:
+    """A child dropped by a risky test, kept for revival (BEYOND, "Revival").
+
+    ``score`` is its log-posterior normalised with the normaliser of ``step`` (the step it
+    was dropped at); ``serial`` breaks ties (smaller first); ``hypothesis`` is the child
+    itself, statistics updated, with ``log_posterior`` set to the score.
+    """
+
+    def __init__(self, score, serial, step, hypothesis):
+        self.score = score
+        self.serial = serial
+        self.step = step
+        self.hypothesis = hypothesis
+
+    def sort_key(self):
+        """Best first: score descending, then serial ascending."""
+        return (-self.score, self.serial)
+
+    def __repr__(self):
+        return (
+            f"DormantBranch(score={self.score}, serial={self.serial}, step={self.step}, "
+            f"state=({self.hypothesis.vertex}, {self.hypothesis.arrival_edge}))"
+        )
+
+
+class _NoLeaf(Exception):
+    """Internal: one pass of a step left no leaf (the message says why)."""
+
+
 class Reference:
-    """The hypothesis tree's leaves, expanded and pruned one step at a time."""
+    """The hypothesis tree's leaves, expanded and pruned one step at a time.
+
+    Beyond the paper (BEYOND), each off by default:
+
+    - ``p_slip``: the robot may leave by a neighbouring slot; every departure is expanded
+      and its log-probability added to its children's log-likelihoods.
+    - ``likelihood="predictive"``: full Gaussian densities, with the new-element priors
+      ``edge_prior`` / ``vertex_prior`` (``(mean, covariance)``, or None: fitted per step).
+    - ``revival=B``: up to ``B`` dormant branches (``self.dormant``, best first) are kept
+      and revived, with the steps since replayed from ``self.history``, when a step
+      leaves no leaf.
+    """
 
     def __init__(
         self,
@@ -196,7 +257,20 @@ class Reference:
         planarity=False,
         max_hypotheses=None,
         on_limit="keep_best",
+        p_slip=0.0,
+        likelihood="paper",
+        edge_prior=None,
+        vertex_prior=None,
+        revival=None,
     ):
+        if not 0.0 <= p_slip < 1.0:
+            raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
+        if likelihood not in ("paper", "predictive"):
+            raise ValueError(f"likelihood must be 'paper' or 'predictive', got {likelihood!r}")
+        if revival is not None and (
+            isinstance(revival, bool) or not isinstance(revival, int) or revival < 1
+        ):
+            raise ValueError(f"revival must be None or an int >= 1, got {revival!r}")
         self.max_hypotheses = max_hypotheses
         self.on_limit = on_limit
         self.edge_noise = edge_noise
@@ -206,7 +280,20 @@ class Reference:
         self.degree_test = degree_test
         self.allow_self_loops = allow_self_loops
         self.planarity = planarity
+        self.p_slip = float(p_slip)
+        self.likelihood = likelihood
+        self.edge_prior = edge_prior
+        self.vertex_prior = vertex_prior
+        self.revival = revival
         self.k = 0
+        self.initial_vertex_measurement = as_vector(initial_vertex_measurement)
+        # The inputs (u, degree, z_e, z_v) of steps 1..k: the fitted priors and replays
+        # read them.
+        self.history = []
+        # Dormant branches, best first (DormantBranch.sort_key); at most `revival`.
+        self.dormant = []
+        # The serial number the next dormant candidate gets (never reused).
+        self.next_serial = 0
         # Root (paper section III, MODEL §3): one vertex of initial_degree unexplored
         # slots, state (0, 0), vertex 0 stats (z_v0, 1), no edges.
         root = RefHypothesis(
@@ -227,15 +314,41 @@ class Reference:
         """MODEL §6: most probable first; ties keep Algorithm-1 order (stable sort)."""
         return sorted(self.leaves, key=lambda h: -h.log_posterior)
 
-    # --- Algorithm 1 (MODEL §3) ----------------------------------------------------
+    # --- Algorithm 1 (MODEL §3), with the departures of BEYOND "Wrong turns" -----------
+
+    def departures(self, beta, deg):
+        """BEYOND table: ``(slot, log_probability)`` per departure, in order. With
+        ``p_slip == 0`` only ``beta``, and its log-probability is None: nothing is added
+        to the log-likelihood (the paper, bit for bit)."""
+        p = self.p_slip
+        if p == 0.0:
+            return [(beta, None)]
+        if deg == 1:
+            return [(beta, math.log(1.0))]
+        if deg == 2:
+            return [(beta, math.log(1.0 - p)), ((beta + 1) % deg, math.log(p))]
+        return [
+            (beta, math.log(1.0 - p)),
+            ((beta + 1) % deg, math.log(p / 2.0)),
+            ((beta - 1) % deg, math.log(p / 2.0)),
+        ]
 
     def _expand(self, parent, u, degree):
-        """Yield (child, revisited_edge, revisited_vertex) for one leaf, in Algorithm-1
-        order. revisited_edge is an edge index or None (new edge); revisited_vertex is a
-        vertex or None (new vertex). The child's graph and state are set; its statistics
-        are not yet updated."""
+        """Yield (child, revisited_edge, revisited_vertex, log_probability) for one leaf:
+        all children of the first departure, then of the second, ... (BEYOND), each
+        departure expanded in Algorithm-1 order. revisited_edge is an edge index or None
+        (new edge); revisited_vertex is a vertex or None (new vertex). The child's graph
+        and state are set; its statistics are not yet updated."""
         v = parent.vertex
-        beta = (parent.arrival_edge + u) % len(parent.slots[v])
+        deg = len(parent.slots[v])
+        beta = (parent.arrival_edge + u) % deg
+        for slot, log_prob in self.departures(beta, deg):
+            for child, old_edge, old_vertex in self._expand_departure(parent, slot, degree):
+                yield child, old_edge, old_vertex, log_prob
+
+    def _expand_departure(self, parent, beta, degree):
+        """Algorithm 1 for one leaf leaving its vertex by slot ``beta``."""
+        v = parent.vertex
         twin = parent.slots[v][beta]
 
         if twin is not None:
@@ -273,14 +386,117 @@ class Reference:
                 child.vertex, child.arrival_edge = x, a
                 yield child, None, x
 
+    # --- Likelihood (MODEL §5, BEYOND "Likelihood") ------------------------------------
+
+    def _new_element_prior(self, given, measurements, noise):
+        """(mu_0, Sigma_0) of a first measurement of a new element: the given prior, or
+        fitted to ``measurements`` (all of this kind up to and including this step):
+        their mean and their covariance divided by the count, plus the noise R."""
+        if given is not None:
+            mean, cov = given
+            mu0 = as_vector(mean)
+            return mu0, noise_matrix(cov, len(mu0))
+        z = np.array(measurements, dtype=float)
+        mu0 = z.mean(axis=0)
+        dev = z - mu0
+        return mu0, dev.T @ dev / len(z) + noise
+
+    def _revisit_increment(self, d2, count, noise):
+        """A revisited element: -1/2 d^2 (paper), or log N(z; mu, C) =
+        -1/2 d^2 - 1/2 log det(2 pi C) with C = (1 + 1/M) R (predictive)."""
+        if self.likelihood == "paper":
+            return -0.5 * d2
+        return -0.5 * d2 - 0.5 * log_det_2pi((1.0 + 1.0 / count) * noise)
+
     # --- One step ----------------------------------------------------------------
 
     def step(self, u, degree, edge_measurement, vertex_measurement):
+        """Step k + 1. Returns the report: the counts of the final, successful pass of
+        this step, plus ``revivals`` (dormant branches revived in this call) and
+        ``replayed`` (passes re-run after a revival: every replayed step, counting step
+        k + 1 and any replayed step that failed and revived again). On TrackingLost or
+        LimitExceeded nothing changes (leaves, k, history, dormant set, serials).
+
+        Revival (BEYOND), as implemented here:
+        - Only a successful pass adds its candidates to the dormant set: a pass that
+          leaves no leaf adds nothing (when every child failed tests 1-3 there is no
+          normaliser to score them with), and nor does a pass that raises.
+        - Serial numbers: one counter for the Reference's whole life; a successful pass
+          hands them to its candidates in the step's child creation order (leaves in
+          order, departures in order, Algorithm-1 order), whatever test dropped them.
+        - After every successful pass the dormant set is sorted by (score descending,
+          serial ascending) and cut to its first ``revival`` entries.
+        - A failed pass revives the first dormant branch (removed from the set; the
+          rest, whatever their step, stay) as the only leaf, log-posterior 0, at its
+          step j, and the passes j + 1 .. k + 1 follow, each from the previous one's
+          survivors, with the recorded inputs. At most ``revival`` revivals per call.
+        """
         big_k = self.k + 1
-        z_e = as_vector(edge_measurement)
-        z_v = as_vector(vertex_measurement)
+        history = self.history + [
+            (u, degree, as_vector(edge_measurement), as_vector(vertex_measurement))
+        ]
+        dormant = list(self.dormant)
+        serial = self.next_serial
+        leaves, m = self.leaves, big_k  # the pass to run is step m from `leaves`
+        revivals = 0
+        passes = 0
+        while True:
+            passes += 1
+            try:
+                survivors, counts, dropped = self._one_step(leaves, m, history)
+            except _NoLeaf as lost:
+                where = "" if m == big_k else f" (replaying step {m})"
+                if self.revival is None or not dormant or revivals == self.revival:
+                    raise TrackingLost(f"tracking lost at step {big_k}{where}: {lost}") from None
+                # Revive the best dormant branch: the only leaf, at its own step.
+                branch = dormant.pop(0)
+                revivals += 1
+                revived = branch.hypothesis.copy()
+                revived.log_posterior = 0.0
+                leaves, m = [revived], branch.step + 1
+                continue
+            if self.revival is not None:
+                # `dropped` is in the step's child creation order: serials follow it.
+                for score, child in dropped:
+                    child.log_posterior = score
+                    dormant.append(DormantBranch(score, serial, m, child))
+                    serial += 1
+                dormant.sort(key=DormantBranch.sort_key)
+                del dormant[self.revival :]
+            leaves = survivors
+            if m == big_k:
+                break
+            m += 1
+        counts["revivals"] = revivals
+        counts["replayed"] = passes - 1
+        # Commit.
+        self.leaves = leaves
+        self.k = big_k
+        self.history = history
+        self.dormant = dormant
+        self.next_serial = serial
+        return counts
+
+    def _one_step(self, leaves, m, history):
+        """One full pass of step ``m`` (inputs ``history[m - 1]``) from ``leaves`` at step
+        ``m - 1``. Touches no state of ``self``. Returns ``(survivors, counts, dropped)``,
+        ``dropped`` the revival candidates as ``(score, child)`` in the step's child
+        creation order (all children of the step in Algorithm-1 order, whatever test
+        drops them; empty unless revival is on). Raises _NoLeaf if no leaf survives and
+        LimitExceeded as the limit says."""
+        u, degree, z_e, z_v = history[m - 1]
         r_e = noise_matrix(self.edge_noise, len(z_e))
         r_v = noise_matrix(self.vertex_noise, len(z_v))
+        predictive = self.likelihood == "predictive"
+        if predictive:
+            # BEYOND: one prior per kind and step, shared by every hypothesis.
+            edge_prior = self._new_element_prior(self.edge_prior, [h[2] for h in history[:m]], r_e)
+            vertex_prior = self._new_element_prior(
+                self.vertex_prior,
+                [self.initial_vertex_measurement] + [h[3] for h in history[:m]],
+                r_v,
+            )
+        revival = self.revival is not None
 
         counts = {
             "created": 0,
@@ -292,38 +508,54 @@ class Reference:
             "leaves": 0,
         }
         survivors = []
+        survivor_index = []  # creation index of each survivor
+        gated = []  # (creation index, child): gate failures that would pass planarity
 
-        # Work only on copies (children); self.leaves is untouched until the end.
-        for parent in self.leaves:
-            for child, old_edge, old_vertex in self._expand(parent, u, degree):
+        # Work only on copies (children); `leaves` is untouched.
+        for parent in leaves:
+            for child, old_edge, old_vertex, log_prob in self._expand(parent, u, degree):
+                index = counts["created"]
                 counts["created"] += 1
                 d2s = []  # d^2 of the revisited elements (MODEL §4.2, §5)
+                increments = []  # log-likelihood increments, edge first, then vertex
 
                 # Edge statistics (MODEL §5): new edge starts at (z_e, 1).
                 if old_edge is None:
+                    if predictive:
+                        increments.append(gaussian_logpdf(z_e, *edge_prior))
                     child.edge_means.append(z_e.copy())
                     child.edge_counts.append(1)
                 else:
                     mu = child.edge_means[old_edge]
-                    m = child.edge_counts[old_edge]
-                    d2s.append(mahalanobis2(z_e, mu, m, r_e))
-                    child.edge_means[old_edge] = mu + (z_e - mu) / (m + 1)
-                    child.edge_counts[old_edge] = m + 1
+                    c = child.edge_counts[old_edge]
+                    d2 = mahalanobis2(z_e, mu, c, r_e)
+                    d2s.append(d2)
+                    increments.append(self._revisit_increment(d2, c, r_e))
+                    child.edge_means[old_edge] = mu + (z_e - mu) / (c + 1)
+                    child.edge_counts[old_edge] = c + 1
 
                 # Vertex statistics (MODEL §5): new vertex starts at (z_v, 1).
                 if old_vertex is None:
+                    if predictive:
+                        increments.append(gaussian_logpdf(z_v, *vertex_prior))
                     child.vertex_means.append(z_v.copy())
                     child.vertex_counts.append(1)
                 else:
                     mu = child.vertex_means[old_vertex]
-                    m = child.vertex_counts[old_vertex]
-                    d2s.append(mahalanobis2(z_v, mu, m, r_v))
-                    child.vertex_means[old_vertex] = mu + (z_v - mu) / (m + 1)
-                    child.vertex_counts[old_vertex] = m + 1
+                    c = child.vertex_counts[old_vertex]
+                    d2 = mahalanobis2(z_v, mu, c, r_v)
+                    d2s.append(d2)
+                    increments.append(self._revisit_increment(d2, c, r_v))
+                    child.vertex_means[old_vertex] = mu + (z_v - mu) / (c + 1)
+                    child.vertex_counts[old_vertex] = c + 1
 
-                # Eq. 4-5, MODEL §5: child = parent + sum of -d^2/2 (new elements add 0).
-                for d2 in d2s:
-                    child.log_likelihood += -0.5 * d2
+                # Eq. 4-5, MODEL §5: child = parent + the increments (edge, then vertex;
+                # the paper's new elements add nothing), then + log P(departure) (BEYOND),
+                # one addition each, left to right.
+                for inc in increments:
+                    child.log_likelihood += inc
+                if log_prob is not None:
+                    child.log_likelihood += log_prob
 
                 # Test 1, degree (MODEL §4.1).
                 if self.degree_test and len(child.slots[child.vertex]) != degree:
@@ -332,50 +564,68 @@ class Reference:
                 # Test 2, gate (MODEL §4.2): strictly greater is pruned.
                 if self.gate is not None and any(d2 > self.gate for d2 in d2s):
                     counts["pruned_gate"] += 1
+                    # BEYOND: a revival candidate unless planarity would also drop it.
+                    if revival and (not self.planarity or is_planar(child.slots)):
+                        gated.append((index, child))
                     continue
                 # Test 3, planarity (MODEL §4.3), full check.
                 if self.planarity and not is_planar(child.slots):
                     counts["pruned_planarity"] += 1
                     continue
                 survivors.append(child)
+                survivor_index.append(index)
 
         if not survivors:
-            raise TrackingLost(f"tracking lost at step {big_k}: no leaf survives")
+            raise _NoLeaf("no leaf survives")
 
-        # Test 4, posterior (MODEL §4.4, §5): BIC prior -N log K, log-sum-exp.
-        unnormalised = [h.log_likelihood - h.num_vertices * math.log(big_k) for h in survivors]
-        log_post = _log_normalise(unnormalised)
+        # Test 4, posterior (MODEL §4.4, §5): BIC prior -N log K, log-sum-exp over the
+        # children that passed tests 1-3. This normaliser also scores every revival
+        # candidate of the step (BEYOND).
+        log_k = math.log(m)
+        unnormalised = [h.log_likelihood - h.num_vertices * log_k for h in survivors]
+        lse = _log_sum_exp(unnormalised)
+        log_post = [v - lse for v in unnormalised]
+        dropped = [
+            (index, h.log_likelihood - h.num_vertices * log_k - lse, h) for index, h in gated
+        ]
+        first_log_post = list(log_post)  # the scores of survivors cut later
         if self.posterior_threshold > 0:
             log_tau = math.log(self.posterior_threshold)
-            kept = []
-            kept_log_post = []
-            for h, lp in zip(survivors, log_post):
+            kept, kept_index, kept_log_post = [], [], []
+            for h, index, lp in zip(survivors, survivor_index, log_post):
                 if lp < log_tau:
                     counts["pruned_posterior"] += 1
+                    dropped.append((index, lp, h))
                 else:
                     kept.append(h)
+                    kept_index.append(index)
                     kept_log_post.append(lp)
             if not kept:
-                raise TrackingLost(
-                    f"tracking lost at step {big_k}: posterior test removed every leaf"
-                )
-            survivors = kept
+                raise _NoLeaf("posterior test removed every leaf")
+            survivors, survivor_index, first_log_post = kept, kept_index, kept_log_post
             log_post = _log_normalise(kept_log_post)
         # Limit (beyond MODEL.md, the engine's max_hypotheses): keep the most probable,
-        # ties in Algorithm-1 order, in Algorithm-1 order; renormalise.
+        # ties in Algorithm-1 order, in Algorithm-1 order; renormalise. The cut children
+        # are revival candidates, scored with the first normaliser.
         if self.max_hypotheses is not None and len(survivors) > self.max_hypotheses:
             if self.on_limit == "raise":
-                raise LimitExceeded(f"step {big_k} exceeds max_hypotheses")
+                raise LimitExceeded(f"step {m} exceeds max_hypotheses")
             ranked = sorted(range(len(survivors)), key=lambda i: -log_post[i])
             best = sorted(ranked[: self.max_hypotheses])
             counts["pruned_limit"] = len(survivors) - len(best)
+            chosen = set(best)
+            for i in range(len(survivors)):
+                if i not in chosen:
+                    dropped.append((survivor_index[i], first_log_post[i], survivors[i]))
             survivors = [survivors[i] for i in best]
             log_post = _log_normalise([log_post[i] for i in best])
         for h, lp in zip(survivors, log_post):
             h.log_posterior = lp
 
         counts["leaves"] = len(survivors)
-        # Commit.
-        self.leaves = survivors
-        self.k = big_k
-        return counts
+        # Revival candidates in the step's child creation order (creation indices are
+        # unique: each child is dropped by one test at most).
+        dropped.sort(key=lambda entry: entry[0])
+        if not revival:
+            dropped = []
+        return survivors, counts, [(score, h) for _, score, h in dropped]

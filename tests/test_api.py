@@ -286,6 +286,93 @@ def test_switch_wrong_type(which, value):
     assert_exception(call(make, **{which: value}), BAD_INPUT, which)
 
 
+@pytest.mark.parametrize(
+    "value",
+    [-0.1, 1.0, 1.5, math.inf, math.nan, None, "0.1", True],
+    ids=["-0.1", "1", "1.5", "inf", "nan", "None", "str", "True"],
+)
+def test_p_slip_bad(value):
+    assert_exception(call(make, p_slip=value), BAD_INPUT, "p_slip")
+
+
+@pytest.mark.parametrize("value", ["Paper", "bayes", "", None, 1, True])
+def test_likelihood_bad(value):
+    assert_exception(call(make, likelihood=value), BAD_INPUT, "likelihood")
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        pytest.param(0, id="zero"),
+        pytest.param(-3, id="negative"),
+        pytest.param(2.0, id="float"),
+        pytest.param(True, id="bool"),
+        pytest.param("5", id="str"),
+    ],
+)
+def test_revival_bad(value):
+    assert_exception(call(make, revival=value), BAD_INPUT, "revival")
+
+
+@pytest.mark.parametrize("which", ["edge_prior", "vertex_prior"])
+@pytest.mark.parametrize(
+    "value",
+    [
+        pytest.param(1.0, id="not-a-pair"),
+        pytest.param(([1.0, 2.0],), id="one-item"),
+        pytest.param(([1.0, 2.0], 0.0), id="zero-variance"),
+        pytest.param(([1.0, math.nan], 0.1), id="nan-mean"),
+        pytest.param(([1.0, 2.0], [[0.1, 0.0], [0.0, -0.1]]), id="not-positive-definite"),
+        pytest.param(([1.0, 2.0], [[0.1]]), id="covariance-dimension"),
+        pytest.param(([1.0, 2.0], "0.1"), id="str-covariance"),
+    ],
+)
+def test_prior_bad(which, value):
+    assert_exception(call(make, likelihood="predictive", **{which: value}), BAD_INPUT, which)
+
+
+def test_prior_dimension_must_fit_the_measurements():
+    # The vertex prior must match the initial vertex measurement (2 components here).
+    e = call(make, likelihood="predictive", vertex_prior=([1.0, 2.0, 3.0], 0.1))
+    assert_exception(e, BAD_INPUT, "vertex_prior")
+
+    # An edge prior fixes the edge dimension; a step with another one is refused.
+    def factory():
+        return make(likelihood="predictive", edge_prior=([1.0, 2.0], 0.1))
+
+    assert factory().edge_dim == 2
+    assert_rejected(
+        factory,
+        lambda s: s.step(0, 3, [1.0], D2),
+        BAD_INPUT,
+        "edge_measurement",
+        then=dict(u=0, degree=3, edge_measurement=[1.0, 2.0], vertex_measurement=D2),
+    )
+    e = call(
+        make, edge_noise=[0.1, 0.1, 0.1], likelihood="predictive", edge_prior=([1.0, 2.0], 0.1)
+    )
+    assert_exception(e, BAD_INPUT, "edge_prior")
+
+
+def test_priors_need_the_predictive_likelihood():
+    e = call(make, edge_prior=([1.0], 0.1))
+    assert_exception(e, ValueError, "edge_prior")
+    assert "predictive" in str(e)
+
+
+def test_beyond_the_paper_options_are_reported():
+    s = make(p_slip=0.1, likelihood="predictive", revival=7, threads=2)
+    assert (s.p_slip, s.likelihood, s.revival, s.threads, s.num_dormant) == (
+        0.1,
+        "predictive",
+        7,
+        2,
+        0,
+    )
+    d = make()
+    assert (d.p_slip, d.likelihood, d.revival, d.threads) == (0.0, "paper", None, None)
+
+
 def test_gate_limits_are_accepted():
     assert make(gate=0.0).gate == 0.0
     assert make(gate=math.inf).gate == math.inf

@@ -26,6 +26,19 @@ OPTION_SETS = [
         on_limit="raise",
         gate=9.0,
     ),
+    # Beyond the paper: the dormant set and the history (replays, fitted priors) must
+    # survive a checkpoint too.
+    dict(edge_noise=0.04, vertex_noise=0.04, gate=2.0, posterior_threshold=0.05, revival=4),
+    dict(edge_noise=0.04, vertex_noise=0.04, p_slip=0.2, likelihood="predictive"),
+    dict(
+        edge_noise=0.04,
+        vertex_noise=[0.04],
+        likelihood="predictive",
+        edge_prior=([1.5], 0.5),
+        vertex_prior=([1.2], [[0.3]]),
+        revival=2,
+        gate=4.0,
+    ),
 ]
 
 
@@ -39,7 +52,9 @@ def walk_for(options, seed, steps):
         edge_values=[np.full(max(d_e, 1), v) for v in (1.0, 2.0)],
         vertex_values=[np.full(max(d_v, 1), v) for v in (1.0, 1.5)],
     )
-    return random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+    return random_walk(
+        world, steps, rng, edge_sd=0.2, vertex_sd=0.2, p_slip=options.get("p_slip", 0.0)
+    )
 
 
 def state(slam):
@@ -103,6 +118,10 @@ def test_load_and_continue_equals_never_stopping(tmp_path_factory, seed, options
         "planarity",
         "max_hypotheses",
         "on_limit",
+        "p_slip",
+        "likelihood",
+        "revival",
+        "num_dormant",
         "edge_dim",
         "vertex_dim",
     ):

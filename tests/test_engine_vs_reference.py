@@ -2,7 +2,8 @@
 
 Same leaf set (map, state and statistics), log-posteriors within 1e-9 and the same pruning
 counts, on random worlds with parallel edges and self-loops and random walks, with every
-combination of tests on and off.
+combination of tests on and off, and of the options beyond the paper (wrong turns, the
+predictive likelihood, revival; docs/beyond-the-paper.md).
 """
 
 import math
@@ -10,7 +11,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import event, given
 from hypothesis import strategies as st
 
 import topo_slam
@@ -29,6 +30,8 @@ COUNTS = (
     "pruned_posterior",
     "pruned_limit",
     "leaves",
+    "revivals",
+    "replayed",
 )
 
 
@@ -36,13 +39,24 @@ def engine_leaves(slam):
     return {h.key(): h for h in slam.hypotheses()}
 
 
+def identity(h):
+    """Map, state and counts: with wrong turns, one map and state can be reached along
+    several paths, with different statistics."""
+    return (
+        repr(h.key()),
+        tuple(h.edges),
+        tuple(h.vertex_counts),
+        tuple(h.edge_counts),
+        round(h.log_likelihood, 6),
+    )
+
+
 def assert_same_leaves(slam, ref):
-    ours = engine_leaves(slam)
-    theirs = {h.key(): h for h in ref.leaves}
-    assert len(ours) == len(slam) == len(ref.leaves), "leaf keys are not unique"
-    assert ours.keys() == theirs.keys()
-    for key, h in ours.items():
-        r = theirs[key]
+    ours = sorted(slam.hypotheses(), key=identity)
+    theirs = sorted(ref.leaves, key=identity)
+    assert len(ours) == len(slam) == len(theirs)
+    assert [h.key() for h in ours] == [h.key() for h in theirs]
+    for h, r in zip(ours, theirs):
         assert h.log_posterior == pytest.approx(r.log_posterior, abs=1e-9)
         assert h.log_likelihood == pytest.approx(r.log_likelihood, abs=1e-9)
         assert h.edges == tuple(r.edges)
@@ -79,6 +93,9 @@ noises = st.sampled_from(
     limit=st.sampled_from(
         [None, (1, "keep_best"), (4, "keep_best"), (20, "keep_best"), (6, "raise")]
     ),
+    p_slip=st.sampled_from([0.0, 0.0, 0.1, 0.4]),
+    likelihood=st.sampled_from(["paper", "paper", "predictive", "predictive given"]),
+    revival=st.sampled_from([None, None, 1, 6]),
 )
 def test_engine_agrees_with_reference(
     seed,
@@ -92,6 +109,9 @@ def test_engine_agrees_with_reference(
     allow_self_loops,
     planarity,
     limit,
+    p_slip,
+    likelihood,
+    revival,
 ):
     rng = np.random.default_rng(seed)
     _, edge_noise, vertex_noise = noise
@@ -105,8 +125,11 @@ def test_engine_agrees_with_reference(
         edge_values=[np.full(max(d_e, 1), v) for v in (1.0, 2.0)],
         vertex_values=[np.full(max(d_v, 1), v) for v in (1.0, 1.5)],
     )
-    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2, p_slip=p_slip)
     options = dict(
+        p_slip=p_slip,
+        likelihood=likelihood.split()[0],
+        revival=revival,
         edge_noise=edge_noise,
         vertex_noise=vertex_noise,
         gate=gate,
@@ -115,8 +138,16 @@ def test_engine_agrees_with_reference(
         allow_self_loops=allow_self_loops,
         planarity=planarity,
     )
-    if limit is not None:
+    # The limit breaks ties in tree order; with slips (two mirror-image wrong turns) or the
+    # predictive densities, mathematically tied scores differ in the last bit between the
+    # two implementations, so the cut may differ legitimately: no limit then.
+    if limit is not None and p_slip == 0.0 and likelihood == "paper":
         options.update(max_hypotheses=limit[0], on_limit=limit[1])
+    if likelihood == "predictive given":
+        options.update(
+            edge_prior=(np.full(max(d_e, 1), 1.5), 0.5),
+            vertex_prior=(np.full(max(d_v, 1), 1.2), [0.3] * max(d_v, 1)),
+        )
     slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
     ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
     assert_same_leaves(slam, ref)
@@ -133,6 +164,7 @@ def test_engine_agrees_with_reference(
             with pytest.raises(expected_error):
                 slam.step(int(u), int(degree), z_e, z_v)
             assert slam.k == ref.k and engine_leaves(slam).keys() == before
+            assert slam.num_dormant == len(ref.dormant)
             break
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -140,6 +172,9 @@ def test_engine_agrees_with_reference(
         assert bool(caught) == (expected["pruned_limit"] > 0), "a cut must warn, only a cut"
         assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
         assert report.step == slam.k == ref.k
+        assert slam.num_dormant == len(ref.dormant)
+        if report.revivals:
+            event("revived")
         assert_same_leaves(slam, ref)
         if len(ref.leaves) > MAX_LEAVES:
             break
@@ -166,3 +201,60 @@ def test_leaves_of_zero_likelihood_are_kept_when_the_posterior_test_is_off():
             report = slam.step(u, degree, z_e, z_v)
             assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
     assert {h.key() for h in slam.hypotheses()} == {h.key() for h in ref.leaves}
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    num_vertices=st.integers(2, 6),
+    extra_edges=st.integers(0, 3),
+    steps=st.integers(4, 14),
+    gate=st.sampled_from([1.0, 4.0, 9.0]),
+    tau=st.sampled_from([0.013, 0.07, 0.27]),  # never a slip probability exactly
+    revival=st.sampled_from([1, 3, 20]),
+    p_slip=st.sampled_from([0.0, 0.2]),
+    likelihood=st.sampled_from(["paper", "predictive"]),
+)
+def test_revival_agrees_with_reference(
+    seed, num_vertices, extra_edges, steps, gate, tau, revival, p_slip, likelihood
+):
+    """Strict gates lose the track often, so revivals and replays happen."""
+    rng = np.random.default_rng(seed)
+    world = random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges,
+        edge_values=[np.array([v]) for v in (1.0, 2.0)],
+        vertex_values=[np.array([v]) for v in (1.0, 1.5)],
+    )
+    walk = random_walk(world, steps, rng, edge_sd=0.3, vertex_sd=0.3, p_slip=p_slip)
+    options = dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        gate=gate,
+        posterior_threshold=tau,
+        planarity=True,
+        revival=revival,
+        p_slip=p_slip,
+        likelihood=likelihood,
+    )
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    for u, degree, z_e, z_v in walk.steps():
+        try:
+            expected = ref.step(int(u), int(degree), z_e, z_v)
+        except RefTrackingLost:
+            before = [h.key() for h in slam.hypotheses()]
+            with pytest.raises(topo_slam.TrackingLost):
+                slam.step(int(u), int(degree), z_e, z_v)
+            assert [h.key() for h in slam.hypotheses()] == before
+            assert slam.k == ref.k and slam.num_dormant == len(ref.dormant)
+            event("lost with revival")
+            break
+        report = slam.step(int(u), int(degree), z_e, z_v)
+        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+        assert slam.k == ref.k and slam.num_dormant == len(ref.dormant)
+        assert_same_leaves(slam, ref)
+        if report.revivals:
+            event("revived")
+        if len(ref.leaves) > MAX_LEAVES:
+            break

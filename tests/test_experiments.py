@@ -2,9 +2,11 @@
 topo_slam.figures."""
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import math
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -13,7 +15,12 @@ import pytest
 import topo_slam
 from topo_slam import experiments as ex
 from topo_slam import figures, worlds
-from topo_slam.simulation import default_world, random_walk, true_hypothesis
+from topo_slam.simulation import (
+    default_world,
+    random_planar_world,
+    random_walk,
+    true_hypothesis,
+)
 
 needs_pandas = pytest.mark.skipif(
     importlib.util.find_spec("pandas") is None, reason="pandas is in the experiments extra"
@@ -371,3 +378,229 @@ def test_seeds_argument():
     assert ex._seeds_arg("1,4") == [1, 4]
     with pytest.raises(argparse.ArgumentTypeError):
         ex._seeds_arg("x")
+
+
+# --------------------------------------------------------------------------------------
+# Tracker options passed through, the truth's rank, the limit's blame
+# --------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Silence the max_hypotheses cut's warning (expected here)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="max_hypotheses cut", category=RuntimeWarning)
+        yield
+
+
+def test_tracker_options_pass_extra_keywords_through():
+    opts = ex.TrackerOptions.from_kwargs(
+        {"gate": 9.0, "on_limit": "keep_best", "max_hypotheses": 7}
+    )
+    assert opts.gate == 9.0 and opts.posterior_threshold == 1e-6
+    assert opts.extra == (("max_hypotheses", 7), ("on_limit", "keep_best"))
+    assert opts.kwargs()["max_hypotheses"] == 7 and opts.get("on_limit") == "keep_best"
+    assert opts.get("revival") is None and "max_hypotheses=7" in opts.label()
+    world, walk = small_case(3, 30)
+    with pytest.warns(RuntimeWarning, match="max_hypotheses cut"):
+        rec, slam = ex.run_tracker(
+            world,
+            walk,
+            edge_noise=0.01,
+            vertex_noise=0.01,
+            options={"posterior_threshold": 0.0, "gate": None, "max_hypotheses": 3},
+        )
+    assert slam.max_hypotheses == 3 and rec.columns["leaves"].max() == 3
+    assert rec.meta["limit_steps"] > 0 and rec.meta["pruned_limit"] >= rec.meta["limit_steps"]
+    assert rec.meta["options"]["max_hypotheses"] == 3
+
+
+def test_find_truth_rank_is_the_rank_in_the_full_list():
+    world = random_planar_world(
+        np.random.default_rng(0), 12, edge_values=(1.0,), vertex_values=(1.0,)
+    )
+    walk = random_walk(world, 12, np.random.default_rng(1))
+    slam = topo_slam.TopoSlam(
+        walk.initial_degree,
+        walk.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        gate=None,
+        posterior_threshold=0.0,
+        degree_test=False,
+    )
+    slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    leaves = slam.hypotheses()
+    assert len(leaves) > ex._TRUTH_TOP * ex._TRUTH_GROWTH  # every search stage is used
+    for rank in (1, 2, ex._TRUTH_TOP, ex._TRUTH_TOP + 1, len(leaves) // 2, len(leaves)):
+        found, h, best = ex._find_truth(slam, leaves[rank - 1].key())
+        assert found == rank and h.key() == leaves[rank - 1].key()
+        assert best.key() == leaves[0].key()
+    assert ex._find_truth(slam, ((), 0, 0))[:2] == (0, None)
+
+
+def test_blame_tells_the_limit_from_the_posterior_test():
+    # Where the truth is lost at the first step the limit cuts anything, the same run
+    # without a limit is the same up to that step: the truth is a leaf there iff the
+    # posterior test kept it, i.e. iff the limit removed it.
+    world = default_world()
+    verdicts = {}
+    for seed in range(20):
+        walk = random_walk(world, 60, np.random.default_rng(seed), edge_sd=0.1, vertex_sd=0.1)
+        for limit in (2, 5):
+            with _quiet():
+                rec, _ = ex.run_tracker(
+                    world,
+                    walk,
+                    edge_noise=0.01,
+                    vertex_noise=0.01,
+                    options={"posterior_threshold": 1e-3, "max_hypotheses": limit},
+                )
+            k, by = rec.meta["truth_lost_step"], rec.meta["truth_lost_by"]
+            if by not in ("limit", "posterior"):
+                continue
+            kw = dict(edge_noise=0.01, vertex_noise=0.01, posterior_threshold=1e-3)
+            free = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **kw)
+            cut = topo_slam.TopoSlam(
+                walk.initial_degree, walk.initial_vertex_measurement, max_hypotheses=limit, **kw
+            )
+            first = None
+            for i, (u, d, ze, zv) in enumerate(walk.steps(), start=1):
+                with _quiet():
+                    report = cut.step(u, d, ze, zv)
+                free.step(u, d, ze, zv)
+                if report.pruned_limit and first is None:
+                    first = i
+                if i == k:
+                    break
+            if first != k:
+                continue
+            key = true_hypothesis(world, walk, k).key()
+            kept_by_posterior = any(h.key() == key for h in free.hypotheses())
+            assert kept_by_posterior == (by == "limit"), (seed, limit, k, by)
+            verdicts[by] = verdicts.get(by, 0) + 1
+    assert verdicts.get("limit", 0) > 0 and verdicts.get("posterior", 0) > 0, verdicts
+
+
+# --------------------------------------------------------------------------------------
+# The evidence sweep
+# --------------------------------------------------------------------------------------
+
+TINY_CASE = ex.EvidenceCase("tiny", 8, 40, 2, size=(5.0, 4.0))
+needs_scipy = pytest.mark.skipif(
+    importlib.util.find_spec("scipy") is None, reason="voronoi_world needs scipy"
+)
+
+
+@needs_scipy
+def test_evidence_world_has_two_vertex_features():
+    placed = ex.evidence_world(1, 12, (5.0, 4.0))
+    base = worlds.voronoi_world(1, 12, size=(5.0, 4.0), edge_quantum=1.0)
+    w = placed.world
+    assert w.rotation == base.world.rotation and w.vertex_dim == 2
+    np.testing.assert_array_equal(w.edge_features, base.world.edge_features)
+    assert np.all(w.edge_features % 1.0 == 0) and np.all(w.edge_features >= 1.0)
+    np.testing.assert_allclose(w.vertex_features[:, 0], base.world.vertex_features[:, 0])
+    assert np.all(w.vertex_features[:, 1] >= w.vertex_features[:, 0])
+    one = ex.evidence_world(1, 12, (5.0, 4.0), features=1).world
+    assert one == base.world and one.vertex_dim == 1
+    with pytest.raises(ValueError, match="features"):
+        ex.evidence_world(1, 12, (5.0, 4.0), features=3)
+    a = ex.evidence_walk(w, 3, 25)
+    b = ex.evidence_walk(w, 3, 25)
+    np.testing.assert_array_equal(a.vertex_measurements, b.vertex_measurements)
+    assert a.vertex_measurements.shape == (25, 2)
+    assert all(int(a.us[i]) != 0 for i in range(25) if int(w.degree(int(a.true_vertices[i]))) > 1)
+
+
+@needs_scipy
+def test_evidence_sweep_fractions_agree_with_the_runs():
+    configs = (
+        "paper",
+        ("tight", {"posterior_threshold": 1e-12, "max_hypotheses": 4}),
+        ("bogus", {"no_such_option": 1}),
+    )
+    rows, skipped = ex.evidence_sweep(
+        [TINY_CASE], configs, executor=ex._SerialExecutor(), progress=False
+    )
+    assert list(skipped) == ["bogus"] and "no_such_option" in skipped["bogus"]
+    assert [(r["config"], r["seed"]) for r in rows] == [
+        ("paper", 0),
+        ("paper", 1),
+        ("tight", 0),
+        ("tight", 1),
+    ]
+    for r in rows:
+        # Each row's outcome, recomputed from scratch with the engine and the simulator.
+        placed = ex.evidence_world(r["seed"], TINY_CASE.sites, TINY_CASE.size)
+        walk = ex.evidence_walk(placed.world, r["seed"], TINY_CASE.steps)
+        kw = ex.evidence_options(
+            "paper" if r["config"] == "paper" else dict(configs[1][1])
+        ).kwargs()
+        slam = topo_slam.TopoSlam(
+            walk.initial_degree,
+            walk.initial_vertex_measurement,
+            edge_noise=0.01,
+            vertex_noise=np.full(2, 0.01),
+            **kw,
+        )
+        with _quiet():
+            try:
+                slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+                lost = False
+            except topo_slam.TrackingLost:
+                lost = True
+        assert (r["tracking_lost_step"] is not None) == lost
+        if not lost:
+            key = true_hypothesis(placed.world, walk).key()
+            assert r["best_is_truth"] == (slam.best().key() == key)
+            assert r["truth_survived"] == any(h.key() == key for h in slam.hypotheses())
+        assert r["vertices"] == placed.world.num_vertices
+    tight = [r for r in rows if r["config"] == "tight"]
+    assert all(r["peak_leaves"] <= 4 for r in tight)
+    assert any(r["limit_steps"] > 0 for r in tight)
+    table = ex.evidence_table(rows)
+    assert [(t["case"], t["config"]) for t in table] == [("tiny", "paper"), ("tiny", "tight")]
+    for t in table:
+        rs = [r for r in rows if r["config"] == t["config"]]
+        assert t["runs"] == len(rs) == 2
+        assert t["best"] == sum(r["best_is_truth"] for r in rs) <= t["survived"]
+        assert t["survived"] == sum(r["truth_survived"] for r in rs)
+        lost = [r for r in rs if r["truth_lost_by"] is not None]
+        kinds = t["lost_gate"] + t["lost_posterior"] + t["lost_limit"] + t["lost_other"]
+        assert kinds == len(lost) and t["survived"] == t["runs"] - len(lost) + t["returned"]
+        assert t["limit_runs"] == sum(r["limit_steps"] > 0 for r in rs)
+        assert t["peak_max"] == max(r["peak_leaves"] for r in rs)
+        assert t["wall_max"] == max(r["wall_time"] for r in rs) >= t["wall_mean"] > 0
+    text = ex.format_evidence_table(table)
+    assert text.count("\n") == 1 + len(table)
+    assert f"| tiny | tight | {table[1]['best']}/2 | {table[1]['survived']}/2 |" in text
+    # The same runs in a process pool give the same rows.
+    again, _ = ex.evidence_sweep([TINY_CASE], configs[:2], max_workers=2, progress=False)
+    assert strip(again) == strip(rows)
+
+
+def test_blame_is_the_same_when_a_revival_rescues_the_step():
+    # Up to the step that loses the truth a tracker with revival is the tracker without
+    # it; where that step leaves no leaf, the revival's report is of its last pass, yet
+    # the truth's loss is blamed on the same test.
+    if ex.engine_refuses(ex.TrackerOptions.from_kwargs({"revival": 50})):
+        pytest.skip("the installed engine has no revival")
+    world = default_world()
+    rescued = 0
+    for seed in range(20):
+        walk = random_walk(
+            world, 40, np.random.default_rng(seed), edge_sd=0.1, vertex_sd=0.1, policy="no_reversal"
+        )
+        runs = [
+            ex.run_tracker(world, walk, edge_noise=0.01, vertex_noise=0.01, options=o)[0].meta
+            for o in ({"gate": 4.0}, {"gate": 4.0, "revival": 50})
+        ]
+        plain, revived = runs
+        if plain["truth_lost_step"] is None:
+            continue
+        assert revived["truth_lost_by"] == plain["truth_lost_by"] != "unknown"
+        assert revived["truth_lost_step"] == plain["truth_lost_step"]
+        if plain["tracking_lost_step"] == plain["truth_lost_step"]:
+            rescued += revived["tracking_lost_step"] != plain["truth_lost_step"]
+    assert rescued > 0

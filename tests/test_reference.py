@@ -10,6 +10,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.stats import multivariate_normal as mvn
+
+from topo_slam.simulation import (
+    random_planar_world,
+    random_walk,
+    random_world,
+    true_hypothesis,
+)
 
 from reference import (
     Reference,
@@ -45,7 +53,7 @@ def states(ref):
 
 def check_counts(c):
     pruned = c["pruned_degree"] + c["pruned_gate"] + c["pruned_planarity"] + c["pruned_posterior"]
-    assert c["leaves"] == c["created"] - pruned
+    assert c["leaves"] == c["created"] - pruned - c["pruned_limit"]
 
 
 def open_ref(degree, **kw):
@@ -577,3 +585,669 @@ def test_true_hypothesis_survives_exhaustive_tracking(world_index, start, a0, us
             assert is_planar(h.slots)
             assert len(h.edges) == len(h.edge_means) == len(h.edge_counts)
             assert len(h.vertex_means) == len(h.vertex_counts) == h.num_vertices
+
+
+# --- beyond the paper: wrong turns (docs/beyond-the-paper.md) ------------------------
+
+
+def test_slip_departures_and_their_log_probabilities():
+    # Degree 3, p = 0.2: departures beta = 0 (0.8), 1 (0.1), 2 = beta - 1 (0.1). Step 1
+    # has no other vertex: one new-vertex child per departure, in departure order; the
+    # paper likelihood adds 0 for new elements, so log L = log P(departure).
+    ref = open_ref(3, p_slip=0.2)
+    c = ref.step(0, 3, 0.0, 0.0)
+    assert c["created"] == 3 and c["leaves"] == 3
+    check_counts(c)
+    assert [h.slots[0] for h in ref.leaves] == [
+        [(1, 0), None, None],
+        [None, (1, 0), None],
+        [None, None, (1, 0)],
+    ]
+    assert [h.log_likelihood for h in ref.leaves] == [math.log(0.8), math.log(0.1), math.log(0.1)]
+    # All have N = 2: the posteriors are the departure probabilities.
+    assert [h.posterior for h in ref.leaves] == pytest.approx([0.8, 0.1, 0.1], rel=1e-12)
+    # Degree 2, u = 1: beta = 1 (0.8), then beta + 1 = 0 (0.2).
+    ref = open_ref(2, p_slip=0.2)
+    ref.step(1, 2, 0.0, 0.0)
+    assert [h.slots[0] for h in ref.leaves] == [[None, (1, 0)], [(1, 0), None]]
+    assert [h.log_likelihood for h in ref.leaves] == [math.log(0.8), math.log(0.2)]
+    # Degree 1: the only departure, probability 1.
+    ref = open_ref(1, p_slip=0.2)
+    c = ref.step(0, 1, 0.0, 0.0)
+    assert c["created"] == 1 and ref.leaves[0].log_likelihood == 0.0
+    # p = 0: the paper, one departure.
+    assert open_ref(3, p_slip=0.0).step(0, 3, 0.0, 0.0)["created"] == 1
+
+
+def test_slip_departures_mix_moves_and_expansions():
+    # Parallel edges (0,0)-(1,1) and (0,1)-(1,0), slot (0, 2) open; at (0, 0), u = 0,
+    # p = 0.3: departure 0 (0.7) moves to (1, 1); departure 1 (0.15) moves to (1, 0);
+    # departure 2 (0.15) is open: new vertex 2, then the closure onto (1, 2).
+    # Every mean is 0 and every measurement 0, so every d^2 is 0.
+    slots = [[(1, 1), (1, 0), None], [(0, 1), (0, 0), None]]
+    ref = open_ref(3, p_slip=0.3)
+    ref.leaves = [make_hyp(slots, 0, 0)]
+    c = ref.step(0, 3, 0.0, 0.0)
+    assert c["created"] == 4 and c["leaves"] == 4
+    check_counts(c)
+    assert states(ref) == [(1, 1), (1, 0), (2, 0), (1, 2)]
+    assert [h.log_likelihood for h in ref.leaves] == pytest.approx(
+        [math.log(0.7), math.log(0.15), math.log(0.15), math.log(0.15)], rel=1e-15
+    )
+    assert ref.leaves[3].slots == [
+        [(1, 1), (1, 0), (1, 2)],
+        [(0, 1), (0, 0), (0, 2)],
+    ]
+    # The degree test applies to every departure: arrival degree 2 drops both moves and
+    # the closure (vertex 1 has degree 3); the new vertex, with 2 slots, passes.
+    ref = open_ref(3, p_slip=0.3)
+    ref.leaves = [make_hyp(slots, 0, 0)]
+    c = ref.step(0, 2, 0.0, 0.0)
+    assert c["created"] == 4 and c["pruned_degree"] == 3 and states(ref) == [(2, 0)]
+
+
+def test_bad_options_are_refused():
+    for kw in (
+        {"p_slip": -0.1},
+        {"p_slip": 1.0},
+        {"likelihood": "bayes"},
+        {"revival": 0},
+        {"revival": True},
+        {"revival": 1.5},
+    ):
+        with pytest.raises(ValueError):
+            open_ref(3, **kw)
+
+
+# --- beyond the paper: the predictive likelihood -----------------------------------
+
+
+def test_predictive_with_given_priors_against_scipy():
+    # The scalar walk of test_scalar_likelihood_and_means, R_e = 1, R_v = 4, with
+    # priors N(4, 2) for edges and N(15, 9) for vertices.
+    ref = Reference(
+        1,
+        10.0,
+        edge_noise=1.0,
+        vertex_noise=4.0,
+        likelihood="predictive",
+        edge_prior=(4.0, 2.0),
+        vertex_prior=([15.0], [9.0]),
+    )
+    assert ref.leaves[0].log_likelihood == 0.0  # the root stays 0
+    ref.step(0, 1, 5.0, 20.0)  # new vertex, new edge: both prior densities
+    expect = mvn.logpdf(5.0, 4.0, 2.0) + mvn.logpdf(20.0, 15.0, 9.0)
+    assert ref.leaves[0].log_likelihood == pytest.approx(expect, rel=1e-12)
+    # Move back: edge mu 5, M 1 -> C = 2; vertex 0 mu 10, M 1 -> C = 8. The gate sees the
+    # same d^2 as the paper's (2 and 1.125).
+    c = ref.step(0, 1, 7.0, 13.0)
+    assert c["pruned_gate"] == 0
+    expect += mvn.logpdf(7.0, 5.0, 2.0) + mvn.logpdf(13.0, 10.0, 8.0)
+    assert ref.leaves[0].log_likelihood == pytest.approx(expect, rel=1e-12)
+    # Edge: mu 6, M 2 -> C = 1.5; vertex 1: mu 20, M 1 -> C = 8.
+    ref.step(0, 1, 3.0, 22.0)
+    expect += mvn.logpdf(3.0, 6.0, 1.5) + mvn.logpdf(22.0, 20.0, 8.0)
+    assert ref.leaves[0].log_likelihood == pytest.approx(expect, rel=1e-12)
+
+
+def test_predictive_with_fitted_priors_against_scipy():
+    # 2-D, R_e = diag(1, 4), R_v full; priors fitted per step: mean and covariance
+    # (divided by the count) of the measurements of the kind so far, plus R.
+    r_e = np.diag([1.0, 4.0])
+    r_v = np.array([[2.0, 1.0], [1.0, 2.0]])
+    ref = Reference(
+        1,
+        [0.0, 0.0],
+        edge_noise=[1.0, 4.0],
+        vertex_noise=r_v,
+        gate=None,
+        likelihood="predictive",
+    )
+    ze = [np.array([1.0, 1.0]), np.array([3.0, 5.0])]
+    zv = [np.array([0.0, 0.0]), np.array([5.0, 5.0]), np.array([1.0, 2.0])]
+
+    def fitted(zs, r):
+        z = np.array(zs)
+        return z.mean(axis=0), np.cov(z.T, ddof=0).reshape(r.shape) + r
+
+    ref.step(0, 1, ze[0], zv[1])  # new vertex, new edge
+    expect = mvn.logpdf(ze[0], *fitted(ze[:1], r_e)) + mvn.logpdf(zv[1], *fitted(zv[:2], r_v))
+    assert ref.leaves[0].log_likelihood == pytest.approx(expect, rel=1e-12)
+    ref.step(0, 1, ze[1], zv[2])  # move back to vertex 0: both revisited
+    expect += mvn.logpdf(ze[1], ze[0], 2 * r_e) + mvn.logpdf(zv[2], zv[0], 2 * r_v)
+    assert ref.leaves[0].log_likelihood == pytest.approx(expect, rel=1e-12)
+
+
+def test_predictive_loop_closure_and_posteriors_against_scipy():
+    # Step 2 of the Fig.-3 walk: [new vertex, closure (0,1), closure (0,2)]. R = 1.
+    # New vertex: new edge and new vertex (priors); closures: new edge (prior), vertex 0
+    # revisited (mu z_v0, M 1, C = 2). Fitted priors of step 2: edges {z_e1, z_e2},
+    # vertices {z_v0, z_v1, z_v2}.
+    z_v0, z_e1, z_v1, z_e2, z_v2 = 0.5, 2.0, 1.0, 3.0, 0.0
+    ref = Reference(3, z_v0, edge_noise=1.0, vertex_noise=1.0, gate=None, likelihood="predictive")
+    ref.step(0, 3, z_e1, z_v1)
+    c = ref.step(1, 3, z_e2, z_v2)
+    assert c["leaves"] == 3
+
+    def prior(zs):
+        return np.mean(zs), np.var(zs) + 1.0  # np.var divides by the count
+
+    step1 = mvn.logpdf(z_e1, *prior([z_e1])) + mvn.logpdf(z_v1, *prior([z_v0, z_v1]))
+    edge2 = mvn.logpdf(z_e2, *prior([z_e1, z_e2]))
+    new = step1 + edge2 + mvn.logpdf(z_v2, *prior([z_v0, z_v1, z_v2]))
+    closure = step1 + edge2 + mvn.logpdf(z_v2, z_v0, 2.0)
+    assert [h.log_likelihood for h in ref.leaves] == pytest.approx(
+        [new, closure, closure], rel=1e-12
+    )
+    # The BIC prior still applies: -3 log 2 for the new vertex, -2 log 2 for closures.
+    un = np.array([new - 3 * math.log(2), closure - 2 * math.log(2), closure - 2 * math.log(2)])
+    post = np.exp(un - un.max()) / np.exp(un - un.max()).sum()
+    assert [h.posterior for h in ref.leaves] == pytest.approx(post.tolist(), rel=1e-12)
+
+
+# --- beyond the paper: revival -------------------------------------------------------
+
+
+def snapshot(ref):
+    """Everything a failed step must leave unchanged."""
+    return (
+        [
+            (
+                h.key(),
+                h.log_likelihood,
+                h.log_posterior,
+                [m.tolist() for m in h.edge_means],
+                list(h.edge_counts),
+                [m.tolist() for m in h.vertex_means],
+                list(h.vertex_counts),
+            )
+            for h in ref.leaves
+        ],
+        ref.k,
+        [(d.score, d.serial, d.step, d.hypothesis.key()) for d in ref.dormant],
+        len(ref.history),
+        ref.next_serial,
+    )
+
+
+# Three ways to drop the closures of step 2 (below): the gate, the posterior test, the
+# max_hypotheses cut. (options, z_v2, z_v4, final log L of the revived branch, its score).
+# R = 1 everywhere; z_v0 = z_v1 = z_v3 = 0, every z_e = 0 (so every edge d^2 is 0).
+# Step 2's closures revisit vertex 0 (mu 0, M 1, C = 2): d^2 = z_v2^2 / 2.
+#  gate 4, z_v2 = 4: d^2 = 8 > 4, gated; log L = -4. The normaliser is the new vertex
+#    alone (-3 log 2): score = -4 - 2 log 2 + 3 log 2 = log 2 - 4.
+#  z_v2 = 5: d^2 = 12.5 <= 16 passes the default gate, log L = -6.25; with every child
+#    normalised, p = (e^-6.25 / 4) / (1/8 + 2 e^-6.25 / 4) ~ 0.0038 < tau = 0.01, or cut
+#    by max_hypotheses = 1. Score = -6.25 - 2 log 2 - log(1/8 + e^-6.25 / 2).
+# Step 4 returns to vertex 0: the new-vertex branch has vertex 0 at (mu 0, M 1), C = 2;
+# a closure branch at (mu z_v2 / 2, M 2), C = 1.5.
+#  gate 4, z_v4 = 4: 16 / 2 = 8 > 4 gated; closure: (4 - 2)^2 / 1.5 = 8/3 passes.
+#    Final log L = -4 - 4/3.
+#  gate 16, z_v4 = 7: 49 / 2 = 24.5 > 16 gated; closure: (7 - 2.5)^2 / 1.5 = 13.5 passes.
+#    Final log L = -6.25 - 6.75 = -13.
+DROPS = {
+    "gate": (
+        dict(gate=4.0, posterior_threshold=0.0),
+        4.0,
+        4.0,
+        -4.0 - 4.0 / 3.0,
+        math.log(2) - 4.0,
+    ),
+    "posterior": (
+        dict(posterior_threshold=0.01),
+        5.0,
+        7.0,
+        -13.0,
+        -6.25 - 2 * math.log(2) - math.log(0.125 + math.exp(-6.25) / 2),
+    ),
+    "limit": (
+        dict(posterior_threshold=0.0, max_hypotheses=1),
+        5.0,
+        7.0,
+        -13.0,
+        -6.25 - 2 * math.log(2) - math.log(0.125 + math.exp(-6.25) / 2),
+    ),
+}
+
+
+def lost_track_ref(drop, revival):
+    """Steps 1-3 of a walk whose step 4 loses the track unless a step-2 closure is
+    revived (derivations at DROPS).
+
+    1. u 0: new vertex 1, at (1, 0).
+    2. u 1: new vertex 2 at (2, 0) survives; closures onto (0, 1) and (0, 2) dropped.
+    3. u 0: back to (1, 1) (d^2 = 0).
+    Step 4 (u 2, not taken here): (1, 1) + 2 = slot 0, to (0, 0).
+    """
+    options, z_v2, _, _, _ = DROPS[drop]
+    ref = Reference(3, 0.0, edge_noise=1.0, vertex_noise=1.0, revival=revival, **options)
+    ref.step(0, 3, 0.0, 0.0)
+    c = ref.step(1, 3, 0.0, z_v2)
+    assert c["leaves"] == 1 and c[f"pruned_{drop}"] == 2
+    ref.step(0, 3, 0.0, 0.0)
+    return ref
+
+
+@pytest.mark.parametrize("drop", sorted(DROPS))
+def test_revival_revives_and_replays(drop):
+    _, z_v2, z_v4, log_l, score = DROPS[drop]
+    ref = lost_track_ref(drop, revival=2)
+    # The two closures tie: serials in creation order, (0, 1) first.
+    assert [(d.step, d.serial) for d in ref.dormant] == [(2, 0), (2, 1)]
+    assert [d.score for d in ref.dormant] == pytest.approx([score, score], rel=1e-12)
+    assert [(d.hypothesis.vertex, d.hypothesis.arrival_edge) for d in ref.dormant] == [
+        (0, 1),
+        (0, 2),
+    ]
+    assert len(ref.history) == 3 and ref.k == 3
+    c = ref.step(2, 3, 0.0, z_v4)
+    # The new-vertex branch fails; the closure onto (0, 1) is revived at step 2 and
+    # steps 3 and 4 are replayed, each leaving the one move.
+    assert c["revivals"] == 1 and c["replayed"] == 2
+    assert c["created"] == 1 and c["leaves"] == 1 and c["pruned_gate"] == 0
+    assert ref.k == 4 and len(ref.history) == 4
+    (h,) = ref.leaves
+    assert h.slots == [[(1, 0), (1, 1), None], [(0, 0), (0, 1), None]]
+    assert (h.vertex, h.arrival_edge) == (0, 0)
+    assert h.log_likelihood == pytest.approx(log_l, rel=1e-12)
+    assert h.log_posterior == 0.0
+    assert h.vertex_counts == [3, 2] and h.edge_counts == [2, 2]
+    assert h.vertex_means[0].tolist() == pytest.approx([(z_v2 + z_v4) / 3])
+    # The other closure is still dormant.
+    assert [(d.step, d.serial) for d in ref.dormant] == [(2, 1)]
+
+
+@pytest.mark.parametrize("drop", sorted(DROPS))
+def test_without_revival_the_track_is_lost_and_nothing_changes(drop):
+    z_v4 = DROPS[drop][2]
+    ref = lost_track_ref(drop, revival=None)
+    assert ref.dormant == []  # nothing is collected without revival
+    before = snapshot(ref)
+    with pytest.raises(TrackingLost, match="4"):
+        ref.step(2, 3, 0.0, z_v4)
+    assert snapshot(ref) == before
+
+
+def test_revival_keeps_only_the_first_b():
+    ref = lost_track_ref("gate", revival=1)
+    assert [(d.step, d.serial) for d in ref.dormant] == [(2, 0)]
+    c = ref.step(2, 3, 0.0, 4.0)
+    assert c["revivals"] == 1 and c["replayed"] == 2 and ref.dormant == []
+    assert states(ref) == [(0, 0)]
+
+
+def test_revival_running_out_is_tracking_lost_and_nothing_changes():
+    # z_v4 = 10: the new-vertex branch is gated (100 / 2 > 4), and so is each revived
+    # closure at the replayed step 4 ((10 - 2)^2 / 1.5 > 4): both dormant branches are
+    # tried, then the step fails with everything, dormant set included, as before.
+    for revival in (1, 2, 5):
+        ref = lost_track_ref("gate", revival=revival)
+        before = snapshot(ref)
+        with pytest.raises(TrackingLost, match="4"):
+            ref.step(2, 3, 0.0, 10.0)
+        assert snapshot(ref) == before
+        # Still usable: a measurement the new-vertex branch explains passes, no revival.
+        c = ref.step(2, 3, 0.0, 0.0)
+        assert c["revivals"] == 0 and c["replayed"] == 0 and ref.k == 4
+
+
+def test_gated_children_that_fail_planarity_are_not_kept():
+    # test_planarity_pruning_in_step's walk with z_v = 100 at step 2: every child that
+    # revisits a vertex is gated (every edge d^2 is 0). In creation order:
+    #   L0 (N 2): closures onto (0,1), (0,2), (0,3), self-loops (1,1)-(1,2), (1,1)-(1,3),
+    #     revisiting a vertex at (mu 0, M 1): C = 2, d^2 = 5000, log L = -2500;
+    #   L1 (N 1): the self-loop 2-3, at (0, 3);
+    #   L2 (N 1): the self-loop 3-1 (interleaved with 0-2: not planar), at (0, 1);
+    #   L3 (N 1): the move to (0, 3);
+    #     these revisit vertex 0 at (mu 0, M 2) (step 1 revisited it too): C = 1.5,
+    #     d^2 = 20000 / 3, log L = -10000 / 3.
+    # 8 gated; the survivors are the new vertices of L0 (N 3), L1 and L2 (N 2): the
+    # normaliser is log(1/8 + 1/4 + 1/4) = log(5/8). Score = log L - N log 2 - log(5/8):
+    # -2500 - log 2.5 for L0's, -10000/3 - log 1.25 for the others. Serials follow the
+    # creation order of the candidates; the dormant set is ordered by score, then serial.
+    for planarity in (True, False):
+        ref = open_ref(4, allow_self_loops=True, planarity=planarity, gate=16.0, revival=20)
+        ref.step(0, 4, 0.0, 0.0)
+        c = ref.step(1, 4, 0.0, 100.0)
+        assert c["created"] == 11 and c["pruned_gate"] == 8 and c["leaves"] == 3
+        assert c["pruned_planarity"] == 0  # counted under the gate, the first failing test
+        n2 = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3)]
+        n1 = [(0, 3), (0, 3)] if planarity else [(0, 3), (0, 1), (0, 3)]
+        got = [(d.hypothesis.vertex, d.hypothesis.arrival_edge) for d in ref.dormant]
+        assert got == n2 + n1
+        kept = len(n2) + len(n1)
+        assert [d.serial for d in ref.dormant] == list(range(kept))
+        assert [d.score for d in ref.dormant] == pytest.approx(
+            [-2500 - math.log(2.5)] * 5 + [-10000 / 3 - math.log(1.25)] * len(n1), rel=1e-12
+        )
+        assert all(d.step == 2 for d in ref.dormant) and ref.next_serial == kept
+        nonplanar = [[(0, 2), (0, 3), (0, 0), (0, 1)]]
+        assert any(d.hypothesis.slots == nonplanar for d in ref.dormant) == (not planarity)
+        # With revival=3 only the first three stay.
+        ref = open_ref(4, allow_self_loops=True, planarity=planarity, gate=16.0, revival=3)
+        ref.step(0, 4, 0.0, 0.0)
+        ref.step(1, 4, 0.0, 100.0)
+        assert [d.serial for d in ref.dormant] == [0, 1, 2]
+
+
+# --- beyond the paper: properties on simulated worlds and walks ----------------------
+
+NOISE = 0.04  # R_e = R_v = 0.04 I; the walks' noise sd is 0.2
+MAX_TREE = 400  # stop a case before the slow reference's tree gets too big
+
+
+def small_world(rng, n, planar):
+    if planar:
+        return random_planar_world(rng, n, extra_edges=int(rng.integers(0, 3)))
+    return random_world(rng, n, max(n - 1, 1) + int(rng.integers(0, 3)))
+
+
+def small_walk(rng, world, steps, p_slip=0.0):
+    start = int(rng.integers(world.num_vertices))
+    return random_walk(
+        world,
+        steps,
+        rng,
+        start=start,
+        start_slot=int(rng.integers(world.degree(start))),
+        edge_sd=0.2,
+        vertex_sd=0.2,
+        p_slip=p_slip,
+    )
+
+
+def independent_log_likelihood(world, walk, k, likelihood, edge_prior, vertex_prior, p_slip):
+    """The true hypothesis's log-likelihood after k steps, from the world and the walk
+    alone (docs/beyond-the-paper.md), with scipy's densities: each step adds, for the
+    edge and the vertex driven to, -1/2 d^2 (paper) or log N(z; mean, (1 + 1/M) R)
+    (predictive) if seen before, 0 (paper) or log N(z; mu_0, Sigma_0) (predictive) if
+    not, and the log-probability of the slot actually left by."""
+    tv, ts = walk.true_vertices, walk.true_slots
+    seen = ({}, {int(tv[0]): [walk.initial_vertex_measurement]})  # edges, vertices
+    pools = ([], [walk.initial_vertex_measurement])
+    priors = (edge_prior, vertex_prior)
+    total = 0.0
+    for i in range(k):
+        v, a, deg = int(tv[i]), int(ts[i]), world.degree(int(tv[i]))
+        slip = int(walk.slips[i])
+        beta = (a + int(walk.us[i]) + slip) % deg
+        keys = (world.edge_id(v, beta), int(tv[i + 1]))
+        zs = (walk.edge_measurements[i], walk.vertex_measurements[i])
+        for kind in (0, 1):
+            z = zs[kind]
+            r = NOISE * np.eye(len(z))
+            pools[kind].append(z)
+            before = seen[kind].setdefault(keys[kind], [])
+            if before:
+                mean, cov = np.mean(before, axis=0), (1 + 1 / len(before)) * r
+                if likelihood == "paper":
+                    total += -0.5 * (z - mean) @ np.linalg.inv(cov) @ (z - mean)
+                else:
+                    total += mvn.logpdf(z, mean, cov)
+            elif likelihood == "predictive":
+                if priors[kind] is None:
+                    pool = np.array(pools[kind])
+                    mean = pool.mean(axis=0)
+                    cov = np.cov(pool.T, ddof=0).reshape(r.shape) + r
+                else:
+                    mean, cov = priors[kind]
+                total += mvn.logpdf(z, mean, cov)
+            before.append(z)
+        if p_slip > 0 and deg >= 2:
+            if slip == 0:
+                total += math.log(1 - p_slip)
+            else:
+                total += math.log(p_slip if deg == 2 else p_slip / 2)
+    return total
+
+
+def matching_leaves(ref, th):
+    """The leaves equal to the true hypothesis, field for field (with slips several
+    leaves can share a map and state: different paths, different statistics)."""
+    out = []
+    for h in ref.leaves:
+        if h.key() != th.key() or tuple(h.edges) != th.edges:
+            continue
+        if list(h.edge_counts) != th.edge_counts.tolist():
+            continue
+        if list(h.vertex_counts) != th.vertex_counts.tolist():
+            continue
+        em = np.array(h.edge_means).reshape(th.edge_means.shape)
+        vm = np.array(h.vertex_means).reshape(th.vertex_means.shape)
+        if np.allclose(em, th.edge_means, atol=1e-9) and np.allclose(
+            vm, th.vertex_means, atol=1e-9
+        ):
+            out.append(h)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 4),
+    planar=st.booleans(),
+    steps=st.integers(1, 5),
+    walk_p=st.sampled_from([0.0, 0.3, 0.6]),
+    ref_p=st.sampled_from([0.05, 0.3]),
+    likelihood=st.sampled_from(["paper", "predictive"]),
+    given_priors=st.booleans(),
+    revival=st.sampled_from([None, 2]),
+)
+def test_true_hypothesis_survives_slips_exhaustive_tracking(
+    seed, n, planar, steps, walk_p, ref_p, likelihood, given_priors, revival
+):
+    # MODEL §6 with wrong turns: with tests 2 and 4 off and p_slip > 0, the truth of a
+    # slipping walk is among the leaves, with the log-likelihood computed independently.
+    # No risky test drops anything, so revival never has a branch to keep.
+    rng = np.random.default_rng(seed)
+    world = small_world(rng, n, planar)
+    walk = small_walk(rng, world, steps, p_slip=walk_p)
+    priors = {}
+    if likelihood == "predictive" and given_priors:
+        priors = dict(edge_prior=(np.full(1, 2.0), 0.5), vertex_prior=([1.5], [[0.3]]))
+    ref = Reference(
+        walk.initial_degree,
+        walk.initial_vertex_measurement,
+        edge_noise=NOISE,
+        vertex_noise=NOISE,
+        gate=None,
+        posterior_threshold=0.0,
+        allow_self_loops=True,
+        planarity=planar,
+        p_slip=ref_p,
+        likelihood=likelihood,
+        revival=revival,
+        **priors,
+    )
+    given_edge = (np.array([2.0]), np.array([[0.5]])) if priors else None
+    given_vertex = (np.array([1.5]), np.array([[0.3]])) if priors else None
+    for i, (u, degree, z_e, z_v) in enumerate(walk.steps()):
+        c = ref.step(u, degree, z_e, z_v)
+        check_counts(c)
+        assert c["pruned_gate"] == c["pruned_posterior"] == c["revivals"] == c["replayed"] == 0
+        assert ref.dormant == []
+        th = true_hypothesis(world, walk, i + 1)
+        found = matching_leaves(ref, th)
+        assert found, "the true hypothesis is not among the leaves"
+        expect = independent_log_likelihood(
+            world, walk, i + 1, likelihood, given_edge, given_vertex, ref_p
+        )
+        assert any(h.log_likelihood == pytest.approx(expect, rel=1e-9, abs=1e-9) for h in found)
+        assert math.fsum(h.posterior for h in ref.leaves) == pytest.approx(1.0)
+        for h in ref.leaves:
+            assert not planar or is_planar(h.slots)
+        if len(ref.leaves) > MAX_TREE:
+            break
+
+
+def departure_degrees(h, us):
+    """Degrees of the vertices a leaf's own map departs from along the inputs (the map
+    fixes the path when no slip happened: start (0, 0), slot (arrival + u) mod deg)."""
+    v, a = 0, 0
+    out = []
+    for u in us:
+        deg = len(h.slots[v])
+        out.append(deg)
+        v, a = h.slots[v][(a + u) % deg]
+    return out
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 4),
+    planar=st.booleans(),
+    steps=st.integers(1, 5),
+    p_slip=st.sampled_from([0.1, 0.5]),
+    degree_test=st.booleans(),
+)
+def test_slips_only_add_hypotheses(seed, n, planar, steps, p_slip, degree_test):
+    # With tests 2 and 4 off, every leaf of the paper's tree (p_slip = 0) is also a leaf
+    # with p_slip > 0 (the same departures, no slip), with the same statistics and
+    # log-likelihood + log(1 - p) for each departure from a vertex of degree >= 2.
+    rng = np.random.default_rng(seed)
+    world = small_world(rng, n, planar)
+    walk = small_walk(rng, world, steps)
+    kw = dict(
+        edge_noise=NOISE,
+        vertex_noise=NOISE,
+        gate=None,
+        posterior_threshold=0.0,
+        allow_self_loops=True,
+        planarity=planar,
+        degree_test=degree_test,
+    )
+    paper = Reference(walk.initial_degree, walk.initial_vertex_measurement, **kw)
+    slipping = Reference(walk.initial_degree, walk.initial_vertex_measurement, p_slip=p_slip, **kw)
+    us = []
+    for u, degree, z_e, z_v in walk.steps():
+        paper.step(u, degree, z_e, z_v)
+        slipping.step(u, degree, z_e, z_v)
+        us.append(u)
+        by_key = {}
+        for h in slipping.leaves:
+            by_key.setdefault(h.key(), []).append(h)
+        for h in paper.leaves:
+            same = [
+                g
+                for g in by_key.get(h.key(), [])
+                if g.edges == h.edges
+                and g.edge_counts == h.edge_counts
+                and g.vertex_counts == h.vertex_counts
+                and all(np.array_equal(x, y) for x, y in zip(g.edge_means, h.edge_means))
+                and all(np.array_equal(x, y) for x, y in zip(g.vertex_means, h.vertex_means))
+            ]
+            assert same
+            shift = sum(math.log(1 - p_slip) for d in departure_degrees(h, us) if d >= 2)
+            assert any(
+                g.log_likelihood == pytest.approx(h.log_likelihood + shift, abs=1e-9) for g in same
+            )
+        if len(slipping.leaves) > MAX_TREE:
+            break
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 5),
+    steps=st.integers(1, 8),
+    gate=st.sampled_from([None, 16.0, 2.0]),
+    p_slip=st.sampled_from([0.0, 0.2]),
+)
+def test_predictive_changes_scores_not_the_tests(seed, n, steps, gate, p_slip):
+    # The gate and tests 1 and 3 see the same d^2 and maps under either likelihood, so
+    # with the posterior test off the leaves (in order) and the counts are the same.
+    rng = np.random.default_rng(seed)
+    world = small_world(rng, n, planar=False)
+    walk = small_walk(rng, world, steps, p_slip=p_slip)
+    kw = dict(
+        edge_noise=NOISE,
+        vertex_noise=NOISE,
+        gate=gate,
+        posterior_threshold=0.0,
+        allow_self_loops=True,
+        p_slip=p_slip,
+    )
+    z0 = walk.initial_vertex_measurement
+    paper = Reference(walk.initial_degree, z0, likelihood="paper", **kw)
+    predictive = Reference(walk.initial_degree, z0, likelihood="predictive", **kw)
+    for step in walk.steps():
+        try:
+            expected = paper.step(*step)
+        except TrackingLost:
+            with pytest.raises(TrackingLost):
+                predictive.step(*step)
+            break
+        assert predictive.step(*step) == expected
+        assert [h.key() for h in predictive.leaves] == [h.key() for h in paper.leaves]
+        if len(paper.leaves) > MAX_TREE:
+            break
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 5),
+    steps=st.integers(1, 10),
+    gate=st.sampled_from([0.5, 2.0, 6.0]),
+    tau=st.sampled_from([0.0, 0.05, 0.3]),
+    limit=st.sampled_from([None, 2]),
+    revival=st.sampled_from([1, 2, 4]),
+    p_slip=st.sampled_from([0.0, 0.1]),
+)
+def test_revival_properties(seed, n, steps, gate, tau, limit, revival, p_slip):
+    # Strict tests lose the track often. Run the tracker with and without revival side
+    # by side: until the first revival they agree bit for bit; a revival happens exactly
+    # where the plain tracker loses the track; a failed step changes nothing; the
+    # dormant set stays ordered and within its bound.
+    rng = np.random.default_rng(seed)
+    world = small_world(rng, n, planar=False)
+    walk = small_walk(rng, world, steps, p_slip=p_slip)
+    kw = dict(
+        edge_noise=NOISE,
+        vertex_noise=NOISE,
+        gate=gate,
+        posterior_threshold=tau,
+        allow_self_loops=True,
+        max_hypotheses=limit,
+        p_slip=p_slip,
+    )
+    z0 = walk.initial_vertex_measurement
+    plain = Reference(walk.initial_degree, z0, **kw)
+    ref = Reference(walk.initial_degree, z0, revival=revival, **kw)
+    together = True  # no revival yet: both trackers hold the same leaves
+    for step in walk.steps():
+        plain_lost = False
+        if together:
+            try:
+                expected = plain.step(*step)
+            except TrackingLost:
+                plain_lost = True
+        before = snapshot(ref)
+        try:
+            c = ref.step(*step)
+        except TrackingLost:
+            assert not together or plain_lost
+            assert snapshot(ref) == before
+            break
+        assert 0 <= c["revivals"] <= revival
+        assert c["replayed"] >= c["revivals"] and (c["replayed"] > 0) == (c["revivals"] > 0)
+        if together:
+            assert (c["revivals"] > 0) == plain_lost
+            if plain_lost:
+                assert before[2], "revived without a dormant branch"
+                together = False
+            else:
+                assert {key: c[key] for key in expected} == expected
+                assert snapshot(ref)[0] == snapshot(plain)[0]
+        check_counts(c)
+        assert ref.k == len(ref.history) and ref.leaves
+        assert math.fsum(h.posterior for h in ref.leaves) == pytest.approx(1.0)
+        assert len(ref.dormant) <= revival
+        keys = [d.sort_key() for d in ref.dormant]
+        assert keys == sorted(keys)
+        serials = [d.serial for d in ref.dormant]
+        assert len(set(serials)) == len(serials) and all(s < ref.next_serial for s in serials)
+        assert all(1 <= d.step <= ref.k for d in ref.dormant)
+        if len(ref.leaves) > MAX_TREE:
+            break

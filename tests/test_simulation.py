@@ -1,5 +1,7 @@
 """Tests of topo_slam.simulation: worlds, walks and the true hypothesis."""
 
+import dataclasses
+
 import networkx as nx
 import numpy as np
 import pytest
@@ -83,6 +85,7 @@ def truncate(walk, k):
         vertex_measurements=walk.vertex_measurements[:k],
         true_vertices=walk.true_vertices[: k + 1],
         true_slots=walk.true_slots[: k + 1],
+        slips=walk.slips[:k],
     )
 
 
@@ -130,7 +133,7 @@ def check_hypothesis_invariants(world, walk, th, k):
     m_v = {int(walk.true_vertices[0]): 1}
     for i in range(k):
         v, a = int(walk.true_vertices[i]), int(walk.true_slots[i])
-        e = world.edge_id(v, (a + int(walk.us[i])) % world.degree(v))
+        e = world.edge_id(v, (a + int(walk.us[i]) + int(walk.slips[i])) % world.degree(v))
         for mu, m, key, z in (
             (mu_e, m_e, e, walk.edge_measurements[i]),
             (mu_v, m_v, int(walk.true_vertices[i + 1]), walk.vertex_measurements[i]),
@@ -564,6 +567,132 @@ def test_walk_validation():
             Walk(**{**ok, field: bad})
 
 
+def test_walk_without_slips_is_unchanged():
+    # Recorded with the simulator before p_slip existed: the same seed gives the same
+    # walk, and p_slip=0 draws no extra random numbers (the generator ends in the same
+    # state).
+    w = default_world()
+    for kwargs in ({}, {"p_slip": 0.0}):
+        rng = np.random.default_rng(5)
+        walk = random_walk(w, 12, rng, policy="no_reversal", **kwargs)
+        assert walk.us.tolist() == [2, 0, 2, 1, 3, 0, 2, 2, 0, 2, 1, 2]
+        assert walk.true_vertices.tolist() == [0, 7, 0, 4, 5, 12, 5, 2, 9, 2, 5, 6, 13]
+        assert walk.true_slots.tolist() == [0, 0, 2, 2, 2, 0, 1, 1, 0, 3, 3, 1, 0]
+        assert walk.edge_measurements[:3, 0].tolist() == [
+            1.9370711905938445,
+            1.9511994176723142,
+            3.9286686628367757,
+        ]
+        assert walk.vertex_measurements[-1, 0] == 1.3836774026555252
+        assert walk.initial_vertex_measurement[0] == 1.0109706399321807
+        assert rng.random() == 0.7074955673371773
+        assert walk.slips.tolist() == [0] * 12
+        assert walk.slips.dtype == np.int64
+        with pytest.raises(ValueError):
+            walk.slips[0] = 1
+
+
+def test_walk_slips_field():
+    ok = {
+        "initial_degree": 2,
+        "initial_vertex_measurement": [1.0],
+        "us": [0, 1],
+        "degrees": [2, 2],
+        "edge_measurements": [[1.0], [1.0]],
+        "vertex_measurements": [[1.0], [1.0]],
+        "true_vertices": [0, 1, 0],
+        "true_slots": [0, 0, 0],
+    }
+    plain = Walk(**ok)
+    assert plain.slips.tolist() == [0, 0]
+    zeros = Walk(**ok, slips=[0, 0])
+    assert zeros == plain and hash(zeros) == hash(plain)
+    slipped = Walk(**ok, slips=[1, -1])
+    assert slipped != plain and slipped.slips.tolist() == [1, -1]
+    assert truncate(slipped, 1).slips.tolist() == [1]
+    for bad in ([0], [0, 2], [-2, 0], [0.0, 1.0], [[0, 0]]):
+        with pytest.raises(ValueError, match="slips"):
+            Walk(**ok, slips=bad)
+    empty = scripted_walk(triangle(), [])
+    assert empty.slips.shape == (0,) and empty.slips.dtype == np.int64
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0, 1.5, float("nan"), "often", None])
+def test_random_walk_rejects_bad_p_slip(bad):
+    with pytest.raises(ValueError, match="p_slip"):
+        random_walk(default_world(), 5, np.random.default_rng(0), p_slip=bad)
+
+
+def test_slips_follow_the_degree_rule_and_their_rates():
+    # docs/beyond-the-paper.md: with probability p the robot leaves by a neighbouring
+    # slot, +1 or -1 with equal probability at degree >= 3, the other slot (+1) at
+    # degree 2, never at degree 1.
+    k, p = 20000, 0.3
+    w = default_world()  # degrees 1, 3 and 4
+    walk = random_walk(w, k, np.random.default_rng(12), p_slip=p)
+    deg = np.array([w.degree(v) for v in walk.true_vertices[:-1]])
+    assert np.all(walk.slips[deg == 1] == 0)
+    big = walk.slips[deg >= 3]
+    n = len(big)
+    assert n > 5000
+    sd = np.sqrt(p * (1 - p) / n)
+    assert abs(np.mean(big != 0) - p) < 5 * sd
+    assert abs(np.mean(big == 1) - np.mean(big == -1)) < 5 * np.sqrt(p / n)
+    ring = triangle()  # every degree 2
+    walk2 = random_walk(ring, k, np.random.default_rng(13), p_slip=p)
+    assert set(walk2.slips.tolist()) == {0, 1}
+    assert abs(np.mean(walk2.slips) - p) < 5 * np.sqrt(p * (1 - p) / k)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 10),
+    planar=st.booleans(),
+    steps=st.integers(0, 40),
+    p_slip=st.floats(0.05, 0.95),
+)
+def test_slipping_walk_follows_the_path_driven(seed, n, planar, steps, p_slip):
+    rng = np.random.default_rng(seed)
+    if planar:
+        w = random_planar_world(rng, n, extra_edges=int(rng.integers(0, 5)))
+    else:
+        w = random_world(rng, n, max(n - 1, 1) + int(rng.integers(0, 5)))
+    start = int(rng.integers(n))
+    walk = random_walk(
+        w,
+        steps,
+        rng,
+        start=start,
+        start_slot=int(rng.integers(w.degree(start))),
+        edge_sd=0.0,
+        vertex_sd=0.0,
+        p_slip=p_slip,
+    )
+    assert walk.slips.shape == (steps,)
+    for i in range(steps):
+        v, a = int(walk.true_vertices[i]), int(walk.true_slots[i])
+        d = w.degree(v)
+        slip = int(walk.slips[i])
+        assert 0 <= walk.us[i] < d  # the intended input
+        assert slip in ({0} if d == 1 else {0, 1} if d == 2 else {-1, 0, 1})
+        beta = (a + int(walk.us[i]) + slip) % d
+        assert w.rotation[v][beta] == (walk.true_vertices[i + 1], walk.true_slots[i + 1])
+        assert walk.degrees[i] == w.degree(walk.true_vertices[i + 1])
+        assert walk.edge_measurements[i].tolist() == w.edge_features[w.edge_id(v, beta)].tolist()
+    th = true_hypothesis(w, walk)
+    check_hypothesis_invariants(w, walk, th, steps)
+    # The truth depends on the slots driven only: the same walk with the slips folded
+    # into the inputs has the same true hypothesis.
+    folded = dataclasses.replace(walk, us=walk.us + walk.slips, slips=None)
+    assert true_hypothesis(w, folded) == th
+    if np.any(walk.slips != 0):
+        with pytest.raises(ValueError, match="rotation"):
+            true_hypothesis(w, dataclasses.replace(walk, slips=None))
+    for k in (0, steps // 2):
+        assert true_hypothesis(w, walk, k) == true_hypothesis(w, truncate(walk, k))
+
+
 # --------------------------------------------------------------------------------------
 # True hypothesis
 # --------------------------------------------------------------------------------------
@@ -711,6 +840,38 @@ def test_true_hypothesis_rejects_foreign_walk():
         true_hypothesis(parallel_pair(), walk)
     with pytest.raises(ValueError):
         true_hypothesis(w, walk, 3)
+
+
+def test_true_hypothesis_of_a_slip_by_hand():
+    w = triangle()
+    # At vertex 0 having arrived by slot 1, u = 1 means slot 0 (to (1, 1)); the robot
+    # slips to slot 1 instead and arrives at vertex 2 by slot 0.
+    walk = Walk(
+        initial_degree=2,
+        initial_vertex_measurement=[10.0],
+        us=[1],
+        degrees=[2],
+        edge_measurements=[[3.0]],
+        vertex_measurements=[[12.0]],
+        true_vertices=[0, 2],
+        true_slots=[1, 0],
+        slips=[1],
+    )
+    # Vertex 0 is entered by world slot 1 (s_0 = 1): world slot 1 is hypothesis slot 0.
+    assert_hypothesis(
+        true_hypothesis(w, walk),
+        slots=(((1, 0), None), ((0, 0), None)),
+        vertex=1,
+        arrival_edge=0,
+        edges=((0, 0, 1, 0),),
+        edge_means=[[3.0]],
+        edge_counts=[1],
+        vertex_means=[[10.0], [12.0]],
+        vertex_counts=[1, 1],
+        world_vertex=(0, 2),
+    )
+    with pytest.raises(ValueError, match="rotation"):
+        true_hypothesis(w, dataclasses.replace(walk, slips=[0]))
 
 
 @settings(max_examples=40, deadline=None)

@@ -8,8 +8,8 @@ use libfuzzer_sys::fuzz_target;
 use topo_slam_core::{checkpoint, Tracker};
 
 fuzz_target!(|data: &[u8]| {
-    if let Ok(mut t) = Tracker::from_bytes(&checkpoint::seal(data.to_vec())) {
-        let again = Tracker::from_bytes(&t.to_bytes()).expect("a saved tracker loads");
+    if let Ok(mut t) = Tracker::from_bytes(&checkpoint::seal(data.to_vec()), 1) {
+        let again = Tracker::from_bytes(&t.to_bytes(), 1).expect("a saved tracker loads");
         assert_eq!(again.k(), t.k());
         let d_e = t.edge_dim().unwrap_or(1);
         let _ = t.step(1, 3, &vec![1.0; d_e], &vec![1.0; t.vertex_dim()]);

@@ -7,7 +7,7 @@ mod bytes;
 
 use bytes::Bytes;
 use libfuzzer_sys::fuzz_target;
-use topo_slam_core::{Noise, OnLimit, Options, Tracker};
+use topo_slam_core::{Gaussian, Likelihood, Noise, OnLimit, Options, Tracker};
 
 fn noise(b: &mut Bytes, name: &'static str, dim: usize) -> Option<Noise> {
     match b.u8() % 3 {
@@ -34,6 +34,25 @@ fuzz_target!(|data: &[u8]| {
         // Bound the tree so that a case stays small.
         max_hypotheses: Some(1 + b.u8() as usize * 8),
         on_limit: if flags & 32 != 0 { OnLimit::Raise } else { OnLimit::KeepBest },
+        p_slip: if flags & 64 != 0 { b.f64() } else { 0.0 },
+        likelihood: if flags & 128 != 0 {
+            let mut prior = |dim: usize, name| {
+                let mean = (0..dim).map(|_| b.f64()).collect();
+                (b.u8() % 2 == 0)
+                    .then(|| noise(&mut b, name, dim).map(|covariance| Gaussian { mean, covariance }))
+                    .flatten()
+            };
+            let edge_prior = prior(d_e, "ep");
+            let vertex_prior = prior(d_v, "vp");
+            Likelihood::Predictive { edge_prior, vertex_prior }
+        } else {
+            Likelihood::Paper
+        },
+        revival: match b.u8() % 3 {
+            0 => None,
+            n => Some(usize::from(n) * 3),
+        },
+        threads: 1 + b.u8() as usize % 2,
         ..Options::new(edge_noise, vertex_noise)
     };
     let degree0 = i64::from(b.u8() % 7) - 1;

@@ -53,6 +53,12 @@ class StepReport:
     @property
     def leaves(self) -> int:
         """Leaves after the step."""
+    @property
+    def revivals(self) -> int:
+        """Dormant branches revived during the step (``revival``)."""
+    @property
+    def replayed(self) -> int:
+        """Steps re-run from revived branches."""
     def __eq__(self, value: object, /) -> bool:
         """Equal when every count and the step number are equal."""
 
@@ -127,6 +133,12 @@ class TopoSlam:
         planarity: bool = True,
         max_hypotheses: int | None = None,
         on_limit: Literal["keep_best", "raise"] = "keep_best",
+        p_slip: float = 0.0,
+        likelihood: Literal["paper", "predictive"] = "paper",
+        edge_prior: tuple[ArrayLike, ArrayLike] | None = None,
+        vertex_prior: tuple[ArrayLike, ArrayLike] | None = None,
+        revival: int | None = None,
+        threads: int | None = None,
     ) -> TopoSlam:
         """Start at a place with ``initial_degree`` corridors and its measurement."""
     def step(
@@ -154,7 +166,7 @@ class TopoSlam:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Save the whole tracker to ``path`` (versioned checkpoint, replaced atomically)."""
     @staticmethod
-    def load(path: str | os.PathLike[str]) -> TopoSlam:
+    def load(path: str | os.PathLike[str], *, threads: int | None = None) -> TopoSlam:
         """A tracker saved by ``save``; ``ValueError`` for a bad or newer file."""
     def __reduce__(self) -> tuple[Any, tuple[bytes]]:
         """Pickling and ``copy.deepcopy`` go through the checkpoint format."""
@@ -166,7 +178,7 @@ class TopoSlam:
         """Steps taken."""
     @property
     def num_nodes(self) -> int:
-        """Nodes alive in the tree: the leaves and their (not yet folded) ancestors."""
+        """Nodes alive in the tree: the leaves, the dormant branches and their ancestors."""
     def memory(self) -> dict[str, int]:
         """Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``."""
     @property
@@ -187,6 +199,21 @@ class TopoSlam:
     @property
     def max_hypotheses(self) -> int | None:
         """At most this many leaves after a step, or ``None``."""
+    @property
+    def p_slip(self) -> float:
+        """Probability of a wrong turn (leaving by a neighbouring slot)."""
+    @property
+    def likelihood(self) -> Literal["paper", "predictive"]:
+        """The likelihood model."""
+    @property
+    def revival(self) -> int | None:
+        """Dropped branches kept for revival, or ``None`` when revival is off."""
+    @property
+    def num_dormant(self) -> int:
+        """Dormant branches kept for revival now."""
+    @property
+    def threads(self) -> int | None:
+        """Threads a large step uses (``None``: one per core); results do not depend on it."""
     @property
     def on_limit(self) -> Literal["keep_best", "raise"]:
         """What a step that would exceed ``max_hypotheses`` does."""

@@ -19,6 +19,12 @@
   tracker options, built by :func:`sweep_specs`) on any ``concurrent.futures.Executor``
   (a process pool by default; ``distributed.Client(...).get_executor()`` runs them on a
   Dask cluster unchanged) and :func:`sweep_table` summarises them.
+- :func:`evidence_sweep` compares tracker configurations (``EVIDENCE_CONFIGS``: the
+  paper's tests, lower thresholds, revival, the predictive likelihood; each bounded by
+  ``max_hypotheses``) on GVG-like worlds with two vertex features (``EVIDENCE_CASES``),
+  leaving out configurations the installed engine refuses; :func:`evidence_table` and
+  :func:`format_evidence_table` summarise it (``benches/evidence.py``,
+  ``docs/evidence.md``).
 - :func:`add_cli` adds ``topo-slam experiment {1,2}`` and ``topo-slam sweep``.
 
 Measurement defaults (the paper does not give its noise): distance travelled along an
@@ -35,6 +41,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
@@ -50,16 +57,31 @@ from topo_slam.simulation import Walk, World
 
 __all__ = [
     "EDGE_SD",
+    "EVIDENCE_CASES",
+    "EVIDENCE_CONFIGS",
+    "EVIDENCE_LIMIT",
+    "EVIDENCE_SD",
     "EXPERIMENTS",
     "VERTEX_SD",
+    "EvidenceCase",
+    "EvidenceSpec",
     "Record",
     "RunSpec",
     "TrackerOptions",
     "TruthTracker",
     "add_cli",
+    "engine_refuses",
+    "evidence_options",
+    "evidence_specs",
+    "evidence_sweep",
+    "evidence_table",
+    "evidence_walk",
+    "evidence_world",
     "experiment_world",
+    "format_evidence_table",
     "load_record",
     "run_experiment",
+    "run_evidence",
     "run_paper_experiment",
     "run_spec",
     "run_sweep",
@@ -128,16 +150,38 @@ def _bar(total, desc, progress, **kw):
 
 @dataclass(frozen=True)
 class TrackerOptions:
-    """``TopoSlam`` options (defaults: the paper's)."""
+    """``TopoSlam`` options (defaults: the paper's).
+
+    ``extra`` holds further ``TopoSlam`` keywords as ``(name, value)`` pairs, passed
+    through unchecked (``max_hypotheses``, ``on_limit``, and options a newer engine may
+    have, e.g. ``revival`` or ``likelihood``); :meth:`from_kwargs` builds it from a dict.
+    """
 
     gate: float | None = 16.0
     posterior_threshold: float = 1e-6
     degree_test: bool = True
     allow_self_loops: bool = False
     planarity: bool = True
+    extra: tuple[tuple[str, Any], ...] = ()
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict) -> TrackerOptions:
+        """Named fields from ``kwargs``, every other keyword into ``extra`` (sorted)."""
+        names = {f for f in cls.__dataclass_fields__ if f != "extra"}
+        known = {k: v for k, v in kwargs.items() if k in names}
+        extra = tuple(sorted((k, v) for k, v in kwargs.items() if k not in names))
+        return cls(**known, extra=extra)
 
     def kwargs(self) -> dict:
-        return asdict(self)
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "extra"}
+        out.update(dict(self.extra))
+        return out
+
+    def get(self, name: str, default=None):
+        """The value of a field or of an ``extra`` keyword."""
+        if name in self.__dataclass_fields__ and name != "extra":
+            return getattr(self, name)
+        return dict(self.extra).get(name, default)
 
     def label(self) -> str:
         gate = "none" if self.gate is None else f"{self.gate:g}"
@@ -148,6 +192,8 @@ class TrackerOptions:
             s += " no-degree"
         if self.allow_self_loops:
             s += " self-loops"
+        for k, v in self.extra:
+            s += f" {k}={v}"
         return s
 
 
@@ -319,6 +365,10 @@ class Record:
             "truth_lost_by",
             "tracking_lost_step",
             "aborted_step",
+            "limit_steps",
+            "pruned_limit",
+            "revivals",
+            "replayed",
             "engine_time",
             "wall_time",
         )
@@ -393,16 +443,29 @@ def load_record(path) -> Record:
 # --------------------------------------------------------------------------------------
 
 
+_TRUTH_TOP = 32  # leaves looked at first (the truth is usually near the top)
+_TRUTH_GROWTH = 8  # then 8 times as many, and so on
+
+
 def _find_truth(slam, key):
     """``(rank, hypothesis)`` of the leaf with ``key`` (rank 1 = most probable) or
-    ``(0, None)``; also the most probable leaf."""
+    ``(0, None)``; also the most probable leaf. Materialises the first ``_TRUTH_TOP``
+    leaves, then ``_TRUTH_GROWTH`` times as many, until the truth or the last leaf is
+    found (``hypotheses(top=n)`` is the first ``n`` of ``hypotheses()``, so the rank is
+    the same), so a truth near the top costs little however many leaves there are."""
+    n = len(slam)
     best = None
-    for rank, h in enumerate(slam.hypotheses(), start=1):
-        if rank == 1:
-            best = h
-        if h.key() == key:
-            return rank, h, best
-    return 0, None, best
+    start, top = 0, _TRUTH_TOP
+    while True:
+        leaves = slam.hypotheses(top=top if top < n else None)
+        if best is None:
+            best = leaves[0]
+        for rank in range(start, len(leaves)):
+            if leaves[rank].key() == key:
+                return rank + 1, leaves[rank], best
+        if len(leaves) >= n:
+            return 0, None, best
+        start, top = len(leaves), top * _TRUTH_GROWTH
 
 
 def run_tracker(
@@ -413,7 +476,7 @@ def run_tracker(
     vertex_noise,
     options: TrackerOptions | dict | None = None,
     steps: int | None = None,
-    track_truth: bool = True,
+    track_truth: bool | str = True,
     progress: bool = False,
     desc: str = "tracking",
     meta: dict | None = None,
@@ -424,14 +487,23 @@ def run_tracker(
     Returns ``(record, slam)``; ``slam`` is left at the last completed step (the step
     before a ``TrackingLost``). With ``track_truth=False`` the truth's rank and posterior
     are only computed at the end (faster with very many leaves; the per-step truth
-    columns are then 0/NaN and the loss step and test are not known). With
-    ``max_leaves``, the run stops after the first step that leaves more
-    (``meta["aborted_step"]``); the outcome is then that step's.
+    columns are then 0/NaN and the loss step and test are not known); with
+    ``track_truth="until_lost"`` they are computed until the truth is first lost (its
+    step and test are known) and at the end, and are 0/NaN in between (an option such as
+    revival may bring the truth back: the end says so). With ``max_leaves``, the run
+    stops after the first step that leaves more (``meta["aborted_step"]``); the outcome
+    is then that step's. ``options`` may be a dict of ``TopoSlam`` keywords.
+
+    ``meta`` also counts the steps at which ``max_hypotheses`` cut leaves
+    (``limit_steps``), the leaves cut (``pruned_limit``) and, where the engine reports
+    them, revivals and replayed steps (``revivals``, ``replayed``).
     """
     if options is None:
         options = TrackerOptions()
     elif isinstance(options, dict):
-        options = TrackerOptions(**options)
+        options = TrackerOptions.from_kwargs(options)
+    if track_truth not in (True, False, "until_lost"):
+        raise ValueError("track_truth must be True, False or 'until_lost'")
     n_steps = len(walk) if steps is None else min(int(steps), len(walk))
     slam = topo_slam.TopoSlam(
         walk.initial_degree,
@@ -444,6 +516,8 @@ def run_tracker(
     cols: dict[str, list] = {k: [] for k in COLUMNS}
     lost_step = lost_by = tracking_lost = aborted = None
     present = True
+    truth_ll = 0.0  # the truth's log-likelihood at the last step it was seen (0 at the root)
+    limit_steps = pruned_limit = revivals = replayed = 0
     engine_time = 0.0
     wall0 = time.perf_counter()
     bar = _bar(n_steps, desc, progress)
@@ -464,15 +538,23 @@ def run_tracker(
                 break
             dt = time.perf_counter() - t0
             engine_time += dt
+            cut = int(getattr(report, "pruned_limit", 0))
+            limit_steps += cut > 0
+            pruned_limit += cut
+            revivals += int(getattr(report, "revivals", 0))
+            replayed += int(getattr(report, "replayed", 0))
             abort = max_leaves is not None and report.leaves > max_leaves
-            if track_truth or abort or i + 1 == n_steps:
+            look = track_truth is True or (track_truth == "until_lost" and present)
+            if look or abort or i + 1 == n_steps:
                 rank, th, best = _find_truth(slam, truth.key())
             else:
                 rank, th, best = 0, None, slam.best()
             if track_truth and present and rank == 0:
                 present = False
                 lost_step = i + 1
-                lost_by = _blame(truth, options, report)
+                lost_by = _blame(truth, options, report, slam=slam, truth_ll=truth_ll, k=i + 1)
+            if th is not None:
+                truth_ll = th.log_likelihood
             row = {
                 "step": i + 1,
                 "leaves": report.leaves,
@@ -525,6 +607,10 @@ def run_tracker(
             "truth_lost_by": lost_by,
             "tracking_lost_step": tracking_lost,
             "aborted_step": aborted,
+            "limit_steps": limit_steps,
+            "pruned_limit": pruned_limit,
+            "revivals": revivals,
+            "replayed": replayed,
             "engine_time": engine_time,
             "wall_time": time.perf_counter() - wall0,
             "true_map_vertices": truth.num_vertices,
@@ -533,20 +619,69 @@ def run_tracker(
     return Record(columns, out), slam
 
 
-def _blame(truth: TruthTracker, options: TrackerOptions, report) -> str:
-    """Which test removed the truth this step (see the module docstring)."""
+def _blame(
+    truth: TruthTracker, options: TrackerOptions, report, *, slam=None, truth_ll=None, k=None
+) -> str:
+    """Which test removed the truth this step (see the module docstring): ``"gate"``,
+    ``"posterior"``, ``"limit"`` (cut by ``max_hypotheses``), ``"posterior|limit"``
+    (one of the two; see :func:`_posterior_or_limit`) or ``"unknown"``."""
     d2 = [x for x in (truth.d2_edge, truth.d2_vertex) if not math.isnan(x)]
+    tau = options.posterior_threshold
+    # A step that revived a dropped branch reports the counts of its last pass; its first
+    # pass, the one that lost the truth, left no leaf: every child failed tests 1-3 or
+    # the posterior test removed them all.
+    revived = report is not None and int(getattr(report, "revivals", 0)) > 0
     if options.gate is not None and d2 and max(d2) > options.gate:
-        blame = "gate"
-    elif options.posterior_threshold > 0:
-        blame = "posterior"
-    else:
-        return "unknown"
-    if report is not None:
-        count = report.pruned_gate if blame == "gate" else report.pruned_posterior
-        if count == 0:
+        if report is not None and report.pruned_gate == 0 and not revived:
             return "unknown"
-    return blame
+        return "gate"
+    if report is None or revived:  # the posterior test removed every leaf
+        return "posterior" if tau > 0 else "unknown"
+    post = report.pruned_posterior if tau > 0 else 0
+    cut = int(getattr(report, "pruned_limit", 0))
+    if cut == 0:
+        return "posterior" if post > 0 else "unknown"
+    if post == 0:
+        return "limit"
+    return _posterior_or_limit(truth, options, report, slam, truth_ll, k)
+
+
+def _posterior_or_limit(truth, options, report, slam, truth_ll, k) -> str:
+    """Tell the posterior test from the ``max_hypotheses`` cut when a step did both.
+
+    The posterior test drops children with ``log p < log tau``, ``p`` normalised over
+    every child that passed tests 1-3 (``log Z``); the cut then drops the least probable
+    of the rest. With the paper's likelihood the truth's score ``s = log L - N log k`` is
+    known (its last log-likelihood plus ``-d^2/2`` per revisited element), and so are the
+    survivors' scores ``s_i``. ``log Z >= LSE(s_i, s)`` bounds ``log p`` from above: below
+    ``log tau`` means the posterior test. Every cut leaf had ``p`` at most the smallest
+    survivor's and every child under the threshold less than ``tau``, so
+    ``log Z <= log(sum e^s_i + C e^min s_i) - log(1 - P tau)`` bounds ``log p`` from
+    below: at least ``log tau`` means the cut. Otherwise (or with another likelihood)
+    ``"posterior|limit"``.
+    """
+    if slam is None or truth_ll is None or k is None:
+        return "posterior|limit"
+    if options.get("likelihood", "paper") != "paper":
+        return "posterior|limit"
+    ll = truth_ll
+    for d2 in (truth.d2_edge, truth.d2_vertex):
+        if not math.isnan(d2):
+            ll -= 0.5 * d2
+    lk = math.log(k)
+    s_t = ll - truth.num_vertices * lk
+    s = np.array([h.log_likelihood - h.num_vertices * lk for h in slam.hypotheses()])
+    ln_tau = math.log(options.posterior_threshold)
+    top = float(s.max())
+    lse = top + math.log(float(np.exp(s - top).sum()))
+    if s_t - np.logaddexp(lse, s_t) < ln_tau:
+        return "posterior"
+    p_tau = report.pruned_posterior * options.posterior_threshold
+    if p_tau < 1.0:
+        z_max = np.logaddexp(lse, math.log(report.pruned_limit) + float(s.min()))
+        if s_t - (z_max - math.log1p(-p_tau)) >= ln_tau:
+            return "limit"
+    return "posterior|limit"
 
 
 # --------------------------------------------------------------------------------------
@@ -931,7 +1066,7 @@ def sweep_specs(
 
 
 def sweep(
-    specs: Sequence[RunSpec],
+    specs: Sequence[Any],
     executor=None,
     *,
     max_workers: int | None = None,
@@ -941,7 +1076,9 @@ def sweep(
     """Run ``specs`` on ``executor`` (any ``concurrent.futures.Executor``; default a
     ``ProcessPoolExecutor(max_workers)``, shut down afterwards). Returns one row per spec,
     in the order of ``specs``. A Dask cluster works unchanged:
-    ``sweep(specs, distributed.Client(...).get_executor())``.
+    ``sweep(specs, distributed.Client(...).get_executor())``. ``fn`` runs one spec
+    (:func:`run_spec` for a :class:`RunSpec`, :func:`run_evidence` for an
+    :class:`EvidenceSpec`).
     """
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -1013,6 +1150,292 @@ def sweep_table(rows: Sequence[dict]):
         }
     )
     return table.reset_index()
+
+
+# --------------------------------------------------------------------------------------
+# Evidence: tracker configurations compared on GVG-like worlds (issue 6)
+# --------------------------------------------------------------------------------------
+
+EVIDENCE_SD = 0.1  # sd of every measurement component (edge length, both vertex features)
+EVIDENCE_LIMIT = 20_000  # max_hypotheses of every configuration (on_limit="keep_best")
+
+# Tracker configurations: TopoSlam keywords over the paper's defaults (gate 16, tau 1e-6).
+EVIDENCE_CONFIGS: dict[str, dict] = {
+    "paper": {},
+    "tau=1e-9": {"posterior_threshold": 1e-9},
+    "tau=1e-12": {"posterior_threshold": 1e-12},
+    "gate=25 tau=1e-9": {"gate": 25.0, "posterior_threshold": 1e-9},
+    "revival": {"revival": 1000},
+    "predictive": {"likelihood": "predictive"},
+    "predictive+revival": {"likelihood": "predictive", "revival": 1000},
+}
+
+
+@dataclass(frozen=True)
+class EvidenceCase:
+    """A family of evidence runs: ``seeds`` worlds (seed ``s`` fixes world ``s``, its
+    start and its walk) of ``sites`` Voronoi sites in a ``size`` rectangle (metres),
+    corridor lengths rounded to ``edge_quantum``, ``features`` vertex features (2, or 1:
+    the clearance alone; see :func:`evidence_world`), walks of ``steps`` steps without
+    immediate reversal."""
+
+    name: str
+    sites: int
+    steps: int
+    seeds: int
+    size: tuple[float, float] = (20.0, 15.0)
+    edge_quantum: float = 1.0
+    features: int = 2
+
+    def describe(self) -> str:
+        w, h = self.size
+        f = "" if self.features == 2 else f", {self.features} vertex feature(s)"
+        return f"{self.sites} sites in {w:g} m x {h:g} m{f}, {self.steps} steps, {self.seeds} seeds"
+
+
+EVIDENCE_CASES: dict[str, EvidenceCase] = {
+    c.name: c
+    for c in (
+        # The issue's cases. In a 4 m x 3 m rectangle (sites 0.5-0.7 m apart) nearly every
+        # corridor rounds to 1 m, so places are told apart by their degree and their two
+        # features alone; this reproduces the issue's figures for the paper's tests.
+        EvidenceCase("a", 20, 150, 40, size=(4.0, 3.0)),
+        EvidenceCase("b", 30, 300, 30, size=(4.0, 3.0)),
+        EvidenceCase("c", 50, 400, 20, size=(4.0, 3.0)),
+        # The same in voronoi_world's default 20 m x 15 m: corridors of 1-15 m, far less
+        # aliasing.
+        EvidenceCase("a-wide", 20, 150, 40),
+        EvidenceCase("b-wide", 30, 300, 30),
+        EvidenceCase("c-wide", 50, 400, 20),
+    )
+}
+
+
+@lru_cache(maxsize=128)
+def evidence_world(
+    seed: int,
+    sites: int,
+    size: tuple[float, float] = (20.0, 15.0),
+    edge_quantum: float = 1.0,
+    features: int = 2,
+) -> worlds.PlacedWorld:
+    """``worlds.voronoi_world(seed, sites, size=size, edge_quantum=edge_quantum)`` with two
+    vertex features: the clearance (distance to the nearest site) and the distance to the
+    fourth-nearest site (the nearest obstacle beyond the three a meet point is equidistant
+    from; the last site when there are fewer than four). ``features=1`` keeps the
+    clearance alone (``voronoi_world``'s own feature). Edge feature: the corridor's length
+    rounded to ``edge_quantum``."""
+    if features not in (1, 2):
+        raise ValueError("features must be 1 or 2")
+    placed = worlds.voronoi_world(
+        int(seed), int(sites), size=(float(size[0]), float(size[1])), edge_quantum=edge_quantum
+    )
+    if features == 1:
+        return placed
+    pts = np.asarray(placed.params["site_points"], dtype=np.float64)
+    dist = np.sort(np.linalg.norm(placed.positions[:, None, :] - pts[None, :, :], axis=2), axis=1)
+    vf = np.column_stack([dist[:, 0], dist[:, min(3, dist.shape[1] - 1)]])
+    world = World(placed.world.rotation, placed.world.edge_features, vf)
+    params = dict(placed.params, vertex_features=["clearance", "fourth-nearest site"])
+    return replace(placed, world=world, name="voronoi-2f", params=params)
+
+
+def evidence_walk(world: World, seed: int, steps: int) -> Walk:
+    """The walk of run ``seed``: start place uniform, then ``steps`` steps of policy
+    ``"no_reversal"``, Gaussian noise of sd ``EVIDENCE_SD`` on every component (two
+    streams spawned from ``seed``, independent of the world's)."""
+    r_start, r_walk = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    start = int(r_start.integers(world.num_vertices))
+    return worlds.make_walk(
+        world,
+        int(steps),
+        r_walk,
+        policy="no_reversal",
+        start=start,
+        edge_sd=EVIDENCE_SD,
+        vertex_sd=EVIDENCE_SD,
+    )
+
+
+def evidence_options(config: str | dict, limit: int | None = EVIDENCE_LIMIT) -> TrackerOptions:
+    """The ``TrackerOptions`` of a configuration (a name of ``EVIDENCE_CONFIGS`` or a dict
+    of ``TopoSlam`` keywords), bounded by ``max_hypotheses=limit`` (keep best)."""
+    kw = dict(EVIDENCE_CONFIGS[config] if isinstance(config, str) else config)
+    if limit is not None:
+        kw.setdefault("max_hypotheses", int(limit))
+        kw.setdefault("on_limit", "keep_best")
+    return TrackerOptions.from_kwargs(kw)
+
+
+def engine_refuses(options: TrackerOptions) -> str | None:
+    """Why the installed engine refuses ``options`` (``TypeError``/``ValueError`` at
+    construction, e.g. an option it does not have yet), or ``None`` if it accepts them."""
+    try:
+        topo_slam.TopoSlam(
+            3, np.ones(2), edge_noise=1.0, vertex_noise=np.ones(2), **options.kwargs()
+        )
+    except (TypeError, ValueError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+@dataclass(frozen=True)
+class EvidenceSpec:
+    """One evidence run (picklable): configuration ``config`` (its ``options``) on world
+    and walk ``seed`` of ``case``."""
+
+    case: EvidenceCase
+    config: str
+    options: TrackerOptions
+    seed: int
+
+
+def run_evidence(spec: EvidenceSpec) -> dict:
+    """Run one spec; one flat row: case, configuration, seed, the world's size and
+    ``Record.summary()`` (the truth followed until it is first lost, and at the end),
+    plus ``truth_returned`` (lost at some step, a leaf again at the end)."""
+    case = spec.case
+    placed = evidence_world(
+        spec.seed, case.sites, tuple(case.size), case.edge_quantum, case.features
+    )
+    walk = evidence_walk(placed.world, spec.seed, case.steps)
+    var = EVIDENCE_SD**2
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="max_hypotheses cut", category=RuntimeWarning)
+        record, _ = run_tracker(
+            placed.world,
+            walk,
+            edge_noise=var,
+            vertex_noise=np.full(placed.world.vertex_dim, var),
+            options=spec.options,
+            track_truth="until_lost",
+        )
+    row = {
+        "case": case.name,
+        "config": spec.config,
+        "seed": spec.seed,
+        "vertices": placed.world.num_vertices,
+        "edges": placed.world.num_edges,
+        "visited": len(set(walk.true_vertices.tolist())),
+    }
+    row.update(record.summary())
+    row["truth_returned"] = bool(row["truth_lost_step"] is not None and row["truth_survived"])
+    return row
+
+
+def evidence_specs(
+    cases: Iterable[EvidenceCase | str] = ("a", "b"),
+    configs: Iterable[str | tuple[str, dict]] = tuple(EVIDENCE_CONFIGS),
+    *,
+    seeds: int | None = None,
+    limit: int | None = EVIDENCE_LIMIT,
+) -> tuple[list[EvidenceSpec], dict[str, str]]:
+    """The runs of ``cases`` x ``configs`` (names of ``EVIDENCE_CASES`` /
+    ``EVIDENCE_CONFIGS``, or an ``EvidenceCase`` / a ``(name, kwargs)`` pair), seeds
+    ``0 .. case.seeds - 1`` (or ``0 .. seeds - 1``). A configuration the installed engine
+    refuses is left out: returns ``(specs, {config: reason})``."""
+    families = [EVIDENCE_CASES[c] if isinstance(c, str) else c for c in cases]
+    chosen = []
+    skipped: dict[str, str] = {}
+    for c in configs:
+        name, kw = (c, EVIDENCE_CONFIGS[c]) if isinstance(c, str) else c
+        opts = evidence_options(kw, limit)
+        reason = engine_refuses(opts)
+        if reason is None:
+            chosen.append((name, opts))
+        else:
+            skipped[name] = reason
+    specs = [
+        EvidenceSpec(case, name, opts, s)
+        for case in families
+        for name, opts in chosen
+        for s in range(case.seeds if seeds is None else int(seeds))
+    ]
+    return specs, skipped
+
+
+def evidence_sweep(
+    cases: Iterable[EvidenceCase | str] = ("a", "b"),
+    configs: Iterable[str | tuple[str, dict]] = tuple(EVIDENCE_CONFIGS),
+    *,
+    seeds: int | None = None,
+    limit: int | None = EVIDENCE_LIMIT,
+    executor=None,
+    max_workers: int | None = None,
+    progress: bool = True,
+) -> tuple[list[dict], dict[str, str]]:
+    """Run :func:`evidence_specs` with :func:`sweep` (a process pool of ``max_workers``
+    by default, or any ``executor``); returns ``(rows, skipped)``."""
+    specs, skipped = evidence_specs(cases, configs, seeds=seeds, limit=limit)
+    rows = sweep(specs, executor, max_workers=max_workers, progress=progress, fn=run_evidence)
+    return rows, skipped
+
+
+_LOST_KINDS = ("gate", "posterior", "limit")
+
+
+def evidence_table(rows: Sequence[dict]) -> list[dict]:
+    """One line per (case, configuration), in order of first appearance:
+
+    ``runs``; ``best`` / ``survived``: runs whose truth is the most probable leaf / a leaf
+    at the end; ``lost_gate`` / ``lost_posterior`` / ``lost_limit`` / ``lost_other``:
+    runs whose truth was first removed by that test (``lost_other``: ``"posterior|limit"``
+    or ``"unknown"``), ``returned`` of them a leaf again at the end; ``tracking_lost``:
+    runs that ended with no leaf; ``limit_runs``: runs in which ``max_hypotheses`` cut
+    leaves at least once; peak leaves (median, max); wall and engine time per run
+    (seconds: mean, max; mean).
+    """
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["case"], r["config"]), []).append(r)
+    out = []
+    for (case, config), rs in groups.items():
+        peaks = [int(r["peak_leaves"]) for r in rs]
+        walls = [float(r["wall_time"]) for r in rs]
+        lost = [r["truth_lost_by"] for r in rs if r["truth_lost_by"] is not None]
+        out.append(
+            {
+                "case": case,
+                "config": config,
+                "runs": len(rs),
+                "best": sum(bool(r["best_is_truth"]) for r in rs),
+                "survived": sum(bool(r["truth_survived"]) for r in rs),
+                "lost_gate": lost.count("gate"),
+                "lost_posterior": lost.count("posterior"),
+                "lost_limit": lost.count("limit"),
+                "lost_other": sum(k not in _LOST_KINDS for k in lost),
+                "returned": sum(bool(r["truth_returned"]) for r in rs),
+                "tracking_lost": sum(r["tracking_lost_step"] is not None for r in rs),
+                "limit_runs": sum(int(r["limit_steps"] or 0) > 0 for r in rs),
+                "peak_median": float(np.median(peaks)),
+                "peak_max": max(peaks),
+                "wall_mean": float(np.mean(walls)),
+                "wall_max": max(walls),
+                "engine_mean": float(np.mean([float(r["engine_time"]) for r in rs])),
+            }
+        )
+    return out
+
+
+def format_evidence_table(table: Sequence[dict]) -> str:
+    """:func:`evidence_table` as a Markdown table (counts out of the runs)."""
+    head = (
+        "| case | configuration | truth most probable | truth survived |"
+        " lost by gate / posterior / limit / other | came back | tracking lost |"
+        " limit hit (runs) | peak leaves median / max | wall s/run mean / max |"
+        " engine s/run mean |"
+    )
+    lines = [head, "|" + "---|" * 11]
+    for t in table:
+        n = t["runs"]
+        lines.append(
+            f"| {t['case']} | {t['config']} | {t['best']}/{n} | {t['survived']}/{n} |"
+            f" {t['lost_gate']} / {t['lost_posterior']} / {t['lost_limit']} /"
+            f" {t['lost_other']} | {t['returned']} | {t['tracking_lost']} |"
+            f" {t['limit_runs']} | {t['peak_median']:g} / {t['peak_max']} |"
+            f" {t['wall_mean']:.3f} / {t['wall_max']:.3f} | {t['engine_mean']:.3f} |"
+        )
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------

@@ -657,6 +657,9 @@ class Walk:
     Step ``k = 1..K`` uses index ``k - 1`` of ``us``, ``degrees`` and the measurement
     arrays; ``true_vertices[k]`` / ``true_slots[k]`` are the world vertex and the world
     slot it arrived by at time ``k`` (time 0: the start vertex and ``start_slot``).
+    ``slips[k - 1]`` is the offset (0, +1 or -1) of the slot the robot actually left by at
+    step ``k`` relative to the intended ``(arrival slot + u) mod deg``
+    (docs/beyond-the-paper.md); None (the default) means no slip at any step.
     """
 
     initial_degree: int
@@ -667,6 +670,7 @@ class Walk:
     vertex_measurements: np.ndarray
     true_vertices: np.ndarray
     true_slots: np.ndarray
+    slips: np.ndarray | None = None
 
     def __post_init__(self):
         d0 = int(self.initial_degree)
@@ -698,6 +702,13 @@ class Walk:
             _int_vector(self.true_vertices, k + 1, "true_vertices"),
         )
         object.__setattr__(self, "true_slots", _int_vector(self.true_slots, k + 1, "true_slots"))
+        if self.slips is None:
+            slips = _readonly(np.zeros(k, dtype=np.int64))
+        else:
+            slips = _int_vector(self.slips, k, "slips")
+            if np.any(np.abs(slips) > 1):
+                raise ValueError("slips must be 0, +1 or -1")
+        object.__setattr__(self, "slips", slips)
 
     def __len__(self) -> int:
         return len(self.us)
@@ -737,9 +748,26 @@ def _noise_sd(sd, dim: int, name: str) -> np.ndarray:
     return arr
 
 
-def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vertex_sd):
-    """Shared walk simulation: ``us_source(deg)`` gives each motion input."""
+def _slip_probability(p_slip) -> float:
+    try:
+        p = float(p_slip)
+    except (TypeError, ValueError):
+        raise ValueError(f"p_slip must be a number in [0, 1), got {p_slip!r}") from None
+    if not 0.0 <= p < 1.0:  # also refuses NaN
+        raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
+    return p
+
+
+def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip=0.0):
+    """Shared walk simulation: ``us_source(i, deg)`` gives each motion input.
+
+    With ``p_slip > 0`` every step draws one uniform ``r`` after its ``u``: the robot
+    leaves by ``beta + 1`` if ``r < p_slip / 2`` and by ``beta - 1`` if
+    ``p_slip / 2 <= r < p_slip`` (degree >= 3), by ``beta + 1`` if ``r < p_slip``
+    (degree 2), never slips at degree 1. With ``p_slip == 0`` nothing extra is drawn.
+    """
     start, start_slot, steps = int(start), int(start_slot), int(steps)
+    p = _slip_probability(p_slip)
     if steps < 0:
         raise ValueError("steps must be >= 0")
     if not 0 <= start < world.num_vertices:
@@ -751,16 +779,24 @@ def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vert
     vertices = np.empty(steps + 1, dtype=np.int64)
     slots = np.empty(steps + 1, dtype=np.int64)
     us = np.empty(steps, dtype=np.int64)
+    slips = np.zeros(steps, dtype=np.int64)
     edges = np.empty(steps, dtype=np.int64)
     v, a = start, start_slot
     vertices[0], slots[0] = v, a
     for i in range(steps):
         deg = world.degree(v)
         u = us_source(i, deg)
-        beta = (a + u) % deg
+        slip = 0
+        if p > 0.0:
+            r = float(rng.random())
+            if deg == 2 and r < p:
+                slip = 1
+            elif deg >= 3 and r < p:
+                slip = 1 if r < p / 2.0 else -1
+        beta = (a + u + slip) % deg
         edges[i] = world.edge_id(v, beta)
         v, a = world.rotation[v][beta]
-        us[i], vertices[i + 1], slots[i + 1] = u, v, a
+        us[i], slips[i], vertices[i + 1], slots[i + 1] = u, slip, v, a
     # Noise drawn after the motions, in one block per kind: z_v0 and the vertex noise
     # first, then the edge noise.
     vnoise = rng.standard_normal((steps + 1, world.vertex_dim)) * vsd
@@ -776,6 +812,7 @@ def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vert
         vertex_measurements=zv[1:],
         true_vertices=vertices,
         true_slots=slots,
+        slips=slips,
     )
 
 
@@ -789,6 +826,7 @@ def random_walk(
     edge_sd=0.1,
     vertex_sd=0.1,
     policy: str = "uniform",
+    p_slip: float = 0.0,
 ) -> Walk:
     """Simulate ``steps`` edge traversals from ``(start, start_slot)``.
 
@@ -798,6 +836,13 @@ def random_walk(
     features plus independent ``N(0, sd^2)`` noise per component; ``edge_sd`` and
     ``vertex_sd`` are scalars or per-component arrays. The start vertex is measured too
     (``initial_vertex_measurement``).
+
+    ``p_slip`` in ``[0, 1)`` (docs/beyond-the-paper.md, "Wrong turns"): with this
+    probability per step the robot leaves by a neighbouring slot instead (``+1`` or
+    ``-1`` with equal probability at degree >= 3, the other slot at degree 2, never at
+    degree 1). ``us`` keeps the intended inputs, ``slips`` the offsets taken, and the
+    true states follow the path actually driven. With ``p_slip == 0`` (the default) no
+    extra random numbers are drawn, so walks are as without the option.
     """
     if policy == "uniform":
 
@@ -811,7 +856,7 @@ def random_walk(
 
     else:
         raise ValueError(f"unknown policy {policy!r}; use 'uniform' or 'no_reversal'")
-    return _drive(world, pick, steps, rng, start, start_slot, edge_sd, vertex_sd)
+    return _drive(world, pick, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip)
 
 
 def scripted_walk(
@@ -892,12 +937,15 @@ class TrueHypothesis:
 def true_hypothesis(world: World, walk: Walk, k: int | None = None) -> TrueHypothesis:
     """The true hypothesis after the first ``k`` steps of ``walk`` (default: all).
 
-    Raises ValueError if the walk is not a walk in ``world``.
+    The path is the one actually driven: step ``i`` leaves by world slot
+    ``(arrival slot + us[i] + slips[i]) mod deg``. Raises ValueError if the walk is not a
+    walk in ``world``.
     """
     steps = len(walk) if k is None else int(k)
     if not 0 <= steps <= len(walk):
         raise ValueError(f"k must be in 0..{len(walk)}, got {k}")
-    tv, ts = walk.true_vertices, walk.true_slots
+    tv, ts, slips = walk.true_vertices, walk.true_slots, walk.slips
+    assert slips is not None  # Walk.__post_init__ turns None into zeros
     v0, a0 = int(tv[0]), int(ts[0])
     if not (0 <= v0 < world.num_vertices and 0 <= a0 < world.degree(v0)):
         raise ValueError("walk start is not a slot of the world")
@@ -917,7 +965,7 @@ def true_hypothesis(world: World, walk: Walk, k: int | None = None) -> TrueHypot
         v, a = int(tv[i]), int(ts[i])
         w, t = int(tv[i + 1]), int(ts[i + 1])
         deg = world.degree(v)
-        beta = (a + int(walk.us[i])) % deg
+        beta = (a + int(walk.us[i]) + int(slips[i])) % deg
         if world.rotation[v][beta] != (w, t):
             raise ValueError(f"step {i + 1}: true states do not follow the rotation")
         if int(walk.degrees[i]) != world.degree(w):

@@ -118,6 +118,14 @@ fn main() {
             tau: 1e-9,
         },
         Case {
+            name: "office 8x6, tau 1e-15",
+            world: office(8, 6, 0.6, 0.5, 7),
+            steps: 150,
+            sd: 0.2,
+            gate: Some(16.0),
+            tau: 1e-15,
+        },
+        Case {
             name: "office 5x4, exhaustive",
             world: office(5, 4, 0.6, 0.5, 7),
             steps: 22,

@@ -82,6 +82,11 @@ impl<T> Arena<T> {
         self.live
     }
 
+    /// One past the largest index ever handed out: a side table this long covers every id.
+    pub fn capacity(&self) -> usize {
+        self.items.len()
+    }
+
     /// The items alive, in index order.
     pub fn iter(&self) -> impl Iterator<Item = &T> {
         self.items.iter().flatten()

@@ -9,7 +9,7 @@
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Appends values to a payload.
 #[derive(Default)]
@@ -134,8 +134,11 @@ pub(crate) fn open(bytes: &[u8]) -> Result<&[u8]> {
             format!("has format version {version}, newer than this topo_slam reads ({VERSION}); upgrade topo_slam"),
         ));
     }
-    if version == 0 {
-        return Err(corrupt("format version 0 does not exist"));
+    if version < VERSION {
+        return Err(Error::invalid(
+            "checkpoint",
+            format!("has format version {version}, written by a development build before the first release; this topo_slam reads version {VERSION} only, so re-create the checkpoint"),
+        ));
     }
     if bytes[12..16] != [0; 4] {
         return Err(corrupt("it sets flags this version does not know"));
@@ -172,8 +175,12 @@ mod tests {
             assert!(open(&bad).is_err(), "flipped byte {i}");
         }
         let mut newer = sealed.clone();
-        newer[8] = 2;
+        newer[8] = VERSION as u8 + 1;
         let err = open(&newer).unwrap_err().to_string();
         assert!(err.contains("newer"), "{err}");
+        let mut older = sealed.clone();
+        older[8] = VERSION as u8 - 1;
+        let err = open(&older).unwrap_err().to_string();
+        assert!(err.contains("re-create"), "{err}");
     }
 }

@@ -18,5 +18,6 @@ mod tree;
 pub use error::{Error, Result};
 pub use map::{Rotation, Snapshot, UNEXPLORED};
 pub use noise::Noise;
+pub use scoring::{Gaussian, Likelihood};
 pub use tracker::{Hypothesis, OnLimit, Options, StepReport, Tracker};
 pub use tree::Memory;

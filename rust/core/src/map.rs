@@ -81,6 +81,12 @@ impl Map {
         self.undo_means.clear();
     }
 
+    pub(crate) fn d_e(&self) -> usize {
+        self.d_e
+    }
+    pub(crate) fn d_v(&self) -> usize {
+        self.d_v
+    }
     pub fn num_vertices(&self) -> u32 {
         self.extent.vertices
     }
@@ -224,6 +230,7 @@ impl Map {
     }
 
     /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones.
+    /// `from_slot` is `UNEXPLORED` for an existing edge, whose first slot stays.
     pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64]) {
         let (d, ei) = (self.d_e, e as usize);
         if self.ecount.len() <= ei {
@@ -242,7 +249,9 @@ impl Map {
             &mut self.undo_means,
         );
         self.ecount[ei] = count;
-        self.from_slot[ei] = from_slot;
+        if from_slot != UNEXPLORED {
+            self.from_slot[ei] = from_slot;
+        }
         self.extent.edges = self.extent.edges.max(e + 1);
     }
 

@@ -13,6 +13,8 @@ pub enum Noise {
         dim: usize,
         covariance: Vec<f64>,
         precision: Vec<f64>,
+        /// `log det R`.
+        log_det: f64,
     },
 }
 
@@ -92,10 +94,12 @@ impl Noise {
                 "noise matrix is too close to singular to invert",
             ));
         }
+        let log_det = (0..dim).map(|i| 2.0 * chol[i * dim + i].ln()).sum();
         Ok(Noise::Full {
             dim,
             covariance: sym,
             precision,
+            log_det,
         })
     }
 
@@ -107,11 +111,41 @@ impl Noise {
         }
     }
 
+    /// `log det R` for measurements of `dim` components.
+    pub fn log_det(&self, dim: usize) -> f64 {
+        match self {
+            Noise::Isotropic { variance } => dim as f64 * variance.ln(),
+            Noise::Full { log_det, .. } => *log_det,
+        }
+    }
+
+    /// `R` as a row-major `dim x dim` matrix.
+    pub fn covariance(&self, dim: usize) -> Vec<f64> {
+        match self {
+            Noise::Isotropic { variance } => (0..dim * dim)
+                .map(|ij| if ij / dim == ij % dim { *variance } else { 0.0 })
+                .collect(),
+            Noise::Full { covariance, .. } => covariance.clone(),
+        }
+    }
+
     /// `d^2 = r^T C^-1 r` with `C = (1 + 1/M) R`, `r = z - mu` (MODEL.md section 4.2).
     /// Overflow saturates to infinity so that the gate and the likelihood stay ordered.
     #[inline]
     pub fn d2(&self, z: &[f64], mu: &[f64], count: u32) -> f64 {
-        let q = match self {
+        let m = f64::from(count);
+        let d2 = self.quadratic(z, mu) * m / (m + 1.0);
+        if d2.is_nan() {
+            f64::INFINITY
+        } else {
+            d2
+        }
+    }
+
+    /// `r^T R^-1 r`, `r = z - mu`.
+    #[inline]
+    pub fn quadratic(&self, z: &[f64], mu: &[f64]) -> f64 {
+        match self {
             Noise::Isotropic { variance } => {
                 let mut s = 0.0;
                 for (a, b) in z.iter().zip(mu) {
@@ -134,13 +168,6 @@ impl Noise {
                 }
                 s
             }
-        };
-        let m = f64::from(count);
-        let d2 = q * m / (m + 1.0);
-        if d2.is_nan() {
-            f64::INFINITY
-        } else {
-            d2
         }
     }
 }

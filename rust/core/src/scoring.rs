@@ -1,5 +1,8 @@
-//! Scoring (MODEL.md section 5): log-space normalisation. The BIC prior `-N log k` is
-//! added where children are scored.
+//! Scoring (MODEL.md section 5): the likelihood's increments, the priors of the predictive
+//! likelihood, and log-space normalisation. The BIC prior `-N log k` is added where
+//! children are scored.
+
+use crate::noise::Noise;
 
 /// `log(x_i / sum_j x_j)` for each `x_i` given as logs, or `None` when every term is
 /// `-inf` (or there is none). Computed as `(x_i - max) - log sum exp(x_j - max)`, so that
@@ -12,6 +15,100 @@ pub fn log_normalise(xs: &[f64]) -> Option<Vec<f64>> {
     }
     let ln_sum = xs.iter().map(|x| (x - max).exp()).sum::<f64>().ln();
     Some(xs.iter().map(|x| (x - max) - ln_sum).collect())
+}
+
+/// How a child's log-likelihood grows (MODEL.md section 5, docs/beyond-the-paper.md).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Likelihood {
+    /// Eq. 4-5 read literally: a revisited element adds `-1/2 d^2`, a new one 0.
+    Paper,
+    /// Full Gaussian densities; a new element's first measurement has the density of its
+    /// kind's prior, fitted to the measurements so far when `None`.
+    Predictive {
+        edge_prior: Option<Gaussian>,
+        vertex_prior: Option<Gaussian>,
+    },
+}
+
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// A Gaussian density `N(mean, covariance)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gaussian {
+    pub mean: Vec<f64>,
+    pub covariance: Noise,
+}
+
+impl Gaussian {
+    /// `log N(z; mean, covariance)`.
+    pub fn log_pdf(&self, z: &[f64]) -> f64 {
+        let d = self.mean.len();
+        let q = self.covariance.quadratic(z, &self.mean);
+        let ln = -0.5 * q - 0.5 * (d as f64 * LN_2PI + self.covariance.log_det(d));
+        if ln.is_nan() {
+            f64::NEG_INFINITY
+        } else {
+            ln
+        }
+    }
+
+    /// The prior fitted to measurements with these running moments: their mean, and their
+    /// covariance (divided by the count) plus the noise `r`.
+    pub(crate) fn fitted(m: &Moments, r: &Noise) -> Gaussian {
+        let d = m.mean.len();
+        let n = m.count as f64;
+        let mut cov = r.covariance(d);
+        for (c, s) in cov.iter_mut().zip(&m.m2) {
+            *c += s / n;
+        }
+        // Symmetric by construction; S + R is positive definite whenever R is, up to
+        // rounding, which the noise's own check then reports.
+        let covariance = Noise::matrix("fitted prior", d, &cov).unwrap_or_else(|_| r.clone());
+        Gaussian {
+            mean: m.mean.clone(),
+            covariance,
+        }
+    }
+}
+
+/// Running mean and sum of outer products of deviations (Welford) of a kind of
+/// measurement: what a fitted prior needs.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Moments {
+    pub count: u64,
+    pub mean: Vec<f64>,
+    /// Row-major `d x d`.
+    pub m2: Vec<f64>,
+}
+
+impl Moments {
+    pub fn new(d: usize) -> Self {
+        Moments {
+            count: 0,
+            mean: vec![0.0; d],
+            m2: vec![0.0; d * d],
+        }
+    }
+
+    /// These moments with `z` added.
+    pub fn with(&self, z: &[f64]) -> Moments {
+        let d = z.len();
+        let mut next = self.clone();
+        next.count += 1;
+        let n = next.count as f64;
+        let before: Vec<f64> = z.iter().zip(&self.mean).map(|(x, m)| x - m).collect();
+        for (m, b) in next.mean.iter_mut().zip(&before) {
+            *m += b / n;
+        }
+        // (z - mean_before)(z - mean_after)^T, written symmetrically.
+        let shrink = (n - 1.0) / n;
+        for i in 0..d {
+            for j in 0..d {
+                next.m2[i * d + j] += before[i] * before[j] * shrink;
+            }
+        }
+        next
+    }
 }
 
 #[cfg(test)]

@@ -1,16 +1,32 @@
 //! The tracker: per step, expand every leaf (Algorithm 1, MODEL.md section 3), score the
-//! children (section 5) and prune them (section 4).
+//! children (section 5) and prune them (section 4); with the options of
+//! docs/beyond-the-paper.md, wrong turns, the predictive likelihood and revival.
+//!
+//! A step runs in two phases. The expansion reads the tree only: the leaves are split into
+//! contiguous runs, each expanded by its own [`Cursor`] (on several threads when the step
+//! is large), giving the children that passed the degree, gate and planarity tests as
+//! specifications with their scores. Then, on one thread and in leaf order, the scores are
+//! normalised, the posterior test and the limit applied, and only the survivors (and the
+//! dormant branches revival keeps) are written into the tree. Nothing a thread decides
+//! depends on how the leaves were split, so results are the same for any thread count.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, OnceLock};
+use std::time::Duration;
 
 use crate::checkpoint::{self, Decoder, Encoder};
 use crate::error::{Error, Result};
-use crate::map::{Extent, Map, Snapshot, UNEXPLORED};
+use crate::map::{Extent, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
 use crate::planarity::Faces;
-use crate::scoring::log_normalise;
-use crate::tree::{Change, ChildSpec, Memory, NodeId, Tree};
+use crate::scoring::{Gaussian, Likelihood, Moments};
+use crate::tree::{Change, ChildSpec, Cursor, Memory, NodeId, Tree, View};
 
-/// How many leaves a step expands between two questions to its interrupt check.
+/// How many leaves an expansion handles between two looks at its interrupt flag.
 const INTERRUPT_EVERY: usize = 512;
+
+/// Steps with fewer leaves than this are expanded on the calling thread.
+const PARALLEL_MIN_LEAVES: usize = 8192;
 
 /// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
 /// request.
@@ -33,6 +49,14 @@ pub struct Options {
     pub max_hypotheses: Option<usize>,
     /// What a step that would exceed `max_hypotheses` does.
     pub on_limit: OnLimit,
+    /// Probability of leaving by a neighbouring slot (wrong turns); 0 as in the paper.
+    pub p_slip: f64,
+    pub likelihood: Likelihood,
+    /// Dropped branches kept for revival; `None` disables revival.
+    pub revival: Option<usize>,
+    /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
+    /// on it, so checkpoints do not record it.
+    pub threads: usize,
 }
 
 /// What a step does when it would leave more than `max_hypotheses` leaves.
@@ -58,6 +82,10 @@ impl Options {
             planarity: true,
             max_hypotheses: None,
             on_limit: OnLimit::KeepBest,
+            p_slip: 0.0,
+            likelihood: Likelihood::Paper,
+            revival: None,
+            threads: 0,
         }
     }
 
@@ -76,6 +104,12 @@ impl Options {
                 "must be >= 1 (or None for no limit)",
             ));
         }
+        if self.revival == Some(0) {
+            return Err(Error::invalid(
+                "revival",
+                "is the number of dropped branches kept and must be >= 1 (or None to disable revival)",
+            ));
+        }
         let t = self.posterior_threshold;
         if !(0.0..1.0).contains(&t) {
             return Err(Error::invalid(
@@ -83,7 +117,42 @@ impl Options {
                 format!("must be in [0, 1) (0 disables the test); got {t}"),
             ));
         }
+        for (name, prior) in [
+            ("edge_prior", self.edge_prior()),
+            ("vertex_prior", self.vertex_prior()),
+        ] {
+            if let Some(g) = prior {
+                check_vector(name, &g.mean, g.covariance.dim())?;
+            }
+        }
+        let p = self.p_slip;
+        if !(0.0..1.0).contains(&p) {
+            return Err(Error::invalid(
+                "p_slip",
+                format!("is a probability of a wrong turn and must be in [0, 1); got {p}"),
+            ));
+        }
         Ok(())
+    }
+
+    fn edge_prior(&self) -> Option<&Gaussian> {
+        match &self.likelihood {
+            Likelihood::Predictive { edge_prior, .. } => edge_prior.as_ref(),
+            Likelihood::Paper => None,
+        }
+    }
+
+    fn vertex_prior(&self) -> Option<&Gaussian> {
+        match &self.likelihood {
+            Likelihood::Predictive { vertex_prior, .. } => vertex_prior.as_ref(),
+            Likelihood::Paper => None,
+        }
+    }
+
+    /// Whether some prior is fitted to the measurements, which then need their moments.
+    fn fits_priors(&self) -> bool {
+        matches!(self.likelihood, Likelihood::Predictive { ref edge_prior, ref vertex_prior }
+            if edge_prior.is_none() || vertex_prior.is_none())
     }
 }
 
@@ -102,6 +171,20 @@ pub struct StepReport {
     pub pruned_limit: u64,
     /// Leaves after the step.
     pub leaves: u64,
+    /// Dormant branches revived during the step.
+    pub revivals: u64,
+    /// Steps re-run from revived branches (each revival replays from the step after the one
+    /// its branch was dropped at, through this step).
+    pub replayed: u64,
+}
+
+impl StepReport {
+    fn add_counts(&mut self, other: &StepReport) {
+        self.created += other.created;
+        self.pruned_degree += other.pruned_degree;
+        self.pruned_gate += other.pruned_gate;
+        self.pruned_planarity += other.pruned_planarity;
+    }
 }
 
 /// A leaf with its whole map materialised.
@@ -115,6 +198,7 @@ pub struct Hypothesis {
 }
 
 /// Measurements of one step, validated.
+#[derive(Clone, Copy)]
 struct Inputs<'a> {
     u: i64,
     degree: u32,
@@ -122,17 +206,118 @@ struct Inputs<'a> {
     z_v: &'a [f64],
 }
 
+/// Every step's measurements, for replays after a revival and for fitted priors.
+#[derive(Debug, Clone, Default)]
+struct History {
+    z_v0: Vec<f64>,
+    us: Vec<i64>,
+    degrees: Vec<u32>,
+    /// Row-major, one row per step.
+    z_e: Vec<f64>,
+    z_v: Vec<f64>,
+    /// `edge_moments[k]`: of `z_e` of steps `1..=k`; `vertex_moments[k]`: of `z_v0` and
+    /// `z_v` of steps `1..=k`. Kept only when a prior is fitted.
+    edge_moments: Vec<Moments>,
+    vertex_moments: Vec<Moments>,
+}
+
+impl History {
+    fn len(&self) -> usize {
+        self.us.len()
+    }
+
+    /// Inputs of step `k` (1-based).
+    fn inputs(&self, k: usize, d_e: usize, d_v: usize) -> Inputs<'_> {
+        let i = k - 1;
+        Inputs {
+            u: self.us[i],
+            degree: self.degrees[i],
+            z_e: &self.z_e[i * d_e..(i + 1) * d_e],
+            z_v: &self.z_v[i * d_v..(i + 1) * d_v],
+        }
+    }
+
+    fn push(&mut self, inp: &Inputs<'_>, fit: bool) {
+        self.us.push(inp.u);
+        self.degrees.push(inp.degree);
+        self.z_e.extend_from_slice(inp.z_e);
+        self.z_v.extend_from_slice(inp.z_v);
+        if fit {
+            if self.edge_moments.is_empty() {
+                self.edge_moments.push(Moments::new(inp.z_e.len()));
+            }
+            let e = self
+                .edge_moments
+                .last()
+                .expect("pushed above")
+                .with(inp.z_e);
+            let v = self
+                .vertex_moments
+                .last()
+                .expect("starts with z_v0")
+                .with(inp.z_v);
+            self.edge_moments.push(e);
+            self.vertex_moments.push(v);
+        }
+    }
+
+    fn pop(&mut self, d_e: usize, d_v: usize) {
+        self.us.pop();
+        self.degrees.pop();
+        self.z_e.truncate(self.z_e.len() - d_e);
+        self.z_v.truncate(self.z_v.len() - d_v);
+        self.vertex_moments.truncate(self.us.len() + 1);
+        self.edge_moments.truncate(self.us.len() + 1);
+        if self.us.is_empty() {
+            self.edge_moments.clear();
+        }
+    }
+}
+
+/// A branch a risky test dropped, kept for revival.
+#[derive(Debug, Clone, Copy)]
+struct Dormant {
+    node: NodeId,
+    /// The step it was dropped at (the node is a child of that step).
+    step: usize,
+    /// Its log-posterior, normalised with its step's normaliser.
+    score: f64,
+}
+
 pub struct Tracker {
     options: Options,
-    /// Fixed by the edge noise, or by the first step when the noise is a scalar.
+    /// Fixed by the edge noise or prior, or by the first step.
     d_e: Option<usize>,
     d_v: usize,
     k: usize,
     tree: Tree,
-    map: Map,
     /// Leaves in tree (Algorithm 1) order, with their normalised log-posteriors.
     leaves: Vec<NodeId>,
     log_post: Vec<f64>,
+    /// Best first (score, then the order they were dropped in).
+    dormant: Vec<Dormant>,
+    history: History,
+    pool: OnceLock<Arc<rayon::ThreadPool>>,
+    /// Buffers of the expansion's runs (never part of the tracker's state).
+    runs: Vec<Run>,
+}
+
+impl Clone for Tracker {
+    fn clone(&self) -> Self {
+        Tracker {
+            options: self.options.clone(),
+            d_e: self.d_e,
+            d_v: self.d_v,
+            k: self.k,
+            tree: self.tree.clone(),
+            leaves: self.leaves.clone(),
+            log_post: self.log_post.clone(),
+            dormant: self.dormant.clone(),
+            history: self.history.clone(),
+            pool: self.pool.clone(),
+            runs: Vec::new(),
+        }
+    }
 }
 
 fn check_vector(name: &'static str, z: &[f64], dim: Option<usize>) -> Result<()> {
@@ -178,6 +363,23 @@ fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
     }
 }
 
+/// The dimension both a noise and a prior fix, or an error naming the prior.
+fn joint_dim(
+    noise: &Noise,
+    prior: Option<&Gaussian>,
+    prior_name: &'static str,
+    noise_name: &str,
+) -> Result<Option<usize>> {
+    let from_prior = prior.map(|g| g.mean.len());
+    match (noise.dim(), from_prior) {
+        (Some(a), Some(b)) if a != b => Err(Error::invalid(
+            prior_name,
+            format!("has {b} components but {noise_name} is {a}x{a}"),
+        )),
+        (a, b) => Ok(a.or(b)),
+    }
+}
+
 impl Tracker {
     pub fn new(
         initial_degree: i64,
@@ -198,19 +400,46 @@ impl Tracker {
                 ));
             }
         }
+        if let Some(g) = options.vertex_prior() {
+            if g.mean.len() != z_v0.len() {
+                return Err(Error::invalid(
+                    "vertex_prior",
+                    format!(
+                        "has {} components but initial_vertex_measurement has {}",
+                        g.mean.len(),
+                        z_v0.len()
+                    ),
+                ));
+            }
+        }
         options.validate()?;
-        let d_e = options.edge_noise.dim();
+        let d_e = joint_dim(
+            &options.edge_noise,
+            options.edge_prior(),
+            "edge_prior",
+            "edge_noise",
+        )?;
         let d_v = z_v0.len();
         let tree = Tree::new(degree, z_v0, d_e.unwrap_or(0));
+        let mut history = History {
+            z_v0: z_v0.to_vec(),
+            ..History::default()
+        };
+        if options.fits_priors() {
+            history.vertex_moments.push(Moments::new(d_v).with(z_v0));
+        }
         Ok(Tracker {
             leaves: vec![tree.root()],
             log_post: vec![0.0],
             tree,
-            map: Map::new(d_e.unwrap_or(0), d_v),
             options,
             d_e,
             d_v,
             k: 0,
+            dormant: Vec::new(),
+            history,
+            pool: OnceLock::new(),
+            runs: Vec::new(),
         })
     }
 
@@ -224,20 +453,30 @@ impl Tracker {
     pub fn num_leaves(&self) -> usize {
         self.leaves.len()
     }
+    /// Dormant branches kept for revival.
+    pub fn num_dormant(&self) -> usize {
+        self.dormant.len()
+    }
     pub fn edge_dim(&self) -> Option<usize> {
         self.d_e
     }
     pub fn vertex_dim(&self) -> usize {
         self.d_v
     }
-    /// Nodes alive in the tree: the leaves and their ancestors, single-child ones until the
-    /// next traversal folds them.
+    /// Nodes alive in the tree: the leaves, the dormant branches and their ancestors.
     pub fn num_nodes(&self) -> usize {
         self.tree.num_nodes()
     }
     /// Memory the hypothesis tree holds.
     pub fn memory(&self) -> Memory {
         self.tree.memory()
+    }
+
+    fn threads(&self) -> usize {
+        match self.options.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
     }
 
     /// Check one step's inputs without changing anything.
@@ -267,7 +506,6 @@ impl Tracker {
         if fixing_dim {
             self.d_e = Some(z_e.len());
             self.tree.set_edge_dim(z_e.len());
-            self.map = Map::new(z_e.len(), self.d_v);
         }
         let inputs = Inputs {
             u,
@@ -275,115 +513,369 @@ impl Tracker {
             z_e,
             z_v,
         };
-        let result = self.expand_and_prune(&inputs, interrupted);
-        if result.is_err() && fixing_dim {
-            self.d_e = None;
-            self.tree.set_edge_dim(0);
-            self.map = Map::new(0, self.d_v);
+        let fit = self.options.fits_priors();
+        self.history.push(&inputs, fit);
+        let result = self.advance(interrupted);
+        if result.is_err() {
+            self.history.pop(z_e.len(), self.d_v);
+            if fixing_dim {
+                self.runs.clear();
+                self.d_e = None;
+                self.tree.set_edge_dim(0);
+            }
         }
         result
     }
 
-    fn expand_and_prune(
+    /// Step `k + 1`, whose inputs are the last of the history; revives when it leaves no
+    /// leaf and revival is on.
+    fn advance(&mut self, interrupted: &mut dyn FnMut() -> bool) -> Result<StepReport> {
+        let target = self.k + 1;
+        let lost = match self.pass(interrupted) {
+            Ok(report) => return Ok(report),
+            Err(Failure::Error(e)) => return Err(e),
+            Err(Failure::Lost(lost)) => lost,
+        };
+        let Some(budget) = self.options.revival else {
+            return Err(lost.error);
+        };
+        if self.dormant.is_empty() {
+            return Err(lost.error);
+        }
+        // Revival changes the tree; a revival that finds nothing must leave it as it was.
+        let before = self.clone();
+        let result = self.revive(*lost, target, budget, interrupted);
+        if result.is_err() {
+            *self = before;
+        }
+        result
+    }
+
+    /// Revive dormant branches and replay from them until step `target` has leaves.
+    fn revive(
         &mut self,
-        inputs: &Inputs<'_>,
+        mut lost: Lost,
+        target: usize,
+        budget: usize,
         interrupted: &mut dyn FnMut() -> bool,
     ) -> Result<StepReport> {
+        let mut revivals = 0u64;
+        let mut replayed = 0u64;
+        loop {
+            let mut last = lost.report;
+            self.abandon_leaves();
+            if self.dormant.is_empty() || revivals == budget as u64 {
+                return Err(lost.error);
+            }
+            let d = self.dormant.remove(0);
+            revivals += 1;
+            self.leaves = vec![d.node];
+            self.log_post = vec![0.0];
+            self.k = d.step;
+            let mut failed = None;
+            while self.k < target {
+                replayed += 1;
+                match self.pass(interrupted) {
+                    Ok(report) => last = report,
+                    Err(Failure::Error(e)) => return Err(e),
+                    Err(Failure::Lost(again)) => {
+                        failed = Some(again);
+                        break;
+                    }
+                }
+            }
+            match failed {
+                Some(again) => lost = *again,
+                None => {
+                    last.step = target;
+                    last.revivals = revivals;
+                    last.replayed = replayed;
+                    last.leaves = self.leaves.len() as u64;
+                    return Ok(last);
+                }
+            }
+        }
+    }
+
+    /// Release the current leaves that have no live children: a revival replaces them.
+    fn abandon_leaves(&mut self) {
+        for &leaf in &self.leaves {
+            if self.tree.node(leaf).live_children() == 0 {
+                self.tree.release(leaf, true);
+            }
+        }
+        self.leaves.clear();
+        self.log_post.clear();
+    }
+
+    /// The model of step `k`: what every child's score needs beyond its own statistics.
+    fn step_model(&self, k: usize, inp: &Inputs<'_>) -> StepModel {
+        let tau = self.options.posterior_threshold;
+        let d_e = inp.z_e.len();
+        let mut model = StepModel {
+            ln_k: (k as f64).ln(),
+            ln_tau: if tau > 0.0 {
+                tau.ln()
+            } else {
+                f64::NEG_INFINITY
+            },
+            predictive: None,
+            departures: departures(self.options.p_slip),
+        };
+        if let Likelihood::Predictive {
+            edge_prior,
+            vertex_prior,
+        } = &self.options.likelihood
+        {
+            let fitted = |given: &Option<Gaussian>, moments: &[Moments], r: &Noise| {
+                given
+                    .clone()
+                    .unwrap_or_else(|| Gaussian::fitted(&moments[k], r))
+            };
+            let pe = fitted(
+                edge_prior,
+                &self.history.edge_moments,
+                &self.options.edge_noise,
+            );
+            let pv = fitted(
+                vertex_prior,
+                &self.history.vertex_moments,
+                &self.options.vertex_noise,
+            );
+            model.predictive = Some(Predictive {
+                new_edge: pe.log_pdf(inp.z_e),
+                new_vertex: pv.log_pdf(inp.z_v),
+                norm_edge: d_e as f64 * LN_2PI + self.options.edge_noise.log_det(d_e),
+                norm_vertex: self.d_v as f64 * LN_2PI + self.options.vertex_noise.log_det(self.d_v),
+                d_e: d_e as f64,
+                d_v: self.d_v as f64,
+            });
+        }
+        model
+    }
+
+    /// One pass of step `k + 1` (inputs from the history): expand, score, prune, commit.
+    /// On failure nothing in the tree changed.
+    fn pass(
+        &mut self,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> std::result::Result<StepReport, Failure> {
         let k = self.k + 1;
+        let d_e = self.d_e.expect("fixed before the first pass");
+        let inputs = self.history.inputs(k, d_e, self.d_v);
+        let model = self.step_model(k, &inputs);
+        let mut runs = std::mem::take(&mut self.runs);
+        let result = self
+            .expand_all(&mut runs, &model, &inputs, interrupted)
+            .map_err(Failure::Error)
+            .and_then(|()| {
+                let broods: Vec<&Brood> = runs.iter().map(|r| &r.brood).collect();
+                self.settle(k, &model, &broods)
+            });
+        self.runs = runs;
+        result
+    }
+
+    /// Expand every leaf: on this thread for small steps, else in contiguous runs of
+    /// leaves on the thread pool while this thread watches `interrupted`.
+    fn expand_all(
+        &self,
+        runs: &mut Vec<Run>,
+        model: &StepModel,
+        inputs: &Inputs<'_>,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<()> {
+        let k = self.k + 1;
+        let n = self.leaves.len();
+        let threads = self.threads();
+        let job = Job {
+            tree: &self.tree,
+            options: &self.options,
+            model,
+            inputs,
+            leaves: &self.leaves,
+        };
+        let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
+            1
+        } else {
+            (threads * 4).min(n / (PARALLEL_MIN_LEAVES / 4))
+        };
+        runs.truncate(count);
+        while runs.len() < count {
+            runs.push(Run::new(&self.tree, inputs.z_e.len(), self.d_v));
+        }
+        let bounds = |r: usize| r * n / count..(r + 1) * n / count;
+        if count == 1 {
+            let mut check = || interrupted();
+            return job
+                .run(&mut runs[0], bounds(0), &mut check)
+                .then_some(())
+                .ok_or(Error::Interrupted { step: k });
+        }
+        let stop = AtomicBool::new(false);
+        let pool = self.pool.get_or_init(|| {
+            Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("a thread pool can be built"),
+            )
+        });
+        let (tx, rx) = mpsc::channel();
+        let (job, stop) = (&job, &stop);
+        // The pool works while this thread watches `interrupted`, which may only be asked
+        // here (it may need the caller's thread, as Python's signal check does).
+        let done = std::thread::scope(|s| {
+            s.spawn(move || {
+                use rayon::prelude::*;
+                let done = pool.install(|| {
+                    runs.par_iter_mut().enumerate().all(|(r, run)| {
+                        let mut check = || stop.load(Ordering::Relaxed);
+                        job.run(run, bounds(r), &mut check)
+                    })
+                });
+                // The receiver waits for this; it cannot be gone.
+                let _ = tx.send(done);
+            });
+            loop {
+                match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(done) => break done,
+                    Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        panic!("an expansion thread stopped without its result")
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        if !stop.load(Ordering::Relaxed) && interrupted() {
+                            stop.store(true, Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+        });
+        done.then_some(()).ok_or(Error::Interrupted { step: k })
+    }
+
+    /// The serial half of a pass: normalise, apply the posterior test and the limit, and
+    /// write the survivors and the kept dormant branches into the tree.
+    fn settle(
+        &mut self,
+        k: usize,
+        model: &StepModel,
+        broods: &[&Brood],
+    ) -> std::result::Result<StepReport, Failure> {
         let mut report = StepReport {
             step: k,
             ..StepReport::default()
         };
-        let tau = self.options.posterior_threshold;
-        let mut brood = Brood::new(k, tau);
-        let mut scratch = Scratch::new(self.d_e.unwrap_or(0), self.d_v);
-        self.tree.reset_cursor(&mut self.map);
-        for (i, &leaf) in self.leaves.iter().enumerate() {
-            if i % INTERRUPT_EVERY == INTERRUPT_EVERY - 1 && interrupted() {
-                self.tree.reset_cursor(&mut self.map);
-                for &c in brood.children.iter().flatten() {
-                    self.tree.release(c, false);
-                }
-                return Err(Error::Interrupted { step: k });
-            }
-            self.tree.goto_parent(&mut self.map, leaf);
-            expand(
-                &mut self.tree,
-                &mut self.map,
-                &self.options,
-                leaf,
-                inputs,
-                &mut scratch,
-                &mut report,
-                &mut brood,
-            );
+        for b in broods {
+            report.add_counts(&b.report);
         }
-        self.tree.reset_cursor(&mut self.map);
-
+        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        let revival = self.options.revival.is_some();
         let lost = |reason: &str| Error::TrackingLost {
             step: k,
             reason: reason.to_string(),
         };
-        if brood.scores.is_empty() {
-            return Err(lost(
-                "every child failed the degree, gate or planarity test",
-            ));
-        }
         // Posterior (MODEL.md 5): log L - N log k, normalised over every child that passed
-        // tests 1-3, including those already known to fail test 4.
-        let Some(normalised) = log_normalise(&brood.scores) else {
-            self.discard(&brood);
-            return Err(lost("every hypothesis has zero likelihood"));
-        };
-        let ln_tau = brood.ln_tau;
-        let mut leaves = Vec::with_capacity(brood.scores.len());
-        let mut posts = Vec::with_capacity(brood.scores.len());
-        for (&c, &p) in brood.children.iter().zip(&normalised) {
-            if let Some(c) = c {
-                if p >= ln_tau {
-                    leaves.push(c);
+        // tests 1-3, including those already known to fail test 4; summed in leaf order.
+        let max = broods
+            .iter()
+            .flat_map(|b| &b.scores)
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let scored: usize = broods.iter().map(|b| b.scores.len()).sum();
+        let ln_sum = broods
+            .iter()
+            .flat_map(|b| &b.scores)
+            .map(|x| (x - max).exp())
+            .sum::<f64>()
+            .ln();
+        let normalise = |score: f64| (score - max) - ln_sum;
+        // Every child as (brood, index in it), survivors and candidates for dormancy.
+        let mut survivors: Vec<(usize, usize)> = Vec::new();
+        let mut posts = Vec::new();
+        let mut candidates: Vec<Candidate> = Vec::new();
+        for (bi, b) in broods.iter().enumerate() {
+            for (i, kid) in b.kids.iter().enumerate() {
+                let p = normalise(kid.score);
+                if p >= model.ln_tau {
+                    survivors.push((bi, i));
                     posts.push(p);
+                } else if revival {
+                    candidates.push(Candidate::from_kid(
+                        kid,
+                        &b.means[i * stride..(i + 1) * stride],
+                        p,
+                    ));
+                }
+            }
+            if revival {
+                for (kid, means) in &b.spare {
+                    candidates.push(Candidate::from_kid(kid, means, normalise(kid.score)));
                 }
             }
         }
-        report.pruned_posterior = (brood.scores.len() - leaves.len()) as u64;
-        if leaves.is_empty() {
-            self.discard(&brood);
-            return Err(lost("the posterior test removed every hypothesis"));
+        report.pruned_posterior = (scored - survivors.len()) as u64;
+        // A failed pass keeps nothing: its children have no normaliser to be scored with.
+        let failure = |error: Error| Failure::Lost(Box::new(Lost { error, report }));
+        if scored == 0 {
+            return Err(failure(lost(
+                "every child failed the degree, gate or planarity test",
+            )));
         }
-        let mut cut = Vec::new();
-        if let Some(max) = self.options.max_hypotheses.filter(|&m| leaves.len() > m) {
+        if max == f64::NEG_INFINITY {
+            return Err(failure(lost("every hypothesis has zero likelihood")));
+        }
+        if survivors.is_empty() {
+            return Err(failure(lost("the posterior test removed every hypothesis")));
+        }
+        if let Some(max_h) = self.options.max_hypotheses.filter(|&m| survivors.len() > m) {
             if self.options.on_limit == OnLimit::Raise {
-                self.discard(&brood);
-                return Err(Error::LimitExceeded {
+                return Err(Failure::Error(Error::LimitExceeded {
                     step: k,
-                    leaves: leaves.len(),
-                    max,
-                });
+                    leaves: survivors.len(),
+                    max: max_h,
+                }));
             }
-            (leaves, posts, cut) = keep_best(leaves, posts, max);
-            report.pruned_limit = cut.len() as u64;
+            let keep = keep_best(&posts, max_h);
+            let mut kept = Vec::with_capacity(max_h);
+            let mut kept_posts = Vec::with_capacity(max_h);
+            for (j, (&(bi, i), &p)) in survivors.iter().zip(&posts).enumerate() {
+                if keep[j] {
+                    kept.push((bi, i));
+                    kept_posts.push(p);
+                } else if revival {
+                    let kid = &broods[bi].kids[i];
+                    let means = &broods[bi].means[i * stride..(i + 1) * stride];
+                    candidates.push(Candidate::from_kid(kid, means, p));
+                }
+            }
+            report.pruned_limit = (survivors.len() - kept.len()) as u64;
+            survivors = kept;
+            posts = kept_posts;
+            posts = log_normalise_posts(&posts);
+        } else if report.pruned_posterior > 0 {
+            posts = log_normalise_posts(&posts);
         }
 
         // Commit: nothing below can fail.
-        for (&c, &p) in brood.children.iter().zip(&normalised) {
-            if let Some(c) = c {
-                if p < ln_tau {
-                    self.tree.release(c, false);
-                }
-            }
+        let mut leaves = Vec::with_capacity(survivors.len());
+        for &(bi, i) in &survivors {
+            let b = &broods[bi];
+            let kid = &b.kids[i];
+            leaves.push(
+                self.tree
+                    .add_child(kid.spec.clone(), &b.means[i * stride..(i + 1) * stride]),
+            );
         }
-        for c in cut {
-            self.tree.release(c, false);
-        }
-        if report.pruned_posterior + report.pruned_limit > 0 {
-            posts = log_normalise(&posts).expect("the best survivor has a finite log");
-        }
+        candidates.sort_by_key(|c| c.pos);
+        self.admit(candidates, k);
         for &old in &self.leaves {
             if self.tree.node(old).live_children() == 0 {
                 self.tree.release(old, true);
             }
         }
+        let dormant: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
+        self.tree.fold_chains(leaves.iter().copied().chain(dormant));
         report.leaves = leaves.len() as u64;
         self.leaves = leaves;
         self.log_post = posts;
@@ -391,11 +883,40 @@ impl Tracker {
         Ok(report)
     }
 
-    /// Take back the children of a failed step.
-    fn discard(&mut self, brood: &Brood) {
-        for &c in brood.children.iter().flatten() {
-            self.tree.release(c, false);
+    /// Merge the candidates dropped at step `step` (in child order) into the dormant set,
+    /// keep the best `revival` of all, and write the new ones that stay into the tree.
+    fn admit(&mut self, candidates: Vec<Candidate>, step: usize) {
+        let Some(budget) = self.options.revival else {
+            return;
+        };
+        if candidates.is_empty() {
+            return;
         }
+        // Existing entries first: a stable sort then ranks ties by the order of dropping.
+        let mut all: Vec<(f64, Option<Dormant>, Option<Candidate>)> = self
+            .dormant
+            .drain(..)
+            .map(|d| (d.score, Some(d), None))
+            .chain(candidates.into_iter().map(|c| (c.score, None, Some(c))))
+            .collect();
+        all.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut kept = Vec::with_capacity(budget.min(all.len()));
+        let mut evicted = Vec::new();
+        for (j, (score, old, new)) in all.into_iter().enumerate() {
+            match (old, new, j < budget) {
+                (Some(d), _, true) => kept.push(d),
+                (Some(d), _, false) => evicted.push(d.node),
+                (None, Some(c), true) => {
+                    let node = self.tree.add_child(c.spec, &c.means);
+                    kept.push(Dormant { node, step, score });
+                }
+                _ => {}
+            }
+        }
+        for node in evicted {
+            self.tree.release(node, true);
+        }
+        self.dormant = kept;
     }
 
     /// Leaf indices, most probable first; ties keep tree (Algorithm 1) order.
@@ -406,7 +927,7 @@ impl Tracker {
     }
 
     /// The `top` most probable leaves (all when `None`) with their maps, most probable first.
-    pub fn hypotheses(&mut self, top: Option<usize>) -> Vec<Hypothesis> {
+    pub fn hypotheses(&self, top: Option<usize>) -> Vec<Hypothesis> {
         let order = self.ranking();
         let n = top.unwrap_or(order.len()).min(order.len());
         let mut chosen: Vec<(usize, usize)> = order[..n]
@@ -417,91 +938,321 @@ impl Tracker {
         // Visit in tree order so that positioning costs the tree's size once.
         chosen.sort_unstable();
         let mut out: Vec<Option<Hypothesis>> = (0..n).map(|_| None).collect();
-        self.tree.reset_cursor(&mut self.map);
+        let mut cursor = Cursor::new(&self.tree);
         for (i, rank) in chosen {
-            let leaf = self.leaves[i];
-            self.tree.goto_parent(&mut self.map, leaf);
-            self.tree.apply_leaf(&mut self.map, leaf);
-            let node = self.tree.node(leaf);
-            out[rank] = Some(Hypothesis {
-                vertex: node.vertex,
-                arrival_edge: node.arrival,
-                log_likelihood: node.log_lik,
-                log_posterior: self.log_post[i],
-                map: self.map.snapshot(),
-            });
+            out[rank] = Some(self.materialise(&mut cursor, self.leaves[i], self.log_post[i]));
         }
-        self.tree.reset_cursor(&mut self.map);
         out.into_iter()
             .map(|h| h.expect("every rank is filled"))
             .collect()
     }
+
+    fn materialise(&self, cursor: &mut Cursor, tip: NodeId, log_posterior: f64) -> Hypothesis {
+        cursor.goto_parent(&self.tree, tip);
+        cursor.apply_leaf(&self.tree, tip);
+        let node = self.tree.node(tip);
+        Hypothesis {
+            vertex: node.vertex,
+            arrival_edge: node.arrival,
+            log_likelihood: node.log_lik,
+            log_posterior,
+            map: cursor.map().snapshot(),
+        }
+    }
 }
 
-/// Split leaves (tree order) into the `max` most probable, still in tree order, and the
-/// rest. Ties rank in tree order.
-fn keep_best(
-    leaves: Vec<NodeId>,
-    posts: Vec<f64>,
-    max: usize,
-) -> (Vec<NodeId>, Vec<f64>, Vec<NodeId>) {
-    let mut order: Vec<usize> = (0..leaves.len()).collect();
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// Why a pass failed: lost (revival may help) or anything else.
+enum Failure {
+    Lost(Box<Lost>),
+    Error(Error),
+}
+
+struct Lost {
+    error: Error,
+    report: StepReport,
+}
+
+/// A child dropped by a risky test, with its score at the step it was dropped.
+struct Candidate {
+    spec: ChildSpec,
+    means: Vec<f64>,
+    score: f64,
+    pos: u64,
+}
+
+impl Candidate {
+    fn from_kid(kid: &Kid, means: &[f64], score: f64) -> Self {
+        Candidate {
+            spec: kid.spec.clone(),
+            means: means.to_vec(),
+            score,
+            pos: kid.pos,
+        }
+    }
+}
+
+fn log_normalise_posts(posts: &[f64]) -> Vec<f64> {
+    crate::scoring::log_normalise(posts).expect("the best survivor has a finite log")
+}
+
+/// Which of the leaves (tree order) are among the `max` most probable; ties rank in tree
+/// order.
+fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
+    let mut order: Vec<usize> = (0..posts.len()).collect();
     order.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
-    let mut keep = vec![false; leaves.len()];
+    let mut keep = vec![false; posts.len()];
     for &i in &order[..max] {
         keep[i] = true;
     }
-    let (mut kept, mut kept_posts, mut cut) = (Vec::new(), Vec::new(), Vec::new());
-    for (i, (c, p)) in leaves.into_iter().zip(posts).enumerate() {
-        if keep[i] {
-            kept.push(c);
-            kept_posts.push(p);
-        } else {
-            cut.push(c);
-        }
-    }
-    (kept, kept_posts, cut)
+    keep
 }
 
-/// The children of one step that passed tests 1-3, in tree order, with their unnormalised
-/// log-posteriors. A child certain to fail the posterior test is scored but never built:
-/// the normaliser is at least `exp(best)`, so `score - best < log tau` already fails it.
-struct Brood {
-    children: Vec<Option<NodeId>>,
-    scores: Vec<f64>,
-    best: f64,
+/// The departures of a step and their log-probabilities, as offsets from the intended slot
+/// (docs/beyond-the-paper.md): `[(0, ln(1-p)), (+1, ln(p/2)), (-1, ln(p/2))]`, folded by
+/// degree when expanding.
+fn departures(p: f64) -> [(i64, f64); 3] {
+    [
+        (0, (1.0 - p).ln()),
+        (1, (0.5 * p).ln()),
+        (-1, (0.5 * p).ln()),
+    ]
+}
+
+/// What scoring the children of one step needs beyond their own statistics.
+struct StepModel {
     ln_k: f64,
     ln_tau: f64,
+    predictive: Option<Predictive>,
+    departures: [(i64, f64); 3],
 }
 
-impl Brood {
-    fn new(k: usize, tau: f64) -> Self {
-        Brood {
-            children: Vec::new(),
-            scores: Vec::new(),
-            best: f64::NEG_INFINITY,
-            ln_k: (k as f64).ln(),
-            ln_tau: if tau > 0.0 {
-                tau.ln()
-            } else {
-                f64::NEG_INFINITY
+/// The predictive likelihood's terms of one step.
+struct Predictive {
+    /// `log N(z; mu_0, Sigma_0)` of this step's measurements: the same for every new element.
+    new_edge: f64,
+    new_vertex: f64,
+    /// `d log 2 pi + log det R`.
+    norm_edge: f64,
+    norm_vertex: f64,
+    d_e: f64,
+    d_v: f64,
+}
+
+impl StepModel {
+    /// Increments of a revisited edge / vertex with `count` earlier measurements at `d2`.
+    #[inline]
+    fn revisit_edge(&self, d2: f64, count: u32) -> f64 {
+        match &self.predictive {
+            None => -0.5 * d2,
+            Some(p) => -0.5 * d2 - 0.5 * (p.norm_edge + p.d_e * (1.0 / f64::from(count)).ln_1p()),
+        }
+    }
+
+    #[inline]
+    fn revisit_vertex(&self, d2: f64, count: u32) -> f64 {
+        match &self.predictive {
+            None => -0.5 * d2,
+            Some(p) => -0.5 * d2 - 0.5 * (p.norm_vertex + p.d_v * (1.0 / f64::from(count)).ln_1p()),
+        }
+    }
+
+    fn new_edge(&self) -> f64 {
+        self.predictive.as_ref().map_or(0.0, |p| p.new_edge)
+    }
+
+    fn new_vertex(&self) -> f64 {
+        self.predictive.as_ref().map_or(0.0, |p| p.new_vertex)
+    }
+}
+
+/// A child that passed tests 1-3 (or, for revival, a dropped one), not yet in the tree.
+struct Kid {
+    spec: ChildSpec,
+    score: f64,
+    /// Position in the step's child order: leaf index, then order within the leaf.
+    pos: u64,
+}
+
+/// The children of one run of leaves, in tree order.
+struct Brood {
+    /// Children built for the posterior test, with their new means (`stride` each).
+    kids: Vec<Kid>,
+    means: Vec<f64>,
+    /// The score of every child that passed tests 1-3, built or not.
+    scores: Vec<f64>,
+    /// Revival candidates that are not kids: gated children that pass the certain tests,
+    /// and children certain to fail the posterior test. The best `revival` are enough.
+    spare: Vec<(Kid, Vec<f64>)>,
+    report: StepReport,
+    best: f64,
+}
+
+/// What one run of leaves needs, kept from step to step so that large steps reuse their
+/// buffers rather than fault in fresh memory.
+struct Run {
+    cursor: Cursor,
+    scratch: Scratch,
+    brood: Brood,
+}
+
+impl Run {
+    fn new(tree: &Tree, d_e: usize, d_v: usize) -> Self {
+        Run {
+            cursor: Cursor::new(tree),
+            scratch: Scratch::new(d_e, d_v),
+            brood: Brood {
+                kids: Vec::new(),
+                means: Vec::new(),
+                scores: Vec::new(),
+                spare: Vec::new(),
+                report: StepReport::default(),
+                best: f64::NEG_INFINITY,
             },
         }
     }
+}
 
-    /// Score a child; build it unless the posterior test is sure to drop it.
-    fn offer(&mut self, tree: &mut Tree, parent: NodeId, spec: ChildSpec<'_>) {
-        let score = spec.log_lik - f64::from(spec.extent.vertices) * self.ln_k;
-        self.best = self.best.max(score);
-        // With the test off, build everything: `-inf - -inf` is NaN, which compares false.
-        let build = self.ln_tau == f64::NEG_INFINITY || score - self.best >= self.ln_tau;
-        let child = build.then(|| tree.add_child(parent, spec));
-        self.children.push(child);
-        self.scores.push(score);
+impl Brood {
+    fn clear(&mut self) {
+        self.kids.clear();
+        self.means.clear();
+        self.scores.clear();
+        self.spare.clear();
+        self.report = StepReport::default();
+        self.best = f64::NEG_INFINITY;
     }
 }
 
-/// Per-step buffers for the new means, so the expansion allocates nothing per child.
+/// One step's expansion of a run of leaves; shared by every thread.
+struct Job<'a> {
+    tree: &'a Tree,
+    options: &'a Options,
+    model: &'a StepModel,
+    inputs: &'a Inputs<'a>,
+    leaves: &'a [NodeId],
+}
+
+impl Job<'_> {
+    /// Expand `range` of the leaves; `None` when `stop` said so.
+    /// Expand `range` of the leaves into `run.brood`; false when `stop` said so.
+    fn run(
+        &self,
+        run: &mut Run,
+        range: std::ops::Range<usize>,
+        stop: &mut dyn FnMut() -> bool,
+    ) -> bool {
+        let Run {
+            cursor,
+            scratch,
+            brood,
+        } = run;
+        brood.clear();
+        cursor.reset(self.tree);
+        for (n, i) in range.enumerate() {
+            if n % INTERRUPT_EVERY == INTERRUPT_EVERY - 1 && stop() {
+                return false;
+            }
+            let leaf = self.leaves[i];
+            cursor.goto_parent(self.tree, leaf);
+            let mut out = Offer {
+                brood,
+                job: self,
+                parent: leaf,
+                pos: (i as u64) << 32,
+            };
+            expand(self, cursor, leaf, scratch, &mut out);
+        }
+        true
+    }
+}
+
+/// Where one leaf's children go.
+struct Offer<'b, 'a> {
+    brood: &'b mut Brood,
+    job: &'b Job<'a>,
+    parent: NodeId,
+    pos: u64,
+}
+
+impl Offer<'_, '_> {
+    fn score(&self, log_lik: f64, extent: Extent) -> f64 {
+        log_lik - f64::from(extent.vertices) * self.job.model.ln_k
+    }
+
+    fn spec(
+        &self,
+        vertex: u32,
+        arrival: u32,
+        extent: Extent,
+        log_lik: f64,
+        change: Change,
+    ) -> ChildSpec {
+        ChildSpec {
+            parent: self.parent,
+            vertex,
+            arrival,
+            extent,
+            log_lik,
+            change,
+        }
+    }
+
+    /// A child that passed tests 1-3: score it; build it unless the posterior test is sure
+    /// to drop it (the normaliser is at least `exp(best)`, so `score - best < log tau`
+    /// already fails it).
+    fn passed(&mut self, spec: ChildSpec, em: &[f64], vm: &[f64]) {
+        let pos = self.next_pos();
+        let score = self.score(spec.log_lik, spec.extent);
+        let b = &mut *self.brood;
+        b.best = b.best.max(score);
+        b.scores.push(score);
+        let ln_tau = self.job.model.ln_tau;
+        // With the test off, build everything: `-inf - -inf` is NaN, which compares false.
+        if ln_tau == f64::NEG_INFINITY || score - b.best >= ln_tau {
+            b.kids.push(Kid { spec, score, pos });
+            b.means.extend_from_slice(em);
+            b.means.extend_from_slice(vm);
+        } else {
+            self.spare(Kid { spec, score, pos }, em, vm);
+        }
+    }
+
+    /// A child the gate dropped that the certain tests keep: a revival candidate.
+    fn gated(&mut self, spec: ChildSpec, em: &[f64], vm: &[f64]) {
+        let pos = self.next_pos();
+        let score = self.score(spec.log_lik, spec.extent);
+        self.spare(Kid { spec, score, pos }, em, vm);
+    }
+
+    fn spare(&mut self, kid: Kid, em: &[f64], vm: &[f64]) {
+        let Some(budget) = self.job.options.revival else {
+            return;
+        };
+        let spare = &mut self.brood.spare;
+        spare.push((kid, [em, vm].concat()));
+        if spare.len() >= 2 * budget {
+            // The best `budget` of a run hold every one of it the dormant set could keep.
+            spare.sort_by(|a, b| b.0.score.total_cmp(&a.0.score).then(a.0.pos.cmp(&b.0.pos)));
+            spare.truncate(budget);
+            spare.sort_by_key(|(k, _)| k.pos);
+        }
+    }
+
+    /// A child that was enumerated (whatever its fate), for the child order.
+    fn skip(&mut self) {
+        self.pos += 1;
+    }
+
+    fn next_pos(&mut self) -> u64 {
+        let p = self.pos;
+        self.pos += 1;
+        p
+    }
+}
+
+/// Per-run buffers for the new means, so the expansion allocates nothing per child.
 struct Scratch {
     edge_mean: Vec<f64>,
     vertex_mean: Vec<f64>,
@@ -518,74 +1269,161 @@ impl Scratch {
     }
 }
 
-/// Algorithm 1 for one leaf, with the degree, gate and planarity tests applied as children
-/// are made.
-#[allow(clippy::too_many_arguments)]
+/// Algorithm 1 for one leaf and each of its departures, with the degree, gate and
+/// planarity tests applied as children are made.
 fn expand(
-    tree: &mut Tree,
-    map: &mut Map,
-    opts: &Options,
+    job: &Job<'_>,
+    cursor: &mut Cursor,
     leaf: NodeId,
-    inp: &Inputs<'_>,
     scratch: &mut Scratch,
-    report: &mut StepReport,
-    brood: &mut Brood,
+    out: &mut Offer<'_, '_>,
 ) {
-    let node = tree.node(leaf);
+    let (opts, model, inp) = (job.options, job.model, job.inputs);
+    let node = job.tree.node(leaf);
     let (v, alpha, ll, ext) = (node.vertex, node.arrival, node.log_lik, node.extent);
-    let gated = |d2: f64| opts.gate.is_some_and(|g| d2 > g);
 
-    // Look the departure up without writing the leaf into the map: most leaves only move.
-    let view = tree.view(map, leaf);
+    // The departures, distinct slots with their log-probabilities. Most leaves only move:
+    // look the departures up without writing the leaf into the map.
+    let mut departures: [(u32, f64); 3] = [(0, 0.0); 3];
+    let mut n_dep = 0;
+    let view = cursor.view(job.tree, leaf);
     let here = view.vertex(v);
     let (deg_v, off_v) = (here.degree, here.offset);
+    let d = i64::from(deg_v);
     // Reduce `u` first: `alpha + u` could overflow for extreme offsets.
-    let beta = ((i64::from(alpha) + inp.u.rem_euclid(i64::from(deg_v))) % i64::from(deg_v)) as u32;
-    let s = off_v + beta;
-    let (t, e) = view.slot(s);
-    if t != UNEXPLORED {
-        // Explored: one child, moved along the edge.
-        report.created += 1;
-        let w = view.owner(t);
-        let there = view.vertex(w);
-        if opts.degree_test && there.degree != inp.degree {
-            report.pruned_degree += 1;
-            return;
+    let beta = (i64::from(alpha) + inp.u.rem_euclid(d)) % d;
+    let mut all_explored = true;
+    let p = opts.p_slip;
+    for &(shift, ln_p) in &model.departures {
+        if shift != 0 && (p == 0.0 || deg_v == 1 || (deg_v == 2 && shift == -1)) {
+            continue;
         }
-        let edge = view.edge(e);
-        let d2e = opts.edge_noise.d2(inp.z_e, edge.mean, edge.count);
-        let d2v = opts.vertex_noise.d2(inp.z_v, there.mean, there.count);
-        if gated(d2e) || gated(d2v) {
-            report.pruned_gate += 1;
-            return;
+        // With two slots, both neighbours are the other slot: it takes both halves. With
+        // one, there is nowhere else to go.
+        let ln_p = match (deg_v, shift) {
+            (1, _) => 0.0,
+            (2, 1) => p.ln(),
+            _ => ln_p,
+        };
+        let b = (beta + shift).rem_euclid(d) as u32;
+        departures[n_dep] = (off_v + b, ln_p);
+        n_dep += 1;
+        all_explored &= view.slot(off_v + b).0 != UNEXPLORED;
+    }
+    let departures = &departures[..n_dep];
+    let base = (ll, ext);
+    if all_explored {
+        for &(s, ln_p) in departures {
+            moved(job, &view, s, ln_p, base, scratch, out);
         }
-        updated_mean(&mut scratch.edge_mean, edge.mean, inp.z_e, edge.count + 1);
-        updated_mean(
-            &mut scratch.vertex_mean,
-            there.mean,
-            inp.z_v,
-            there.count + 1,
-        );
-        let arrival = t - there.offset;
-        brood.offer(
-            tree,
-            leaf,
-            ChildSpec {
-                vertex: w,
-                arrival,
-                extent: ext,
-                log_lik: ll - 0.5 * d2e - 0.5 * d2v,
-                change: Change::Move { edge: e },
-                edge_mean: &scratch.edge_mean,
-                vertex_mean: &scratch.vertex_mean,
-            },
-        );
         return;
     }
-    // Unexplored: a new vertex, then every loop closure onto an unexplored slot. Those need
-    // the whole map.
-    tree.apply_leaf(map, leaf);
-    let map = &*map;
+    // An unexplored departure needs the whole map.
+    cursor.apply_leaf(job.tree, leaf);
+    for &(s, ln_p) in departures {
+        let view = cursor.plain_view();
+        if view.slot(s).0 != UNEXPLORED {
+            moved(job, &view, s, ln_p, base, scratch, out);
+            continue;
+        }
+        let at = Departure {
+            v,
+            degree: deg_v,
+            offset: off_v,
+            slot: s,
+            log_lik: ll,
+            ln_p,
+            extent: ext,
+        };
+        closures(job, cursor, &at, scratch, out);
+    }
+}
+
+/// The one child of a departure by the explored global slot `s`: moved along its edge.
+fn moved(
+    job: &Job<'_>,
+    view: &View<'_>,
+    s: u32,
+    ln_p: f64,
+    (ll, ext): (f64, Extent),
+    scratch: &mut Scratch,
+    out: &mut Offer<'_, '_>,
+) {
+    let (opts, model, inp) = (job.options, job.model, job.inputs);
+    let gated = |d2: f64| opts.gate.is_some_and(|g| d2 > g);
+    let (t, e) = view.slot(s);
+    out.brood.report.created += 1;
+    let w = view.owner(t);
+    let there = view.vertex(w);
+    if opts.degree_test && there.degree != inp.degree {
+        out.brood.report.pruned_degree += 1;
+        out.skip();
+        return;
+    }
+    let edge = view.edge(e);
+    let d2e = opts.edge_noise.d2(inp.z_e, edge.mean, edge.count);
+    let d2v = opts.vertex_noise.d2(inp.z_v, there.mean, there.count);
+    updated_mean(&mut scratch.edge_mean, edge.mean, inp.z_e, edge.count + 1);
+    updated_mean(
+        &mut scratch.vertex_mean,
+        there.mean,
+        inp.z_v,
+        there.count + 1,
+    );
+    let log_lik =
+        ll + model.revisit_edge(d2e, edge.count) + model.revisit_vertex(d2v, there.count) + ln_p;
+    let spec = out.spec(
+        w,
+        t - there.offset,
+        ext,
+        log_lik,
+        Change::Move {
+            edge: e,
+            edge_count: edge.count + 1,
+            vertex_count: there.count + 1,
+        },
+    );
+    if gated(d2e) || gated(d2v) {
+        out.brood.report.pruned_gate += 1;
+        if opts.revival.is_some() {
+            out.gated(spec, &scratch.edge_mean, &scratch.vertex_mean);
+        } else {
+            out.skip();
+        }
+        return;
+    }
+    out.passed(spec, &scratch.edge_mean, &scratch.vertex_mean);
+}
+
+/// A leaf's departure by an unexplored slot.
+struct Departure {
+    /// The leaf's vertex, its degree and first global slot.
+    v: u32,
+    degree: u32,
+    offset: u32,
+    /// The departure's global slot.
+    slot: u32,
+    /// The leaf's log-likelihood and the departure's log-probability.
+    log_lik: f64,
+    ln_p: f64,
+    extent: Extent,
+}
+
+/// The children of an unexplored departure: a new vertex, then every loop closure onto
+/// an unexplored slot (the leaf is written into the cursor's map).
+fn closures(
+    job: &Job<'_>,
+    cursor: &Cursor,
+    at: &Departure,
+    scratch: &mut Scratch,
+    out: &mut Offer<'_, '_>,
+) {
+    let (v, deg_v, off_v, s) = (at.v, at.degree, at.offset, at.slot);
+    let (ll, ln_p, ext) = (at.log_lik, at.ln_p, at.extent);
+    let (opts, model, inp) = (job.options, job.model, job.inputs);
+    let gated = |d2: f64| opts.gate.is_some_and(|g| d2 > g);
+    let revival = opts.revival.is_some();
+    let map = cursor.map();
     let unexplored_v = (off_v..off_v + deg_v)
         .filter(|&a| map.twin(a) == UNEXPLORED)
         .count() as u64;
@@ -595,33 +1433,29 @@ fn expand(
         0
     };
     let candidates = u64::from(map.num_unexplored()) - unexplored_v + others_at_v;
-    report.created += 1 + candidates;
+    out.brood.report.created += 1 + candidates;
 
-    brood.offer(
-        tree,
-        leaf,
-        ChildSpec {
-            vertex: ext.vertices,
-            arrival: 0,
-            extent: Extent {
-                vertices: ext.vertices + 1,
-                edges: ext.edges + 1,
-                slots: ext.slots + inp.degree,
-            },
-            log_lik: ll,
-            change: Change::NewVertex {
-                slot: s,
-                degree: inp.degree,
-            },
-            edge_mean: inp.z_e,
-            vertex_mean: inp.z_v,
+    let spec = out.spec(
+        ext.vertices,
+        0,
+        Extent {
+            vertices: ext.vertices + 1,
+            edges: ext.edges + 1,
+            slots: ext.slots + inp.degree,
+        },
+        ll + model.new_edge() + model.new_vertex() + ln_p,
+        Change::NewVertex {
+            slot: s,
+            degree: inp.degree,
         },
     );
+    out.passed(spec, inp.z_e, inp.z_v);
 
     let closure_extent = Extent {
         edges: ext.edges + 1,
         ..ext
     };
+    let closure_ll = ll + model.new_edge();
     let mut tested = 0u64;
     // The departure corner's face, traced when the first closure needs it.
     let mut faces_ready = false;
@@ -643,8 +1477,8 @@ fn expand(
                 continue;
             }
             tested += 1;
+            let vc = map.vertex_count(x);
             let d2v = *fit.get_or_insert_with(|| {
-                let vc = map.vertex_count(x);
                 updated_mean(
                     &mut scratch.vertex_mean,
                     map.vertex_mean(x),
@@ -653,9 +1487,13 @@ fn expand(
                 );
                 opts.vertex_noise.d2(inp.z_v, map.vertex_mean(x), vc)
             });
-            if gated(d2v) {
-                report.pruned_gate += 1;
-                continue;
+            let is_gated = gated(d2v);
+            if is_gated {
+                out.brood.report.pruned_gate += 1;
+                if !revival {
+                    out.skip();
+                    continue;
+                }
             }
             if opts.planarity {
                 if !faces_ready {
@@ -663,26 +1501,32 @@ fn expand(
                     faces_ready = true;
                 }
                 if !scratch.faces.joinable(map, sa) {
-                    report.pruned_planarity += 1;
+                    if !is_gated {
+                        out.brood.report.pruned_planarity += 1;
+                    }
+                    out.skip();
                     continue;
                 }
             }
-            brood.offer(
-                tree,
-                leaf,
-                ChildSpec {
-                    vertex: x,
-                    arrival: sa - off,
-                    extent: closure_extent,
-                    log_lik: ll - 0.5 * d2v,
-                    change: Change::Closure { slot: s, twin: sa },
-                    edge_mean: inp.z_e,
-                    vertex_mean: &scratch.vertex_mean,
+            let spec = out.spec(
+                x,
+                sa - off,
+                closure_extent,
+                closure_ll + model.revisit_vertex(d2v, vc) + ln_p,
+                Change::Closure {
+                    slot: s,
+                    twin: sa,
+                    vertex_count: vc + 1,
                 },
             );
+            if is_gated {
+                out.gated(spec, inp.z_e, &scratch.vertex_mean);
+            } else {
+                out.passed(spec, inp.z_e, &scratch.vertex_mean);
+            }
         }
     }
-    report.pruned_degree += candidates - tested;
+    out.brood.report.pruned_degree += candidates - tested;
 }
 
 impl Tracker {
@@ -778,38 +1622,87 @@ fn at_row(e: Error, row: usize) -> Error {
     }
 }
 
-// Checkpoints (crate::checkpoint): options, dimensions, step count, tree, leaves.
+// Checkpoints (crate::checkpoint, docs/checkpoint-format.md): options, dimensions, step
+// count, tree, leaves, dormant branches, history.
+fn encode_noise(out: &mut Encoder, noise: &Noise) {
+    match noise {
+        Noise::Isotropic { variance } => {
+            out.u8(0);
+            out.f64(*variance);
+        }
+        Noise::Full {
+            dim, covariance, ..
+        } => {
+            out.u8(1);
+            out.u32(*dim as u32);
+            out.f64s(covariance);
+        }
+    }
+}
+
+fn decode_noise(input: &mut Decoder<'_>, name: &'static str) -> Result<Noise> {
+    match input.u8()? {
+        0 => Noise::isotropic(name, input.f64()?),
+        1 => {
+            let dim = input.count(0)?;
+            let m = input.f64s(dim.saturating_mul(dim))?;
+            Noise::matrix(name, dim, &m)
+        }
+        _ => return Err(input.fail("unknown noise kind")),
+    }
+    .map_err(|e| input.fail(&e.to_string()))
+}
+
+fn encode_prior(out: &mut Encoder, prior: Option<&Gaussian>) {
+    out.u8(u8::from(prior.is_some()));
+    if let Some(g) = prior {
+        out.u32(g.mean.len() as u32);
+        out.f64s(&g.mean);
+        encode_noise(out, &g.covariance);
+    }
+}
+
+fn decode_prior(input: &mut Decoder<'_>, name: &'static str) -> Result<Option<Gaussian>> {
+    if input.u8()? == 0 {
+        return Ok(None);
+    }
+    let d = input.count(8)?;
+    let mean = input.f64s(d)?;
+    let covariance = decode_noise(input, name)?;
+    if d == 0 || covariance.dim().is_some_and(|c| c != d) || mean.iter().any(|m| !m.is_finite()) {
+        return Err(input.fail("a prior's mean and covariance disagree"));
+    }
+    Ok(Some(Gaussian { mean, covariance }))
+}
+
 impl Tracker {
     /// The whole tracker as bytes; [`Tracker::from_bytes`] gives it back.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Encoder::default();
-        for noise in [&self.options.edge_noise, &self.options.vertex_noise] {
-            match noise {
-                Noise::Isotropic { variance } => {
-                    out.u8(0);
-                    out.f64(*variance);
-                }
-                Noise::Full {
-                    dim, covariance, ..
-                } => {
-                    out.u8(1);
-                    out.u32(*dim as u32);
-                    out.f64s(covariance);
-                }
-            }
-        }
-        out.u8(u8::from(self.options.gate.is_some()));
-        out.f64(self.options.gate.unwrap_or(0.0));
-        out.f64(self.options.posterior_threshold);
-        out.u8(u8::from(self.options.degree_test)
-            | u8::from(self.options.allow_self_loops) << 1
-            | u8::from(self.options.planarity) << 2);
-        out.u8(u8::from(self.options.max_hypotheses.is_some()));
-        out.u64(self.options.max_hypotheses.unwrap_or(0) as u64);
-        out.u8(match self.options.on_limit {
+        let o = &self.options;
+        encode_noise(&mut out, &o.edge_noise);
+        encode_noise(&mut out, &o.vertex_noise);
+        out.u8(u8::from(o.gate.is_some()));
+        out.f64(o.gate.unwrap_or(0.0));
+        out.f64(o.posterior_threshold);
+        out.u8(u8::from(o.degree_test)
+            | u8::from(o.allow_self_loops) << 1
+            | u8::from(o.planarity) << 2);
+        out.u8(u8::from(o.max_hypotheses.is_some()));
+        out.u64(o.max_hypotheses.unwrap_or(0) as u64);
+        out.u8(match o.on_limit {
             OnLimit::KeepBest => 0,
             OnLimit::Raise => 1,
         });
+        out.f64(o.p_slip);
+        out.u8(match o.likelihood {
+            Likelihood::Paper => 0,
+            Likelihood::Predictive { .. } => 1,
+        });
+        encode_prior(&mut out, o.edge_prior());
+        encode_prior(&mut out, o.vertex_prior());
+        out.u8(u8::from(o.revival.is_some()));
+        out.u64(o.revival.unwrap_or(0) as u64);
         out.u32(self.d_e.map_or(u32::MAX, |d| d as u32));
         out.u32(self.d_v as u32);
         out.u64(self.k as u64);
@@ -819,31 +1712,32 @@ impl Tracker {
             out.u32(order[&leaf.index()]);
             out.f64(p);
         }
+        out.u32(self.dormant.len() as u32);
+        for d in &self.dormant {
+            out.u32(order[&d.node.index()]);
+            out.u64(d.step as u64);
+            out.f64(d.score);
+        }
+        let h = &self.history;
+        out.f64s(&h.z_v0);
+        out.u32(h.len() as u32);
+        for (&u, &deg) in h.us.iter().zip(&h.degrees) {
+            out.u64(u as u64);
+            out.u32(deg);
+        }
+        out.f64s(&h.z_e);
+        out.f64s(&h.z_v);
         checkpoint::seal(out.bytes)
     }
 
     /// A tracker from [`Tracker::to_bytes`]. A truncated, damaged or newer-version input
-    /// is refused with an error naming `checkpoint`.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Tracker> {
+    /// is refused with an error naming `checkpoint`. Threads are not recorded: the
+    /// tracker uses `threads` (0: one per core).
+    pub fn from_bytes(bytes: &[u8], threads: usize) -> Result<Tracker> {
         let payload = checkpoint::open(bytes)?;
         let mut input = Decoder::new(payload);
-        let mut noises = Vec::new();
-        for name in ["edge_noise", "vertex_noise"] {
-            noises.push(
-                match input.u8()? {
-                    0 => Noise::isotropic(name, input.f64()?),
-                    1 => {
-                        let dim = input.count(0)?;
-                        let m = input.f64s(dim.saturating_mul(dim))?;
-                        Noise::matrix(name, dim, &m)
-                    }
-                    _ => return Err(input.fail("unknown noise kind")),
-                }
-                .map_err(|e| input.fail(&e.to_string()))?,
-            );
-        }
-        let vertex_noise = noises.pop().expect("two noises");
-        let edge_noise = noises.pop().expect("two noises");
+        let edge_noise = decode_noise(&mut input, "edge_noise")?;
+        let vertex_noise = decode_noise(&mut input, "vertex_noise")?;
         let has_gate = input.u8()? != 0;
         let gate = input.f64()?;
         let gate = has_gate.then_some(gate);
@@ -856,6 +1750,26 @@ impl Tracker {
             1 => OnLimit::Raise,
             _ => return Err(input.fail("unknown on_limit")),
         };
+        let p_slip = input.f64()?;
+        let predictive = match input.u8()? {
+            0 => false,
+            1 => true,
+            _ => return Err(input.fail("unknown likelihood")),
+        };
+        let edge_prior = decode_prior(&mut input, "edge_prior")?;
+        let vertex_prior = decode_prior(&mut input, "vertex_prior")?;
+        let likelihood = if predictive {
+            Likelihood::Predictive {
+                edge_prior,
+                vertex_prior,
+            }
+        } else if edge_prior.is_some() || vertex_prior.is_some() {
+            return Err(input.fail("it has priors without the predictive likelihood"));
+        } else {
+            Likelihood::Paper
+        };
+        let has_revival = input.u8()? != 0;
+        let revival = input.u64()?;
         let options = Options {
             edge_noise,
             vertex_noise,
@@ -866,6 +1780,10 @@ impl Tracker {
             planarity: flags & 4 != 0,
             max_hypotheses: has_max.then_some(max as usize),
             on_limit,
+            p_slip,
+            likelihood,
+            revival: has_revival.then_some(revival as usize),
+            threads,
         };
         options.validate().map_err(|e| input.fail(&e.to_string()))?;
         let d_e = match input.u32()? {
@@ -877,7 +1795,15 @@ impl Tracker {
         let dims_ok = d_v >= 1
             && d_e != Some(0)
             && options.vertex_noise.dim().is_none_or(|d| d == d_v)
-            && options.edge_noise.dim().is_none_or(|d| Some(d) == d_e);
+            && options.vertex_prior().is_none_or(|g| g.mean.len() == d_v)
+            && joint_dim(
+                &options.edge_noise,
+                options.edge_prior(),
+                "edge_prior",
+                "edge_noise",
+            )
+            .is_ok_and(|d| d.is_none_or(|d| Some(d) == d_e))
+            && (k == 0 || d_e.is_some());
         if !dims_ok {
             return Err(input.fail("its measurement dimensions disagree with its noise"));
         }
@@ -885,36 +1811,94 @@ impl Tracker {
         if tree.d_e() != d_e.unwrap_or(0) {
             return Err(input.fail("its tree's edge dimension disagrees"));
         }
+        let node_at = |input: &mut Decoder<'_>| -> Result<NodeId> {
+            let i = input.u32()? as usize;
+            ids.get(i)
+                .copied()
+                .ok_or_else(|| input.fail("a leaf is not a node"))
+        };
         let n = input.count(12)?;
         let mut leaves = Vec::with_capacity(n);
         let mut log_post = Vec::with_capacity(n);
         for _ in 0..n {
-            let i = input.u32()? as usize;
-            let leaf = *ids
-                .get(i)
-                .ok_or_else(|| input.fail("a leaf is not a node"))?;
-            leaves.push(leaf);
+            leaves.push(node_at(&mut input)?);
             log_post.push(input.f64()?);
         }
+        let n = input.count(20)?;
+        let mut dormant = Vec::with_capacity(n);
+        for _ in 0..n {
+            let node = node_at(&mut input)?;
+            let step = input.u64()? as usize;
+            let score = input.f64()?;
+            if step == 0 || step > k || score.is_nan() {
+                return Err(input.fail("a dormant branch is not from an earlier step"));
+            }
+            dormant.push(Dormant { node, step, score });
+        }
+        if dormant.len() > options.revival.unwrap_or(0) {
+            return Err(input.fail("it keeps more dormant branches than its revival budget"));
+        }
+        let mut history = History {
+            z_v0: input.f64s(d_v)?,
+            ..History::default()
+        };
+        let steps = input.count(12)?;
+        if steps != k {
+            return Err(input.fail("its history does not cover its steps"));
+        }
+        for _ in 0..steps {
+            history.us.push(input.u64()? as i64);
+            history.degrees.push(input.u32()?);
+        }
+        let d = d_e.unwrap_or(0);
+        history.z_e = input.f64s(steps * d)?;
+        history.z_v = input.f64s(steps * d_v)?;
         input.finish()?;
+        let history_ok = history
+            .degrees
+            .iter()
+            .all(|&g| 1 <= g && i64::from(g) <= MAX_DEGREE)
+            && history
+                .z_v0
+                .iter()
+                .chain(&history.z_e)
+                .chain(&history.z_v)
+                .all(|x| x.is_finite());
+        if !history_ok {
+            return Err(input.fail("its history holds impossible measurements"));
+        }
         let childless = ids
             .iter()
             .filter(|&&id| tree.node(id).live_children() == 0)
             .count();
         let mut seen = std::collections::HashSet::new();
-        let leaves_ok = !leaves.is_empty()
-            && childless == leaves.len()
+        let tips_ok = !leaves.is_empty()
+            && childless == leaves.len() + dormant.len()
             && leaves
                 .iter()
+                .chain(dormant.iter().map(|d| &d.node))
                 .all(|&l| tree.node(l).live_children() == 0 && seen.insert(l.index()))
             && log_post
                 .iter()
                 .all(|p| p.is_finite() || *p == f64::NEG_INFINITY);
-        if !leaves_ok {
+        if !tips_ok {
             return Err(input.fail("its leaves are not the tree's leaves"));
         }
-        let mut tracker = Tracker {
-            map: Map::new(d_e.unwrap_or(0), d_v),
+        if options.fits_priors() {
+            history
+                .vertex_moments
+                .push(Moments::new(d_v).with(&history.z_v0));
+            let rows = history.clone();
+            history.us.clear();
+            history.degrees.clear();
+            history.z_e.clear();
+            history.z_v.clear();
+            for i in 1..=steps {
+                let inp = rows.inputs(i, d, d_v);
+                history.push(&inp, true);
+            }
+        }
+        let tracker = Tracker {
             options,
             d_e,
             d_v,
@@ -922,6 +1906,10 @@ impl Tracker {
             tree,
             leaves,
             log_post,
+            dormant,
+            history,
+            pool: OnceLock::new(),
+            runs: Vec::new(),
         };
         tracker.check_maps().map_err(|what| input.fail(what))?;
         Ok(tracker)
@@ -930,10 +1918,17 @@ impl Tracker {
     /// Materialise every leaf and check that it is a map: twins in range and mutual, the
     /// state on the map, statistics sane. A file that passed its checksum but was not
     /// written by `to_bytes` could otherwise make later steps index outside the map.
-    fn check_maps(&mut self) -> std::result::Result<(), &'static str> {
+    fn check_maps(&self) -> std::result::Result<(), &'static str> {
         let k = self.k;
-        let all = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.hypotheses(None)))
-            .map_err(|_| "its hypotheses do not form maps")?;
+        let all = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let mut all = self.hypotheses(None);
+            let mut cursor = Cursor::new(&self.tree);
+            for d in &self.dormant {
+                all.push(self.materialise(&mut cursor, d.node, d.score));
+            }
+            all
+        }))
+        .map_err(|_| "its hypotheses do not form maps")?;
         for h in &all {
             let slots = &h.map.slots;
             let twins_ok = slots.iter().enumerate().all(|(x, row)| {

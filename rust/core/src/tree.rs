@@ -1,15 +1,17 @@
 //! The hypothesis tree: an arena of nodes, each holding its parent's id, its state, its
-//! log-likelihood and only what it changed in the map. A child shares everything else with
-//! its ancestors (a persistent structure); a leaf's full map exists only while the one
-//! working [`Map`] is positioned at it.
+//! log-likelihood and only what it changed in the map, as absolute values. A child shares
+//! everything else with its ancestors (a persistent structure); a leaf's full map exists
+//! only while a [`Cursor`]'s working [`Map`] is positioned at it.
 //!
-//! Positioning walks the tree in leaf order (which is depth-first order, MODEL.md section
-//! 6), applying the changes of branching ancestors on the way down and undoing them on the
-//! way up, so one pass over all leaves costs the size of the live tree. A leaf itself is
-//! not applied: its changes are an overlay that lookups consult first ([`View`]), and only
-//! a leaf whose expansion needs its whole map (an unexplored departure) is written in. On
-//! the way, a node with a single live child is folded into that child: chains never build
-//! up, every internal node branches, and the live tree holds fewer than two nodes per leaf.
+//! A cursor walks the tree in leaf order (depth-first order, MODEL.md section 6), applying
+//! the changes of ancestors on the way down and undoing them on the way up, so one pass
+//! over all leaves costs the size of the live tree. A leaf itself is not applied: its
+//! changes are an overlay that lookups consult first ([`View`]), and only a leaf whose
+//! expansion needs its whole map (an unexplored departure) is written in. Cursors only
+//! read the tree, so several walk it at once, one per thread. Between steps,
+//! [`Tree::fold_chains`] folds every node with a single live child into that child: chains
+//! never build up, every internal node branches, and the live tree holds fewer than two
+//! nodes per leaf.
 
 use std::collections::HashMap;
 
@@ -20,21 +22,34 @@ use crate::map::{copy_short, Extent, Map, Mark, UNEXPLORED};
 
 pub type NodeId = Id<Node>;
 
-/// What a node changed relative to its parent.
-#[derive(Debug)]
+/// What a node changed relative to its parent, as absolute values: applying it needs no
+/// look at the parent's map.
+#[derive(Debug, Clone)]
 pub(crate) enum Change {
-    /// Moved along the explored edge `edge`; updated its statistics and the arrival vertex's.
-    Move { edge: u32 },
+    /// Moved along the explored edge `edge`: its count and the arrival vertex's are now
+    /// these (the new means are in the tree's pool).
+    Move {
+        edge: u32,
+        edge_count: u32,
+        vertex_count: u32,
+    },
     /// Departed by the unexplored global `slot` to a new vertex of `degree` slots.
     NewVertex { slot: u32, degree: u32 },
-    /// Closed a loop: twinned the unexplored global slots `slot` and `twin`.
-    Closure { slot: u32, twin: u32 },
-    /// Absolute values of everything this node changed, after folding chains.
+    /// Closed a loop: twinned the unexplored global slots `slot` and `twin`; the arrival
+    /// vertex's count is now `vertex_count`.
+    Closure {
+        slot: u32,
+        twin: u32,
+        vertex_count: u32,
+    },
+    /// Everything this node changed, after folding chains.
     Merged(Box<Delta>),
 }
 
 /// Absolute values written by a node: set semantics, one entry per key. Vertices it
-/// creates come in increasing id order (the order they were discovered).
+/// creates come in increasing id order (the order they were discovered). An entry for an
+/// element that exists below the node carries only statistics: a vertex's `degree` is 0
+/// and an edge's `from_slot` is `UNEXPLORED`, since those never change once created.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Delta {
     vertices: Vec<VertexEntry>,
@@ -47,6 +62,7 @@ pub(crate) struct Delta {
 #[derive(Debug, Clone, Copy)]
 struct VertexEntry {
     x: u32,
+    /// 0 when the entry only updates the statistics of an existing vertex.
     degree: u32,
     offset: u32,
     count: u32,
@@ -63,6 +79,7 @@ struct SlotEntry {
 struct EdgeEntry {
     e: u32,
     count: u32,
+    /// `UNEXPLORED` when the entry only updates the statistics of an existing edge.
     from_slot: u32,
 }
 
@@ -113,12 +130,21 @@ impl Delta {
         self.slots.iter().find(|v| v.s == s)
     }
 
-    /// Write a vertex entry at index `at` (an existing entry for the key) or append it.
+    /// Write a vertex entry at index `at` (an existing entry for the key, whose structure a
+    /// statistics-only entry keeps) or append it.
     fn put_vertex(&mut self, at: Option<usize>, v: VertexEntry, mean: &[f64]) {
         let d = mean.len();
         match at {
             Some(i) => {
-                self.vertices[i] = v;
+                let old = self.vertices[i];
+                self.vertices[i] = if v.degree == 0 {
+                    VertexEntry {
+                        count: v.count,
+                        ..old
+                    }
+                } else {
+                    v
+                };
                 copy_short(&mut self.vertex_means[i * d..(i + 1) * d], mean);
             }
             None => {
@@ -132,7 +158,15 @@ impl Delta {
         let d = mean.len();
         match at {
             Some(i) => {
-                self.edges[i] = e;
+                let old = self.edges[i];
+                self.edges[i] = if e.from_slot == UNEXPLORED {
+                    EdgeEntry {
+                        count: e.count,
+                        ..old
+                    }
+                } else {
+                    e
+                };
                 copy_short(&mut self.edge_means[i * d..(i + 1) * d], mean);
             }
             None => {
@@ -182,7 +216,7 @@ impl Delta {
     /// Write this delta into the map (the map must be at the state it was written on).
     fn apply(&self, map: &mut Map, d_e: usize, d_v: usize) {
         for (i, v) in self.vertices.iter().enumerate() {
-            if v.x >= map.num_vertices() {
+            if v.degree != 0 && v.x >= map.num_vertices() {
                 debug_assert_eq!(v.offset, map.num_slots());
                 map.push_vertex(v.x, v.degree);
             }
@@ -215,7 +249,6 @@ pub(crate) struct VertexRef<'a> {
 #[derive(Clone, Copy)]
 pub(crate) struct EdgeRef<'a> {
     pub count: u32,
-    pub from_slot: u32,
     pub mean: &'a [f64],
 }
 
@@ -234,9 +267,14 @@ impl<'a> View<'a> {
         match self.over.find_vertex(x) {
             Some(i) => {
                 let v = self.over.vertices[i];
+                let (degree, offset) = if v.degree == 0 {
+                    (self.map.degree(x), self.map.offset(x))
+                } else {
+                    (v.degree, v.offset)
+                };
                 VertexRef {
-                    degree: v.degree,
-                    offset: v.offset,
+                    degree,
+                    offset,
                     count: v.count,
                     mean: &self.over.vertex_means[i * self.d_v..(i + 1) * self.d_v],
                 }
@@ -253,17 +291,12 @@ impl<'a> View<'a> {
     #[inline]
     pub fn edge(&self, e: u32) -> EdgeRef<'a> {
         match self.over.find_edge(e) {
-            Some(i) => {
-                let r = self.over.edges[i];
-                EdgeRef {
-                    count: r.count,
-                    from_slot: r.from_slot,
-                    mean: &self.over.edge_means[i * self.d_e..(i + 1) * self.d_e],
-                }
-            }
+            Some(i) => EdgeRef {
+                count: self.over.edges[i].count,
+                mean: &self.over.edge_means[i * self.d_e..(i + 1) * self.d_e],
+            },
             None => EdgeRef {
                 count: self.map.edge_count(e),
-                from_slot: self.map.edge_from_slot(e),
                 mean: self.map.edge_mean(e),
             },
         }
@@ -289,32 +322,24 @@ impl<'a> View<'a> {
         self.over
             .vertices
             .iter()
-            .find(|v| v.offset <= s && s < v.offset + v.degree && v.x >= self.map.num_vertices())
+            .find(|v| v.degree != 0 && v.offset <= s && s < v.offset + v.degree)
             .map(|v| v.x)
             .expect("a slot beyond the map belongs to a vertex the delta created")
     }
 }
 
-/// The changes a fresh node makes, as absolute entries appended to `out`, with `base` the
-/// map as its parent has it.
-fn entries_of(
-    base: &View<'_>,
-    node: &Node,
-    change: &Change,
-    em: &[f64],
-    vm: &[f64],
-    out: &mut Delta,
-) {
+/// The changes of a fresh node as absolute entries, appended to `out`.
+fn entries_of(node: &Node, em: &[f64], vm: &[f64], out: &mut Delta) {
     // A new edge (new vertex or closure) takes the next edge id.
     let new_edge = node.extent.edges.wrapping_sub(1);
-    let revisit = |out: &mut Delta, x: u32| {
-        let v = base.vertex(x);
+    let revisit = |out: &mut Delta, count: u32| {
         let entry = VertexEntry {
-            x,
-            count: v.count + 1,
-            ..v.entry(x)
+            x: node.vertex,
+            degree: 0,
+            offset: 0,
+            count,
         };
-        let at = out.find_vertex(x);
+        let at = out.find_vertex(node.vertex);
         out.put_vertex(at, entry, vm);
     };
     let link = |out: &mut Delta, slot: u32, twin: u32| {
@@ -335,17 +360,20 @@ fn entries_of(
         };
         out.put_edge(None, entry, em);
     };
-    match *change {
-        Change::Move { edge } => {
-            let r = base.edge(edge);
+    match node.change {
+        Change::Move {
+            edge,
+            edge_count,
+            vertex_count,
+        } => {
             let entry = EdgeEntry {
                 e: edge,
-                count: r.count + 1,
-                from_slot: r.from_slot,
+                count: edge_count,
+                from_slot: UNEXPLORED,
             };
             let at = out.find_edge(edge);
             out.put_edge(at, entry, em);
-            revisit(out, node.vertex);
+            revisit(out, vertex_count);
         }
         Change::NewVertex { slot, degree } => {
             let offset = node.extent.slots - degree;
@@ -358,33 +386,24 @@ fn entries_of(
             out.put_vertex(None, entry, vm);
             link(out, slot, offset);
         }
-        Change::Closure { slot, twin } => {
+        Change::Closure {
+            slot,
+            twin,
+            vertex_count,
+        } => {
             link(out, slot, twin);
-            revisit(out, node.vertex);
+            revisit(out, vertex_count);
         }
         Change::Merged(_) => unreachable!("merged nodes hold their entries"),
     }
 }
 
-impl VertexRef<'_> {
-    fn entry(&self, x: u32) -> VertexEntry {
-        VertexEntry {
-            x,
-            degree: self.degree,
-            offset: self.offset,
-            count: self.count,
-        }
-    }
-}
-
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Node {
     /// `None` for the root.
     parent: Option<NodeId>,
-    /// Children alive in the tree (the next level's survivors).
+    /// Children alive in the tree (the next level's survivors and dormant branches).
     live_children: u32,
-    /// Index into the traversal stack while the node is on it (checked, never trusted).
-    depth: u32,
     /// State `(v, alpha)`.
     pub vertex: u32,
     pub arrival: u32,
@@ -400,12 +419,8 @@ impl Node {
     }
 }
 
-struct Frame {
-    node: NodeId,
-    mark: Mark,
-}
-
-/// The tree and the cursor that positions the working map at its leaves.
+/// The tree: nodes and the pool of fresh nodes' new means.
+#[derive(Clone)]
 pub struct Tree {
     nodes: Arena<Node>,
     /// Fresh nodes' new means, `stride = d_e + d_v` values per node id: `[edge | vertex]`.
@@ -413,17 +428,14 @@ pub struct Tree {
     d_e: usize,
     d_v: usize,
     root: NodeId,
-    stack: Vec<Frame>,
-    path: Vec<NodeId>,
-    /// Entries of a fresh node, rebuilt where they are needed.
+    /// Entries of a fresh node while folding.
     scratch: Delta,
-    empty: Delta,
 }
 
 /// Memory the tree holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Memory {
-    /// Nodes alive: the leaves and their ancestors.
+    /// Nodes alive: the leaves, the dormant branches and their ancestors.
     pub nodes: usize,
     /// Bytes the live nodes and their deltas use.
     pub live_bytes: usize,
@@ -432,15 +444,15 @@ pub struct Memory {
     pub allocated_bytes: usize,
 }
 
-/// The parts of a child that the expansion decides.
-pub(crate) struct ChildSpec<'a> {
+/// A child the expansion decided on, not yet in the tree; its means are the caller's.
+#[derive(Debug, Clone)]
+pub(crate) struct ChildSpec {
+    pub parent: NodeId,
     pub vertex: u32,
     pub arrival: u32,
     pub extent: Extent,
     pub log_lik: f64,
     pub change: Change,
-    pub edge_mean: &'a [f64],
-    pub vertex_mean: &'a [f64],
 }
 
 impl Tree {
@@ -461,7 +473,6 @@ impl Tree {
         let root = nodes.alloc(Node {
             parent: None,
             live_children: 0,
-            depth: u32::MAX,
             vertex: 0,
             arrival: 0,
             extent: Extent {
@@ -478,10 +489,7 @@ impl Tree {
             d_e,
             d_v,
             root,
-            stack: Vec::new(),
-            path: Vec::new(),
             scratch: Delta::default(),
-            empty: Delta::default(),
         }
     }
 
@@ -529,33 +537,24 @@ impl Tree {
         m
     }
 
-    /// Forget the cursor: the tree is about to change shape outside a traversal.
-    pub(crate) fn reset_cursor(&mut self, map: &mut Map) {
-        self.stack.clear();
-        map.clear();
-    }
-
-    /// Add a child of `parent`, a leaf of the current level.
-    pub(crate) fn add_child(&mut self, parent: NodeId, spec: ChildSpec<'_>) -> NodeId {
+    /// Add a child (a fresh node) with its new means `[edge | vertex]`.
+    pub(crate) fn add_child(&mut self, spec: ChildSpec, means: &[f64]) -> NodeId {
         let id = self.nodes.alloc(Node {
-            parent: Some(parent),
+            parent: Some(spec.parent),
             live_children: 0,
-            depth: u32::MAX,
             vertex: spec.vertex,
             arrival: spec.arrival,
             extent: spec.extent,
             log_lik: spec.log_lik,
             change: spec.change,
         });
-        self.nodes[parent].live_children += 1;
+        self.nodes[spec.parent].live_children += 1;
         let stride = self.stride();
         let end = (id.index() + 1) * stride;
         if self.means.len() < end {
             self.means.resize(end, 0.0);
         }
-        let m = &mut self.means[id.index() * stride..end];
-        copy_short(&mut m[..self.d_e], spec.edge_mean);
-        copy_short(&mut m[self.d_e..], spec.vertex_mean);
+        copy_short(&mut self.means[id.index() * stride..end], means);
         id
     }
 
@@ -576,106 +575,40 @@ impl Tree {
         }
     }
 
-    /// Position `map` at `leaf`'s parent: undo up to the deepest ancestor on the stack,
-    /// then apply the branching ancestors below it, folding single-child ones into their
-    /// child. Visiting leaves in tree order costs the size of the tree in all.
-    pub(crate) fn goto_parent(&mut self, map: &mut Map, leaf: NodeId) {
-        self.path.clear();
-        let mut n = leaf;
-        let base = loop {
-            let node = &self.nodes[n];
-            let d = node.depth as usize;
-            if d < self.stack.len() && self.stack[d].node == n {
-                break d + 1;
+    /// Fold every ancestor of `tips` that has a single live child into that child, so that
+    /// every internal node branches. Visits each live node once; needs no map, since every
+    /// change is absolute.
+    pub(crate) fn fold_chains(&mut self, tips: impl IntoIterator<Item = NodeId>) {
+        let mut seen = vec![false; self.nodes.capacity()];
+        for tip in tips {
+            let mut n = tip;
+            while let Some(p) = self.nodes[n].parent {
+                if self.nodes[p].live_children == 1 {
+                    self.fold(p, n);
+                    continue;
+                }
+                if std::mem::replace(&mut seen[p.index()], true) {
+                    break;
+                }
+                n = p;
             }
-            self.path.push(n);
-            match node.parent {
-                Some(p) => n = p,
-                None => break 0,
-            }
-        };
-        while self.stack.len() > base {
-            let frame = self.stack.pop().expect("stack holds the frames above base");
-            map.rewind(frame.mark);
-        }
-        // `path` runs leaf first; pop from the top down, stopping at the leaf.
-        while self.path.len() > 1 {
-            let n = self.path.pop().expect("path is not empty");
-            if self.nodes[n].live_children == 1 {
-                let child = *self.path.last().expect("the child is next on the path");
-                self.fold(map, n, child);
-            } else {
-                self.push(map, n);
-            }
-        }
-        debug_assert_eq!(self.path.as_slice(), &[leaf]);
-    }
-
-    /// Write `leaf` into the map too (after [`Tree::goto_parent`]).
-    pub(crate) fn apply_leaf(&mut self, map: &mut Map, leaf: NodeId) {
-        self.push(map, leaf);
-    }
-
-    /// `leaf`'s map as its own changes over the map at its parent (after `goto_parent`).
-    pub(crate) fn view<'a>(&'a mut self, map: &'a Map, leaf: NodeId) -> View<'a> {
-        let (d_e, d_v) = (self.d_e, self.d_v);
-        if !matches!(self.nodes[leaf].change, Change::Merged(_)) {
-            self.fresh_entries(map, None, leaf);
-        }
-        let over = match &self.nodes[leaf].change {
-            Change::Merged(delta) => &**delta,
-            _ => &self.scratch,
-        };
-        View {
-            map,
-            over,
-            d_e,
-            d_v,
         }
     }
 
-    /// A fresh node's changes as absolute entries, in `self.scratch`: its parent's map is
-    /// the working map with `over` (the parent's own changes, when it is not written in).
-    fn fresh_entries(&mut self, map: &Map, over: Option<&Delta>, id: NodeId) {
-        let (d_e, d_v) = (self.d_e, self.d_v);
+    /// A fresh node's changes as absolute entries in `out`.
+    fn fresh_entries(&self, id: NodeId, out: &mut Delta) {
         let stride = self.stride();
-        let base = View {
-            map,
-            over: over.unwrap_or(&self.empty),
-            d_e,
-            d_v,
-        };
-        let node = &self.nodes[id];
         let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
-        let (em, vm) = m.split_at(d_e);
-        self.scratch.clear();
-        entries_of(&base, node, &node.change, em, vm, &mut self.scratch);
-    }
-
-    /// Apply a node in a frame of its own.
-    fn push(&mut self, map: &mut Map, id: NodeId) {
-        let depth = self.stack.len() as u32;
-        self.stack.push(Frame {
-            node: id,
-            mark: map.mark(),
-        });
-        self.nodes[id].depth = depth;
-        let (d_e, d_v) = (self.d_e, self.d_v);
-        match &self.nodes[id].change {
-            Change::Merged(delta) => delta.apply(map, d_e, d_v),
-            _ => {
-                self.fresh_entries(map, None, id);
-                self.scratch.apply(map, d_e, d_v);
-            }
-        }
-        debug_assert_eq!(map.extent(), self.nodes[id].extent);
+        let (em, vm) = m.split_at(self.d_e);
+        out.clear();
+        entries_of(&self.nodes[id], em, vm, out);
     }
 
     /// Fold `parent`, which has `child` as its only live child, into `child`: the child
-    /// takes the parent's place with the changes of both. The map is at the parent's
-    /// parent; nothing is written to it.
-    fn fold(&mut self, map: &Map, parent: NodeId, child: NodeId) {
+    /// takes the parent's place with the changes of both.
+    fn fold(&mut self, parent: NodeId, child: NodeId) {
         let (d_e, d_v) = (self.d_e, self.d_v);
+        let mut scratch = std::mem::take(&mut self.scratch);
         let mut delta = match std::mem::replace(
             &mut self.nodes[parent].change,
             Change::Merged(Box::default()),
@@ -684,17 +617,18 @@ impl Tree {
             fresh => {
                 // Put the change back for a moment: the entries are read from the node.
                 self.nodes[parent].change = fresh;
-                self.fresh_entries(map, None, parent);
-                Box::new(std::mem::take(&mut self.scratch))
+                self.fresh_entries(parent, &mut scratch);
+                Box::new(std::mem::take(&mut scratch))
             }
         };
         match &self.nodes[child].change {
             Change::Merged(later) => delta.absorb(later, d_e, d_v),
             _ => {
-                self.fresh_entries(map, Some(&delta), child);
-                delta.absorb(&self.scratch, d_e, d_v);
+                self.fresh_entries(child, &mut scratch);
+                delta.absorb(&scratch, d_e, d_v);
             }
         }
+        self.scratch = scratch;
         let grandparent = self.nodes[parent].parent;
         {
             let c = &mut self.nodes[child];
@@ -706,6 +640,129 @@ impl Tree {
         if self.root == parent {
             self.root = child;
         }
+    }
+}
+
+struct Frame {
+    node: NodeId,
+    mark: Mark,
+}
+
+/// A working map and the position in the tree it holds. Reads the tree only, so one per
+/// thread can walk it at once.
+pub(crate) struct Cursor {
+    map: Map,
+    stack: Vec<Frame>,
+    path: Vec<NodeId>,
+    /// Stack index of each node while it is on the stack, by arena index (checked against
+    /// the stack, never trusted).
+    depth: Vec<u32>,
+    /// Entries of a fresh node, rebuilt where they are needed.
+    scratch: Delta,
+    empty: Delta,
+}
+
+impl Cursor {
+    /// A cursor at no node, for `tree` as it is now (its nodes must not change while the
+    /// cursor is used).
+    pub fn new(tree: &Tree) -> Self {
+        Cursor {
+            map: Map::new(tree.d_e, tree.d_v),
+            stack: Vec::new(),
+            path: Vec::new(),
+            depth: vec![u32::MAX; tree.nodes.capacity()],
+            scratch: Delta::default(),
+            empty: Delta::default(),
+        }
+    }
+
+    /// Forget the position, keeping the buffers, for `tree` as it is now.
+    pub fn reset(&mut self, tree: &Tree) {
+        self.map.clear();
+        self.stack.clear();
+        self.depth.resize(tree.nodes.capacity(), u32::MAX);
+    }
+
+    pub fn map(&self) -> &Map {
+        &self.map
+    }
+
+    /// Position the map at `leaf`'s parent: undo up to the deepest ancestor on the stack,
+    /// then apply the ancestors below it. Visiting leaves in tree order costs the size of
+    /// the tree in all.
+    pub fn goto_parent(&mut self, tree: &Tree, leaf: NodeId) {
+        self.path.clear();
+        let mut n = leaf;
+        let base = loop {
+            let d = self.depth[n.index()] as usize;
+            if d < self.stack.len() && self.stack[d].node == n {
+                break d + 1;
+            }
+            self.path.push(n);
+            match tree.nodes[n].parent {
+                Some(p) => n = p,
+                None => break 0,
+            }
+        };
+        while self.stack.len() > base {
+            let frame = self.stack.pop().expect("stack holds the frames above base");
+            self.map.rewind(frame.mark);
+        }
+        // `path` runs leaf first; apply from the top down, stopping at the leaf.
+        while self.path.len() > 1 {
+            let n = self.path.pop().expect("path is not empty");
+            self.push(tree, n);
+        }
+    }
+
+    /// Write `leaf` into the map too (after [`Cursor::goto_parent`]).
+    pub fn apply_leaf(&mut self, tree: &Tree, leaf: NodeId) {
+        self.push(tree, leaf);
+    }
+
+    /// `leaf`'s map as its own changes over the map at its parent (after `goto_parent`).
+    pub fn view<'a>(&'a mut self, tree: &'a Tree, leaf: NodeId) -> View<'a> {
+        let over = match &tree.nodes[leaf].change {
+            Change::Merged(delta) => &**delta,
+            _ => {
+                tree.fresh_entries(leaf, &mut self.scratch);
+                &self.scratch
+            }
+        };
+        View {
+            map: &self.map,
+            over,
+            d_e: tree.d_e,
+            d_v: tree.d_v,
+        }
+    }
+
+    /// The map as it is, as a view (after [`Cursor::apply_leaf`]).
+    pub fn plain_view(&self) -> View<'_> {
+        View {
+            map: &self.map,
+            over: &self.empty,
+            d_e: self.map.d_e(),
+            d_v: self.map.d_v(),
+        }
+    }
+
+    /// Apply a node in a frame of its own.
+    fn push(&mut self, tree: &Tree, id: NodeId) {
+        self.depth[id.index()] = self.stack.len() as u32;
+        self.stack.push(Frame {
+            node: id,
+            mark: self.map.mark(),
+        });
+        let (d_e, d_v) = (tree.d_e, tree.d_v);
+        match &tree.nodes[id].change {
+            Change::Merged(delta) => delta.apply(&mut self.map, d_e, d_v),
+            _ => {
+                tree.fresh_entries(id, &mut self.scratch);
+                self.scratch.apply(&mut self.map, d_e, d_v);
+            }
+        }
+        debug_assert_eq!(self.map.extent(), tree.nodes[id].extent);
     }
 }
 
@@ -747,9 +804,15 @@ impl Tree {
             out.f64(n.log_lik);
             let means = || &self.means[id.index() * stride..(id.index() + 1) * stride];
             match &n.change {
-                Change::Move { edge } => {
+                Change::Move {
+                    edge,
+                    edge_count,
+                    vertex_count,
+                } => {
                     out.u8(0);
-                    out.u32(*edge);
+                    [*edge, *edge_count, *vertex_count]
+                        .into_iter()
+                        .for_each(|x| out.u32(x));
                     out.f64s(means());
                 }
                 Change::NewVertex { slot, degree } => {
@@ -758,10 +821,15 @@ impl Tree {
                     out.u32(*degree);
                     out.f64s(means());
                 }
-                Change::Closure { slot, twin } => {
+                Change::Closure {
+                    slot,
+                    twin,
+                    vertex_count,
+                } => {
                     out.u8(2);
-                    out.u32(*slot);
-                    out.u32(*twin);
+                    [*slot, *twin, *vertex_count]
+                        .into_iter()
+                        .for_each(|x| out.u32(x));
                     out.f64s(means());
                 }
                 Change::Merged(d) => {
@@ -806,10 +874,7 @@ impl Tree {
             d_e,
             d_v,
             root: Id::new(0),
-            stack: Vec::new(),
-            path: Vec::new(),
             scratch: Delta::default(),
-            empty: Delta::default(),
         };
         let mut ids: Vec<NodeId> = Vec::with_capacity(n);
         for i in 0..n {
@@ -832,7 +897,11 @@ impl Tree {
             let log_lik = input.f64()?;
             let mut fresh_means = None;
             let change = match input.u8()? {
-                0 => Change::Move { edge: input.u32()? },
+                0 => Change::Move {
+                    edge: input.u32()?,
+                    edge_count: input.u32()?,
+                    vertex_count: input.u32()?,
+                },
                 1 => Change::NewVertex {
                     slot: input.u32()?,
                     degree: input.u32()?,
@@ -840,6 +909,7 @@ impl Tree {
                 2 => Change::Closure {
                     slot: input.u32()?,
                     twin: input.u32()?,
+                    vertex_count: input.u32()?,
                 },
                 3 => {
                     let mut d = Delta::default();
@@ -892,7 +962,6 @@ impl Tree {
             let id = tree.nodes.alloc(Node {
                 parent,
                 live_children: 0,
-                depth: u32::MAX,
                 vertex: f[0],
                 arrival: f[1],
                 extent,
@@ -923,7 +992,11 @@ fn check_fresh(
     parent: Extent,
 ) -> std::result::Result<(), &'static str> {
     let ok = match *change {
-        Change::Move { edge } => edge < parent.edges && ext == parent,
+        Change::Move {
+            edge,
+            edge_count,
+            vertex_count,
+        } => edge < parent.edges && edge_count >= 2 && vertex_count >= 2 && ext == parent,
         Change::NewVertex { slot, degree } => {
             slot < parent.slots
                 && degree >= 1
@@ -931,8 +1004,13 @@ fn check_fresh(
                 && ext.edges == parent.edges + 1
                 && Some(ext.slots) == parent.slots.checked_add(degree)
         }
-        Change::Closure { slot, twin } => {
-            slot < parent.slots
+        Change::Closure {
+            slot,
+            twin,
+            vertex_count,
+        } => {
+            vertex_count >= 2
+                && slot < parent.slots
                 && twin < parent.slots
                 && slot != twin
                 && ext.vertices == parent.vertices
@@ -949,20 +1027,19 @@ fn check_fresh(
 fn check_delta(d: &Delta, ext: Extent) -> std::result::Result<(), &'static str> {
     let vertices_ok = d.vertices.iter().all(|v| {
         v.x < ext.vertices
-            && v.degree >= 1
             && v.count >= 1
-            && v.offset
-                .checked_add(v.degree)
-                .is_some_and(|end| end <= ext.slots)
+            && ((v.degree == 0 && v.offset == 0)
+                || v.offset
+                    .checked_add(v.degree)
+                    .is_some_and(|end| end <= ext.slots))
     });
     let slots_ok = d
         .slots
         .iter()
         .all(|s| s.s < ext.slots && s.twin < ext.slots && s.edge < ext.edges);
-    let edges_ok = d
-        .edges
-        .iter()
-        .all(|e| e.e < ext.edges && e.count >= 1 && e.from_slot < ext.slots);
+    let edges_ok = d.edges.iter().all(|e| {
+        e.e < ext.edges && e.count >= 1 && (e.from_slot < ext.slots || e.from_slot == UNEXPLORED)
+    });
     (vertices_ok && slots_ok && edges_ok)
         .then_some(())
         .ok_or("a node's changes lie outside its map")

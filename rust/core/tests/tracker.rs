@@ -33,7 +33,7 @@ fn truth_is_a_leaf_without_risky_tests() {
     let world = scenario::office(4, 3, 0.6, 0.5, 5);
     for seed in 0..4 {
         let walk = scenario::walk(&world, 16, 0.1, seed);
-        let mut t = run(&walk, walk.steps.len(), options(0.1, None, 0.0, true));
+        let t = run(&walk, walk.steps.len(), options(0.1, None, 0.0, true));
         let (slots, v, a) = scenario::true_hypothesis(&world, &walk);
         let found = t
             .hypotheses(None)
@@ -63,8 +63,8 @@ fn incremental_planarity_agrees_with_the_full_check() {
     for seed in 0..3 {
         let walk = scenario::walk(&world, 12, 0.1, seed);
         for k in 1..=walk.steps.len() {
-            let mut on = run(&walk, k, options(0.1, None, 0.0, true));
-            let mut off = run(&walk, k, options(0.1, None, 0.0, false));
+            let on = run(&walk, k, options(0.1, None, 0.0, true));
+            let off = run(&walk, k, options(0.1, None, 0.0, false));
             let key =
                 |h: &topo_slam_core::Hypothesis| (h.map.slots.clone(), h.vertex, h.arrival_edge);
             let mut planar: Vec<_> = off
@@ -94,8 +94,7 @@ fn the_live_tree_has_fewer_than_two_nodes_per_leaf() {
     for &(u, d, ze, zv) in &walk.steps {
         t.step(u, d, &[ze], &[zv]).unwrap();
     }
-    // Reading every leaf walks the tree and folds what is left.
-    t.hypotheses(None);
+    // Every step ends by folding single-child chains.
     assert!(
         t.num_nodes() < 2 * t.num_leaves(),
         "{} nodes for {} leaves",
@@ -136,7 +135,7 @@ fn an_interrupted_step_or_run_changes_nothing() {
     assert_eq!(t.k(), k);
     assert_eq!(t.hypotheses(None), before);
     // And it steps on as if nothing had happened.
-    let mut straight = run(&walk, k + 3, opts);
+    let straight = run(&walk, k + 3, opts);
     t.run(&us, &ds, &zes, &zvs, &mut || false, &mut reports)
         .unwrap();
     assert_eq!(reports.len(), 3);

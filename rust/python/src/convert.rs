@@ -270,3 +270,35 @@ pub fn on_limit(obj: &Bound<'_, PyAny>) -> PyResult<core::OnLimit> {
         ))),
     }
 }
+
+/// `likelihood`: `"paper"` or `"predictive"` (the priors come separately).
+pub fn likelihood(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    let name: String = obj
+        .extract()
+        .map_err(|_| type_error("likelihood", "\"paper\" or \"predictive\"", obj))?;
+    match name.as_str() {
+        "paper" => Ok(false),
+        "predictive" => Ok(true),
+        _ => Err(PyValueError::new_err(format!(
+            "likelihood must be \"paper\" or \"predictive\", got {name:?}"
+        ))),
+    }
+}
+
+/// A prior `(mean, covariance)`: a mean vector and a covariance given like a noise.
+pub fn prior(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<core::Gaussian> {
+    let pair = obj
+        .extract::<(Bound<'_, PyAny>, Bound<'_, PyAny>)>()
+        .map_err(|_| type_error(name, "a (mean, covariance) pair", obj))?;
+    let mean = vector(&pair.0, name)?;
+    let covariance = noise(&pair.1, name)?;
+    if let Some(d) = covariance.dim() {
+        if d != mean.len() {
+            return Err(PyValueError::new_err(format!(
+                "{name}: the mean has {} components but the covariance is {d}x{d}",
+                mean.len()
+            )));
+        }
+    }
+    Ok(core::Gaussian { mean, covariance })
+}

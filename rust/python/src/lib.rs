@@ -54,6 +54,10 @@ pub struct StepReport {
     pruned_limit: u64,
     /// Leaves after the step.
     leaves: u64,
+    /// Dormant branches revived during the step (`revival`).
+    revivals: u64,
+    /// Steps re-run from revived branches.
+    replayed: u64,
 }
 
 impl From<core::StepReport> for StepReport {
@@ -67,6 +71,8 @@ impl From<core::StepReport> for StepReport {
             pruned_posterior: r.pruned_posterior,
             pruned_limit: r.pruned_limit,
             leaves: r.leaves,
+            revivals: r.revivals,
+            replayed: r.replayed,
         }
     }
 }
@@ -75,7 +81,7 @@ impl From<core::StepReport> for StepReport {
 impl StepReport {
     fn __repr__(&self) -> String {
         format!(
-            "StepReport(step={}, created={}, pruned_degree={}, pruned_gate={}, pruned_planarity={}, pruned_posterior={}, pruned_limit={}, leaves={})",
+            "StepReport(step={}, created={}, pruned_degree={}, pruned_gate={}, pruned_planarity={}, pruned_posterior={}, pruned_limit={}, leaves={}, revivals={}, replayed={})",
             self.step,
             self.created,
             self.pruned_degree,
@@ -83,7 +89,9 @@ impl StepReport {
             self.pruned_planarity,
             self.pruned_posterior,
             self.pruned_limit,
-            self.leaves
+            self.leaves,
+            self.revivals,
+            self.replayed
         )
     }
 }
@@ -211,8 +219,8 @@ pub struct TopoSlam {
 }
 
 impl TopoSlam {
-    fn from_checkpoint(py: Python<'_>, bytes: &[u8]) -> PyResult<Self> {
-        py.detach(|| core::Tracker::from_bytes(bytes))
+    fn from_checkpoint(py: Python<'_>, bytes: &[u8], threads: usize) -> PyResult<Self> {
+        py.detach(|| core::Tracker::from_bytes(bytes, threads))
             .map(|tracker| TopoSlam { tracker })
             .map_err(to_py)
     }
@@ -223,7 +231,7 @@ impl TopoSlam {
             self.tracker.edge_dim().unwrap_or(0),
             self.tracker.vertex_dim(),
         );
-        let tracker = &mut self.tracker;
+        let tracker = &self.tracker;
         py.detach(|| tracker.hypotheses(top))
             .into_iter()
             .map(|h| Hypothesis { h, d_e, d_v })
@@ -282,8 +290,11 @@ impl TopoSlam {
                         gate = Given::Default, posterior_threshold = Given::Default,
                         degree_test = Given::Default, allow_self_loops = Given::Default,
                         planarity = Given::Default, max_hypotheses = Given::Default,
-                        on_limit = Given::Default),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best')")]
+                        on_limit = Given::Default, p_slip = Given::Default,
+                        likelihood = Given::Default, edge_prior = Given::Default,
+                        vertex_prior = Given::Default, revival = Given::Default,
+                        threads = Given::Default),
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, threads=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new(
         initial_degree: &Bound<'_, PyAny>,
@@ -297,6 +308,12 @@ impl TopoSlam {
         planarity: Given<'_>,
         max_hypotheses: Given<'_>,
         on_limit: Given<'_>,
+        p_slip: Given<'_>,
+        likelihood: Given<'_>,
+        edge_prior: Given<'_>,
+        vertex_prior: Given<'_>,
+        revival: Given<'_>,
+        threads: Given<'_>,
     ) -> PyResult<Self> {
         let defaults = core::Options::new(
             core::Noise::isotropic("edge_noise", 1.0).map_err(to_py)?,
@@ -339,6 +356,49 @@ impl TopoSlam {
             on_limit: match on_limit {
                 Given::Default => defaults.on_limit,
                 Given::Value(v) => convert::on_limit(&v)?,
+            },
+            p_slip: match p_slip {
+                Given::Default => defaults.p_slip,
+                Given::Value(v) => convert::real(&v, "p_slip")?,
+            },
+            likelihood: {
+                let predictive = match likelihood {
+                    Given::Default => false,
+                    Given::Value(v) => convert::likelihood(&v)?,
+                };
+                let prior = |g: Given<'_>, name: &'static str| match g {
+                    Given::Value(v) if !v.is_none() => convert::prior(&v, name).map(Some),
+                    _ => Ok(None),
+                };
+                let (edge_prior, vertex_prior) = (
+                    prior(edge_prior, "edge_prior")?,
+                    prior(vertex_prior, "vertex_prior")?,
+                );
+                if predictive {
+                    core::Likelihood::Predictive {
+                        edge_prior,
+                        vertex_prior,
+                    }
+                } else if edge_prior.is_some() || vertex_prior.is_some() {
+                    return Err(PyValueError::new_err(
+                        "edge_prior and vertex_prior are used only with likelihood=\"predictive\"; pass it too, or drop the priors",
+                    ));
+                } else {
+                    core::Likelihood::Paper
+                }
+            },
+            revival: match revival {
+                Given::Value(v) if !v.is_none() => {
+                    let b = convert::int(&v, "revival")?;
+                    Some(usize::try_from(b).map_err(|_| {
+                        PyValueError::new_err("revival is the number of dropped branches kept and must be >= 1 (or None to disable revival)")
+                    })?)
+                }
+                _ => defaults.revival,
+            },
+            threads: match &threads {
+                Given::Value(v) => threads_arg(Some(v))?,
+                Given::Default => 0,
             },
         };
         let tracker = core::Tracker::new(initial_degree, &z_v0, options).map_err(to_py)?;
@@ -437,10 +497,18 @@ impl TopoSlam {
 
     /// A tracker saved by `save`. A truncated, damaged or newer-version file raises
     /// `ValueError`.
+    /// `threads` as in the constructor (checkpoints do not record it: it never changes
+    /// results).
     #[staticmethod]
-    fn load(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+    #[pyo3(signature = (path, *, threads = None))]
+    fn load(
+        py: Python<'_>,
+        path: std::path::PathBuf,
+        threads: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let threads = threads_arg(threads)?;
         let bytes = py.detach(|| std::fs::read(&path))?;
-        Self::from_checkpoint(py, &bytes)
+        Self::from_checkpoint(py, &bytes, threads)
     }
 
     /// Pickling (and `copy.deepcopy`) use the checkpoint format.
@@ -454,7 +522,7 @@ impl TopoSlam {
 
     #[staticmethod]
     fn _from_checkpoint(py: Python<'_>, data: &[u8]) -> PyResult<Self> {
-        Self::from_checkpoint(py, data)
+        Self::from_checkpoint(py, data, 0)
     }
 
     /// Steps taken.
@@ -537,6 +605,34 @@ impl TopoSlam {
         self.tracker.options().max_hypotheses
     }
     #[getter]
+    fn p_slip(&self) -> f64 {
+        self.tracker.options().p_slip
+    }
+    #[getter]
+    fn likelihood(&self) -> &'static str {
+        match self.tracker.options().likelihood {
+            core::Likelihood::Paper => "paper",
+            core::Likelihood::Predictive { .. } => "predictive",
+        }
+    }
+    #[getter]
+    fn revival(&self) -> Option<usize> {
+        self.tracker.options().revival
+    }
+    /// Dormant branches kept for revival now.
+    #[getter]
+    fn num_dormant(&self) -> usize {
+        self.tracker.num_dormant()
+    }
+    /// Threads a large step uses (`None`: one per core). Results do not depend on it.
+    #[getter]
+    fn threads(&self) -> Option<usize> {
+        match self.tracker.options().threads {
+            0 => None,
+            n => Some(n),
+        }
+    }
+    #[getter]
     fn on_limit(&self) -> &'static str {
         match self.tracker.options().on_limit {
             core::OnLimit::KeepBest => "keep_best",
@@ -560,6 +656,22 @@ impl TopoSlam {
             self.tracker.k(),
             self.tracker.num_leaves()
         )
+    }
+}
+
+/// `threads`: `None` (0: one per core) or a count >= 1.
+fn threads_arg(threads: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
+    match threads {
+        Some(v) if !v.is_none() => {
+            let n = convert::int(v, "threads")?;
+            match usize::try_from(n) {
+                Ok(n) if n >= 1 => Ok(n),
+                _ => Err(PyValueError::new_err(format!(
+                    "threads must be >= 1 (or None for one per core), got {n}"
+                ))),
+            }
+        }
+        _ => Ok(0),
     }
 }
 
