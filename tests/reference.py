@@ -2,8 +2,8 @@
 
 Written only from ``/work/shared/MODEL.md`` (sections 1-6), the paper (Tully, Kantor,
 Choset, Werner 2009: Algorithm 1, Eq. 4-5, section V) and ``docs/beyond-the-paper.md``
-(the options ``p_slip``, ``likelihood``/``edge_prior``/``vertex_prior`` and ``revival``,
-whose defaults reproduce the paper). It is deliberately small, plain and slow: every
+(the options ``p_slip``, ``likelihood``/``edge_prior``/``vertex_prior``, ``revival`` and
+``collapse``, whose defaults reproduce the paper). It is deliberately small, plain and slow: every
 hypothesis holds a full, independent copy of its map in Python lists, and the expansion
 follows Algorithm 1 literally. The fast engine is checked against it.
 
@@ -138,6 +138,9 @@ class RefHypothesis:
         self.edge_counts = list(edge_counts)
         self.log_likelihood = float(log_likelihood)
         self.log_posterior = float(log_posterior)
+        # The log-likelihood of the leaf this one was expanded from (set by a pass; not
+        # copied): the collapse test reads it (BEYOND, "Revival when the fit collapses").
+        self.parent_log_likelihood = None
 
     @property
     def degrees(self):
@@ -241,6 +244,9 @@ class Reference:
     - ``revival=B``: up to ``B`` dormant branches (``self.dormant``, best first) are kept
       and revived, with the steps since replayed from ``self.history``, when a step
       leaves no leaf.
+    - ``collapse=c`` (needs ``revival``): a step that completed without reviving and
+      whose best leaf gained less than ``-c`` in log-likelihood also revives the whole
+      dormant set, replayed alongside the step's own leaves.
     """
 
     def __init__(
@@ -262,6 +268,7 @@ class Reference:
         edge_prior=None,
         vertex_prior=None,
         revival=None,
+        collapse=None,
     ):
         if not 0.0 <= p_slip < 1.0:
             raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
@@ -271,6 +278,17 @@ class Reference:
             isinstance(revival, bool) or not isinstance(revival, int) or revival < 1
         ):
             raise ValueError(f"revival must be None or an int >= 1, got {revival!r}")
+        if collapse is not None:
+            if (
+                isinstance(collapse, bool)
+                or not isinstance(collapse, (int, float))
+                or not math.isfinite(collapse)
+                or collapse <= 0
+            ):
+                raise ValueError(f"collapse must be None or a finite float > 0, got {collapse!r}")
+            if revival is None:
+                raise ValueError("collapse needs revival (got collapse with revival=None)")
+            collapse = float(collapse)
         self.max_hypotheses = max_hypotheses
         self.on_limit = on_limit
         self.edge_noise = edge_noise
@@ -285,6 +303,7 @@ class Reference:
         self.edge_prior = edge_prior
         self.vertex_prior = vertex_prior
         self.revival = revival
+        self.collapse = collapse
         self.k = 0
         self.initial_vertex_measurement = as_vector(initial_vertex_measurement)
         # The inputs (u, degree, z_e, z_v) of steps 1..k: the fitted priors and replays
@@ -430,6 +449,15 @@ class Reference:
           rest, whatever their step, stay) as the only leaf, log-posterior 0, at its
           step j, and the passes j + 1 .. k + 1 follow, each from the previous one's
           survivors, with the recorded inputs. At most ``revival`` revivals per call.
+
+        Collapse (BEYOND, "Revival when the fit collapses"), with ``collapse=c``: after a
+        step that completed without reviving, with a non-empty dormant set, whose best
+        leaf gained less than ``-c`` (``max(log L(leaf) - log L(parent))`` over the
+        step's final leaves), ``_collapse_revival`` revives the whole dormant set. Its
+        report: ``revivals`` += the branches revived, ``replayed`` += its passes (failed
+        ones included; none runs from no leaf), ``pruned_limit`` += the leaves its limit
+        cut, ``leaves`` the leaves after the step. If a replay pass raises LimitExceeded
+        it is abandoned: the step's result and report stand as with ``collapse`` off.
         """
         big_k = self.k + 1
         history = self.history + [
@@ -456,19 +484,28 @@ class Reference:
                 leaves, m = [revived], branch.step + 1
                 continue
             if self.revival is not None:
-                # `dropped` is in the step's child creation order: serials follow it.
-                for score, child in dropped:
-                    child.log_posterior = score
-                    dormant.append(DormantBranch(score, serial, m, child))
-                    serial += 1
-                dormant.sort(key=DormantBranch.sort_key)
-                del dormant[self.revival :]
+                serial = self._add_dormant(dormant, serial, m, dropped)
             leaves = survivors
             if m == big_k:
                 break
             m += 1
         counts["revivals"] = revivals
         counts["replayed"] = passes - 1
+        # BEYOND, "Revival when the fit collapses": only after a step that did not revive.
+        if self.collapse is not None and revivals == 0 and dormant:
+            best_gain = max(h.log_likelihood - h.parent_log_likelihood for h in leaves)
+            if best_gain < -self.collapse:
+                try:
+                    leaves, dormant, serial, revived, replays, cut = self._collapse_revival(
+                        leaves, dormant, serial, big_k, history
+                    )
+                except LimitExceeded:
+                    pass  # abandoned: the step's result stands, dormant set included
+                else:
+                    counts["revivals"] += revived
+                    counts["replayed"] += replays
+                    counts["pruned_limit"] += cut
+                    counts["leaves"] = len(leaves)
         # Commit.
         self.leaves = leaves
         self.k = big_k
@@ -476,6 +513,70 @@ class Reference:
         self.dormant = dormant
         self.next_serial = serial
         return counts
+
+    def _add_dormant(self, dormant, serial, m, dropped):
+        """Add a successful pass's candidates (``dropped``, ``(score, child)`` in the
+        step's child creation order) to ``dormant`` as dropped at step ``m``, serials
+        from ``serial`` on; sort and cut to ``revival``. Returns the next serial."""
+        for score, child in dropped:
+            child.log_posterior = score
+            dormant.append(DormantBranch(score, serial, m, child))
+            serial += 1
+        dormant.sort(key=DormantBranch.sort_key)
+        del dormant[self.revival :]
+        return serial
+
+    def _collapse_revival(self, leaves, dormant, serial, big_k, history):
+        """BEYOND, "Revival when the fit collapses", after step ``big_k`` completed with
+        ``leaves`` and the (non-empty) dormant set ``dormant``. Touches no state of
+        ``self`` and none of its arguments but the leaves' log-posteriors, which it sets
+        last. Returns ``(leaves, dormant, serial, revivals, replayed, pruned_limit)``;
+        raises LimitExceeded (the caller abandons the collapse revival) if a replay pass
+        exceeds max_hypotheses with on_limit="raise".
+
+        1. The whole dormant set D (best first) is taken out; the new one starts empty.
+        2. For i = j0 .. k - 1 (j0 the earliest step in D): D's branches dropped at step
+           i are appended, in D's order, to the replayed leaves, which take step i + 1 as
+           a full pass; its drops enter the new dormant set. A pass that leaves no leaf
+           empties the replayed leaves and adds nothing. While the replayed leaves are
+           empty there is no pass to run (and none is counted). D's branches of step k
+           are appended last.
+        3. The step's own leaves, then the replayed ones: log L - N log k normalised
+           over all; no posterior test; more than max_hypotheses keeps the most
+           probable (ties in this order), in this order, renormalised; the others are
+           dropped (not dormant) and counted.
+        """
+        revived = list(dormant)
+        dormant = []
+        replayed = []
+        passes = 0
+        for i in range(min(b.step for b in revived), big_k):
+            replayed = replayed + [b.hypothesis.copy() for b in revived if b.step == i]
+            if not replayed:
+                continue  # nothing to replay from (an earlier pass failed)
+            passes += 1
+            try:
+                survivors, _, dropped = self._one_step(replayed, i + 1, history)
+            except _NoLeaf:
+                replayed = []
+                continue
+            serial = self._add_dormant(dormant, serial, i + 1, dropped)
+            replayed = survivors
+        replayed = replayed + [b.hypothesis.copy() for b in revived if b.step == big_k]
+
+        final = list(leaves) + replayed
+        log_k = math.log(big_k)
+        log_post = _log_normalise([h.log_likelihood - h.num_vertices * log_k for h in final])
+        cut = 0
+        if self.max_hypotheses is not None and len(final) > self.max_hypotheses:
+            ranked = sorted(range(len(final)), key=lambda i: -log_post[i])
+            best = sorted(ranked[: self.max_hypotheses])
+            cut = len(final) - len(best)
+            final = [final[i] for i in best]
+            log_post = _log_normalise([log_post[i] for i in best])
+        for h, lp in zip(final, log_post):
+            h.log_posterior = lp
+        return final, dormant, serial, len(revived), passes, cut
 
     def _one_step(self, leaves, m, history):
         """One full pass of step ``m`` (inputs ``history[m - 1]``) from ``leaves`` at step
@@ -514,6 +615,7 @@ class Reference:
         # Work only on copies (children); `leaves` is untouched.
         for parent in leaves:
             for child, old_edge, old_vertex, log_prob in self._expand(parent, u, degree):
+                child.parent_log_likelihood = parent.log_likelihood
                 index = counts["created"]
                 counts["created"] += 1
                 d2s = []  # d^2 of the revisited elements (MODEL §4.2, §5)

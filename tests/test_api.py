@@ -314,6 +314,21 @@ def test_revival_bad(value):
     assert_exception(call(make, revival=value), BAD_INPUT, "revival")
 
 
+@pytest.mark.parametrize(
+    "value",
+    [0.0, -1.0, math.inf, math.nan, True, "4"],
+    ids=["zero", "negative", "inf", "nan", "bool", "str"],
+)
+def test_collapse_bad(value):
+    assert_exception(call(make, revival=10, collapse=value), BAD_INPUT, "collapse")
+
+
+def test_collapse_needs_revival():
+    e = call(make, collapse=4.0)
+    assert_exception(e, ValueError, "collapse")
+    assert "revival" in str(e)
+
+
 @pytest.mark.parametrize("which", ["edge_prior", "vertex_prior"])
 @pytest.mark.parametrize(
     "value",
@@ -361,11 +376,12 @@ def test_priors_need_the_predictive_likelihood():
 
 
 def test_beyond_the_paper_options_are_reported():
-    s = make(p_slip=0.1, likelihood="predictive", revival=7, threads=2)
-    assert (s.p_slip, s.likelihood, s.revival, s.threads, s.num_dormant) == (
+    s = make(p_slip=0.1, likelihood="predictive", revival=7, collapse=3.0, threads=2)
+    assert (s.p_slip, s.likelihood, s.revival, s.collapse, s.threads, s.num_dormant) == (
         0.1,
         "predictive",
         7,
+        3.0,
         2,
         0,
     )

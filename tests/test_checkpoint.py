@@ -29,6 +29,7 @@ OPTION_SETS = [
     # Beyond the paper: the dormant set and the history (replays, fitted priors) must
     # survive a checkpoint too.
     dict(edge_noise=0.04, vertex_noise=0.04, gate=2.0, posterior_threshold=0.05, revival=4),
+    dict(edge_noise=0.04, vertex_noise=0.04, posterior_threshold=0.05, revival=30, collapse=1.0),
     dict(edge_noise=0.04, vertex_noise=0.04, p_slip=0.2, likelihood="predictive"),
     dict(
         edge_noise=0.04,
@@ -121,6 +122,7 @@ def test_load_and_continue_equals_never_stopping(tmp_path_factory, seed, options
         "p_slip",
         "likelihood",
         "revival",
+        "collapse",
         "num_dormant",
         "edge_dim",
         "vertex_dim",

@@ -229,3 +229,24 @@ def test_installed_script():
     assert "verdict:" in proc.stdout
     bad = _run([str(script), "demo", "--steps", "-3"])
     assert bad.returncode == 2
+
+
+def test_simulate_with_wrong_turns_through_main(tmp_path, capsys):
+    from topo_slam import logs
+
+    path = tmp_path / "walk.jsonl"
+    argv = ["simulate", "--steps", "50", "--seed", "2", "--p-slip", "0.3", "--out", str(path)]
+    assert main(argv) == 0
+    assert "wrong turns" in capsys.readouterr().out
+    world = simulation.default_world()
+    walk = simulation.random_walk(
+        world, 50, np.random.default_rng(2), policy="no_reversal", p_slip=0.3
+    )
+    log = logs.read_log(path)
+    assert log.to_walk() == walk and np.count_nonzero(walk.slips) > 0
+    assert logs.true_hypothesis(log) == simulation.true_hypothesis(world, walk)
+    for bad in ("1", "-0.5", "nan"):
+        with pytest.raises(SystemExit) as exc:
+            main(["simulate", "--out", str(tmp_path / "x.jsonl"), "--p-slip", bad])
+        assert exc.value.code == 2
+        assert "--p-slip" in capsys.readouterr().err

@@ -213,11 +213,13 @@ def test_leaves_of_zero_likelihood_are_kept_when_the_posterior_test_is_off():
     revival=st.sampled_from([1, 3, 20]),
     p_slip=st.sampled_from([0.0, 0.2]),
     likelihood=st.sampled_from(["paper", "predictive"]),
+    collapse=st.sampled_from([None, 1.5, 6.0]),
 )
 def test_revival_agrees_with_reference(
-    seed, num_vertices, extra_edges, steps, gate, tau, revival, p_slip, likelihood
+    seed, num_vertices, extra_edges, steps, gate, tau, revival, p_slip, likelihood, collapse
 ):
-    """Strict gates lose the track often, so revivals and replays happen."""
+    """Strict gates lose the track often, so revivals and replays happen; bad fits make
+    `collapse` revive the whole dormant set."""
     rng = np.random.default_rng(seed)
     world = random_world(
         rng,
@@ -234,6 +236,7 @@ def test_revival_agrees_with_reference(
         posterior_threshold=tau,
         planarity=True,
         revival=revival,
+        collapse=collapse,
         p_slip=p_slip,
         likelihood=likelihood,
     )
@@ -255,6 +258,6 @@ def test_revival_agrees_with_reference(
         assert slam.k == ref.k and slam.num_dormant == len(ref.dormant)
         assert_same_leaves(slam, ref)
         if report.revivals:
-            event("revived")
+            event("revived" if collapse is None else "revived, collapse on")
         if len(ref.leaves) > MAX_LEAVES:
             break

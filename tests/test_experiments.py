@@ -604,3 +604,80 @@ def test_blame_is_the_same_when_a_revival_rescues_the_step():
         if plain["tracking_lost_step"] == plain["truth_lost_step"]:
             rescued += revived["tracking_lost_step"] != plain["truth_lost_step"]
     assert rescued > 0
+
+
+# --------------------------------------------------------------------------------------
+# Wrong turns: the truth follows the path actually driven
+# --------------------------------------------------------------------------------------
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 7),
+    p_slip=st.sampled_from([0.3, 0.6, 0.95]),
+)
+def test_truth_tracker_follows_wrong_turns(seed, n, p_slip):
+    rng = np.random.default_rng(seed)
+    world = random_planar_world(rng, n, edge_values=[1.0, 2.0, 3.0])
+    walk = random_walk(world, 20, rng, p_slip=p_slip)
+    truth = ex.TruthTracker(world, walk, 0.01, 0.04)
+    for k in range(1, len(walk) + 1):
+        prev = true_hypothesis(world, walk, k - 1)
+        cur = true_hypothesis(world, walk, k)
+        truth.advance()
+        assert truth.key() == cur.key()
+        # The gate statistic of the step's edge: NaN exactly when the edge is new.
+        grown = [i for i in range(len(prev.edges)) if cur.edge_counts[i] > prev.edge_counts[i]]
+        if grown:
+            (e,) = grown
+            d = walk.edge_measurements[k - 1] - prev.edge_means[e]
+            m = prev.edge_counts[e]
+            assert truth.d2_edge == pytest.approx(float(d @ d) / 0.01 / (1 + 1 / m))
+        else:
+            assert len(cur.edges) == len(prev.edges) + 1 and math.isnan(truth.d2_edge)
+
+
+def test_run_tracker_keeps_a_slipping_truth():
+    # A tracker that models wrong turns keeps the truth of a walk that takes them; the
+    # record finds it at every step (it would not if the truth ignored the slips).
+    world = default_world()
+    walk = random_walk(world, 60, np.random.default_rng(0), policy="no_reversal", p_slip=0.1)
+    assert np.count_nonzero(walk.slips) >= 3
+    record, slam = ex.run_tracker(
+        world, walk, edge_noise=0.01, vertex_noise=0.01, options={"p_slip": 0.1}
+    )
+    assert record.meta["truth_survived"] and record.meta["truth_lost_step"] is None
+    assert np.all(record.columns["truth_rank"] > 0)
+    keys = [h.key() for h in slam.hypotheses()]
+    truth = true_hypothesis(world, walk)
+    assert record.meta["truth_rank_final"] == keys.index(truth.key()) + 1
+    assert record.columns["truth_vertices"][-1] == truth.num_vertices
+    # The layout of the truth, and of the leaf equal to it, is exact.
+    leaf = slam.hypotheses()[keys.index(truth.key())]
+    for hyp in (truth, leaf):
+        first, visits, edge_world = figures.hypothesis_layout(hyp, world, walk)
+        assert tuple(first) == truth.world_vertex
+        assert all(len(v) == 1 for v in visits)
+        offset = [int(walk.true_slots[list(walk.true_vertices).index(v)]) for v in first]
+        for (x, s, _, _), es in zip(truth.edges, edge_world):
+            wx = truth.world_vertex[x]
+            assert es == {world.edge_id(wx, (offset[x] + s) % world.degree(wx))}
+
+
+@given(seed=st.integers(0, 2**32 - 1), steps=st.integers(0, 25))
+def test_hypothesis_layout_of_a_slipping_truth(seed, steps):
+    rng = np.random.default_rng(seed)
+    world = random_planar_world(rng, 6, edge_values=[1.0, 2.0, 3.0])
+    walk = random_walk(world, 25, rng, p_slip=0.5)
+    truth = true_hypothesis(world, walk, steps)
+    first, visits, edge_world = figures.hypothesis_layout(truth, world, walk, steps)
+    assert tuple(first) == truth.world_vertex
+    assert [len(v) for v in visits] == [1] * truth.num_vertices
+    tv, ts = walk.true_vertices, walk.true_slots
+    assert set().union(*edge_world) == {
+        world.edge_id(int(tv[i + 1]), int(ts[i + 1])) for i in range(steps)
+    }
+    assert all(len(e) == 1 for e in edge_world)

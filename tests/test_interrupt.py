@@ -1,5 +1,6 @@
 """Ctrl-C during a long `run` returns promptly and leaves the tracker at its last completed
-step (the run releases the GIL and looks for signals between steps)."""
+step (the run releases the GIL and looks for signals between steps and within them), on
+one thread and when large steps run on the thread pool."""
 
 import os
 import signal
@@ -12,6 +13,7 @@ import pytest
 
 SCRIPT = textwrap.dedent(
     """
+    import sys
     import numpy as np
     import topo_slam
     from topo_slam import simulation
@@ -22,7 +24,8 @@ SCRIPT = textwrap.dedent(
     world = simulation.random_planar_world(rng, 60)
     walk = simulation.random_walk(world, 3000, rng, edge_sd=0.3, vertex_sd=0.3,
                                   policy="no_reversal")
-    options = dict(edge_noise=0.09, vertex_noise=0.09, gate=None, posterior_threshold=1e-9)
+    options = dict(edge_noise=0.09, vertex_noise=0.09, gate=None, posterior_threshold=1e-9,
+                   threads=int(sys.argv[1]))
     start = (walk.initial_degree, walk.initial_vertex_measurement)
     slam = topo_slam.TopoSlam(*start, **options)
     print("ready", flush=True)
@@ -46,9 +49,10 @@ SCRIPT = textwrap.dedent(
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process is POSIX")
-def test_ctrl_c_stops_a_long_run_within_a_second():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ctrl_c_stops_a_long_run_within_a_second(threads):
     proc = subprocess.Popen(
-        [sys.executable, "-c", SCRIPT],
+        [sys.executable, "-c", SCRIPT, str(threads)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

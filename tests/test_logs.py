@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import topo_slam
@@ -814,3 +814,200 @@ def test_help(capsys, command):
         for option in ("--edge-noise", "--gate", "--threshold", "--no-planarity"):
             assert option in out
         assert "--max-hypotheses" in out and "--checkpoint" in out
+
+
+# --------------------------------------------------------------------------------------
+# Wrong turns: the per-step slip of the ground truth
+# --------------------------------------------------------------------------------------
+
+
+def slipping_walk(seed, n=6, steps=20, p_slip=0.5):
+    rng = np.random.default_rng(seed)
+    world = simulation.random_planar_world(rng, n, edge_values=[1.0, 2.0, 3.0])
+    return world, simulation.random_walk(world, steps, rng, p_slip=p_slip)
+
+
+@settings(max_examples=50)  # file writes sync to disk: keep this one short
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 7),
+    steps=st.integers(0, 25),
+    p_slip=st.sampled_from([0.3, 0.6, 0.95]),
+)
+def test_slipping_walks_round_trip_and_give_the_true_hypothesis(seed, n, steps, p_slip):
+    world, walk = slipping_walk(seed, n, steps, p_slip)
+    log = logs.from_walk(walk)
+    assert np.array_equal(log.slips, walk.slips) and log.num_slips == np.count_nonzero(walk.slips)
+    round_trips(log)
+    assert log.to_walk() == walk
+    for k in {0, steps // 2, steps}:
+        assert logs.true_hypothesis(log, k) == simulation.true_hypothesis(world, walk, k)
+
+
+def test_the_truth_needs_the_slips():
+    # A walk that slips at a place it comes back to: ignoring the slips, the truth
+    # contradicts itself; with them it is the simulator's.
+    for seed in range(100):
+        world, walk = slipping_walk(seed, n=4, steps=30)
+        log = logs.from_walk(walk)
+        if not log.num_slips:
+            continue
+        try:
+            wrong = logs.true_hypothesis(dataclasses.replace(log, slips=None))
+        except ValueError as exc:
+            assert "ground truth" in str(exc)
+            break
+        assert wrong != simulation.true_hypothesis(world, walk)
+    else:
+        pytest.fail("ignoring the slips never contradicted the truth")
+    assert logs.true_hypothesis(log) == simulation.true_hypothesis(world, walk)
+
+
+def test_slips_are_written_only_for_wrong_turns(tmp_path):
+    _, walk = slipping_walk(3, steps=40)
+    log = logs.from_walk(walk)
+    assert 0 < log.num_slips < len(log)
+    logs.write_jsonl(tmp_path / "log.jsonl", log)
+    records = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert "slip" not in records[0]
+    assert [r.get("slip", 0) for r in records[1:]] == walk.slips.tolist()
+    assert all(r["slip"] != 0 for r in records[1:] if "slip" in r)
+    logs.write_npz(tmp_path / "log.npz", log)
+    with np.load(tmp_path / "log.npz", allow_pickle=False) as z:
+        assert z["slips"].dtype == np.int64 and z["slips"].tolist() == walk.slips.tolist()
+    # Without a wrong turn the files are as before slips existed: no key, no array.
+    plain = logs.from_walk(small_walk(8)[1])
+    assert plain.num_slips == 0 and plain.slips.tolist() == [0] * 8
+    logs.write_jsonl(tmp_path / "plain.jsonl", plain)
+    assert "slip" not in (tmp_path / "plain.jsonl").read_text()
+    logs.write_npz(tmp_path / "plain.npz", plain)
+    with np.load(tmp_path / "plain.npz", allow_pickle=False) as z:
+        assert sorted(z.files) == sorted(npz_arrays(plain))
+
+
+def test_old_logs_read_as_without_wrong_turns(tmp_path):
+    # Version-1 files written before slips existed: no 'slip' key, no 'slips' array.
+    path = write_lines(
+        tmp_path,
+        [TSTART, TSTEP, TSTEP.replace('"true_vertex": 1', '"true_vertex": 0')],
+        "old.jsonl",
+    )
+    log = logs.read_jsonl(path)
+    assert log.slips.dtype == np.int64 and log.slips.tolist() == [0, 0] and log.num_slips == 0
+    assert logs.true_hypothesis(log).num_vertices == 2
+    plain = logs.read_jsonl(write_lines(tmp_path, [START, STEP], "plain.jsonl"))
+    assert plain.slips is None and plain.num_slips == 0
+    world, walk = small_walk(6)
+    arrays = npz_arrays(logs.from_walk(walk))
+    assert "slips" not in arrays
+    np.savez(tmp_path / "old.npz", **arrays)
+    back = logs.read_npz(tmp_path / "old.npz")
+    assert back.slips.tolist() == [0] * 6 and back.to_walk() == walk
+    assert logs.true_hypothesis(back) == simulation.true_hypothesis(world, walk)
+
+
+def test_measurement_log_validates_slips():
+    good = dict(
+        initial_degree=3,
+        initial_vertex_measurement=[1.0],
+        us=[0, 1],
+        degrees=[3, 3],
+        edge_measurements=[[1.0], [1.0]],
+        vertex_measurements=[[1.0], [1.0]],
+        true_vertices=[0, 1, 0],
+        true_slots=[0, 0, 1],
+    )
+    assert MeasurementLog(**good, slips=[1, -1]).slips.tolist() == [1, -1]
+    assert MeasurementLog(**good).slips.tolist() == [0, 0]  # None: no wrong turns
+    bad = [
+        ([2, 0], "slips must be 0, \\+1 or -1, got 2 at index 0"),
+        ([0, -2], "slips must be >= -1"),
+        ([0], "slips must have length 2"),
+        ([0.0, 1.0], "slips must hold integers"),
+        ([True, False], "slips must hold integers"),
+    ]
+    for slips, fragment in bad:
+        with pytest.raises(ValueError, match=fragment):
+            MeasurementLog(**{**good, "slips": slips})
+    no_truth = {**good, "true_vertices": None, "true_slots": None}
+    assert MeasurementLog(**no_truth).slips is None
+    assert MeasurementLog(**no_truth, slips=[0, 0]).slips is None  # zeros are dropped
+    with pytest.raises(ValueError, match="slips belong to the ground truth"):
+        MeasurementLog(**no_truth, slips=[0, 1])
+
+
+@pytest.mark.parametrize(
+    "lines, lineno, fragment",
+    [
+        ([TSTART, TSTEP[:-1] + ', "slip": 2}'], 2, "'slip' must be in -1..1, got 2"),
+        ([TSTART, TSTEP[:-1] + ', "slip": -2}'], 2, "'slip' must be in -1..1, got -2"),
+        ([TSTART, TSTEP[:-1] + ', "slip": true}'], 2, "'slip' must be an integer, got true"),
+        ([TSTART, TSTEP[:-1] + ', "slip": 1.0}'], 2, "'slip' must be an integer, got 1.0"),
+        ([START, STEP[:-1] + ', "slip": 1}'], 2, "'slip' but no ground truth"),
+        ([START, STEP[:-1] + ', "slip": 0}'], 2, "'slip' but no ground truth"),
+    ],
+)
+def test_bad_slip_names_its_line(tmp_path, lines, lineno, fragment):
+    path = write_lines(tmp_path, lines)
+    with pytest.raises(ValueError) as info:
+        logs.read_jsonl(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}:{lineno}: ") and fragment in msg, msg
+    assert info.value.__cause__ is None
+
+
+@pytest.mark.parametrize(
+    "change, fragment",
+    [
+        ({"slips": np.array([0, 2, 0, 0])}, "array 'slips': must be 0, +1 or -1"),
+        ({"slips": np.array([0, 0, 0])}, "array 'slips': must have length 4"),
+        ({"slips": np.array([0.0, 1.0, 0.0, 0.0])}, "array 'slips': must hold integers"),
+        ({"slips": np.array([True, False, False, False])}, "array 'slips' must hold integers"),
+        (
+            {"slips": np.array([0, 1, 0, 0]), "true_vertices": None, "true_slots": None},
+            "array 'slips' belongs to the ground truth",
+        ),
+    ],
+)
+def test_npz_bad_slips_name_the_array(tmp_path, change, fragment):
+    arrays = npz_arrays(logs.from_walk(small_walk(4)[1]))
+    for name, value in change.items():
+        if value is None:
+            del arrays[name]
+        else:
+            arrays[name] = value
+    path = tmp_path / "log.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(ValueError) as info:
+        logs.read_npz(path)
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: ") and fragment in msg, msg
+
+
+def test_simulate_with_wrong_turns(tmp_path, capsys):
+    path = tmp_path / "walk.npz"
+    assert cli("simulate", "--steps", 60, "--seed", 4, "--p-slip", "0.25", "--out", path) == 0
+    world = simulation.default_world()
+    walk = simulation.random_walk(
+        world, 60, np.random.default_rng(4), policy="no_reversal", p_slip=0.25
+    )
+    log = logs.read_log(path)
+    assert log.to_walk() == walk and log.num_slips > 0 and log.meta["p_slip"] == 0.25
+    assert logs.true_hypothesis(log) == simulation.true_hypothesis(world, walk)
+    assert f"p_slip 0.25: {log.num_slips} wrong turns" in capsys.readouterr().out
+    # `run` says how many wrong turns the truth holds (its tracker does not model them).
+    cli("run", path, "--out", tmp_path / "out", "--no-progress")
+    assert f"ground truth yes ({log.num_slips} wrong turns)" in capsys.readouterr().out
+    # --p-slip 0 writes exactly what no option writes: no slips, no meta key.
+    for name, extra in (("a.jsonl", []), ("b.jsonl", ["--p-slip", "0"])):
+        assert cli("simulate", "--steps", 30, "--out", tmp_path / name, *extra) == 0
+    assert (tmp_path / "a.jsonl").read_bytes() == (tmp_path / "b.jsonl").read_bytes()
+    assert "p_slip" not in logs.read_log(tmp_path / "a.jsonl").meta
+    assert "slip" not in (tmp_path / "a.jsonl").read_text()
+
+
+@pytest.mark.parametrize("value", ["1", "1.5", "-0.1", "nan", "inf", "often"])
+def test_simulate_refuses_a_bad_p_slip(tmp_path, capsys, value):
+    assert exit_code_of("simulate", "--out", tmp_path / "w.jsonl", "--p-slip", value) == 2
+    assert "--p-slip" in capsys.readouterr().err
+    assert not (tmp_path / "w.jsonl").exists()

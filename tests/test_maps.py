@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -755,3 +756,138 @@ def test_real_map_walk_keeps_the_truth(real_gvg, name):
     # With the gate off only the posterior threshold can drop the truth; the best leaf
     # need not be the truth (perceptual aliasing), which the bench reports.
     assert key in keys, f"truth lost; peak leaves {max(r.leaves for r in reports)}"
+
+
+# --------------------------------------------------------------------------------------
+# Wrong turns: the path of a hypothesis through its map
+# --------------------------------------------------------------------------------------
+
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+def replay_check(hyp, walk, offsets):
+    """Replay ``offsets`` on ``hyp``'s map, independently of the search: the path meets
+    edges and vertices in their order, ends in the state and gives the counts and means."""
+    edge_of = {}
+    for e, (x, s, w, t) in enumerate(hyp.edges):
+        edge_of[x, s] = edge_of[w, t] = e
+    v, a = 0, 0
+    met_edges, met_vertices = [], [0]
+    ze: dict[int, list] = {}
+    zv: dict[int, list] = {0: [walk.initial_vertex_measurement]}
+    for i, d in enumerate(offsets):
+        beta = (a + int(walk.us[i]) + int(d)) % len(hyp.slots[v])
+        e = edge_of[v, beta]
+        if e not in met_edges:
+            met_edges.append(e)
+        v, a = hyp.slots[v][beta]
+        if v not in met_vertices:
+            met_vertices.append(v)
+        ze.setdefault(e, []).append(walk.edge_measurements[i])
+        zv.setdefault(v, []).append(walk.vertex_measurements[i])
+    assert (v, a) == (hyp.vertex, hyp.arrival_edge)
+    assert met_edges == list(range(hyp.num_edges))
+    assert met_vertices == list(range(hyp.num_vertices))
+    assert [len(ze[e]) for e in range(hyp.num_edges)] == list(hyp.edge_counts)
+    assert [len(zv[x]) for x in range(hyp.num_vertices)] == list(hyp.vertex_counts)
+    for e in range(hyp.num_edges):
+        assert np.allclose(np.mean(ze[e], axis=0), hyp.edge_means[e], rtol=1e-9, atol=1e-12)
+    for x in range(hyp.num_vertices):
+        assert np.allclose(np.mean(zv[x], axis=0), hyp.vertex_means[x], rtol=1e-9, atol=1e-12)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 7),
+    k=st.integers(0, 25),
+    p_slip=st.sampled_from([0.3, 0.6, 0.95]),
+)
+def test_the_path_of_a_slipping_truth(seed, n, k, p_slip):
+    rng = np.random.default_rng(seed)
+    world = simulation.random_planar_world(rng, n, edge_values=[1.0, 2.0, 3.0])
+    walk = simulation.random_walk(world, 25, rng, p_slip=p_slip)
+    truth = simulation.true_hypothesis(world, walk, k)
+    offsets = maps.hypothesis_slips(truth, walk, k)
+    assert offsets.dtype == np.int64 and offsets.tolist() == walk.slips[:k].tolist()
+    replay_check(truth, walk, offsets)
+    if k == len(walk):
+        world_vertex, slot_offset = maps.hypothesis_correspondence(truth, walk)
+        assert world_vertex == truth.world_vertex
+        # Hypothesis slot j of x is world slot (s_x + j) mod deg, s_x the slot x was
+        # first entered by (the start: the start slot).
+        tv = walk.true_vertices.tolist()
+        assert slot_offset == tuple(int(walk.true_slots[tv.index(v)]) for v in world_vertex)
+
+
+def test_the_paths_of_the_leaves_of_a_slipping_tracker():
+    world = simulation.default_world()
+    walk = simulation.random_walk(
+        world, 60, np.random.default_rng(0), policy="no_reversal", p_slip=0.15
+    )
+    truth = simulation.true_hypothesis(world, walk)
+    slam = topo_slam.TopoSlam(
+        walk.initial_degree,
+        walk.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        p_slip=0.15,
+    )
+    slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    leaves = slam.hypotheses()
+    assert truth.key() in [h.key() for h in leaves] and len(leaves) > 5
+    other_turns = 0
+    for h in leaves:
+        offsets = maps.hypothesis_slips(h, walk)
+        replay_check(h, walk, offsets)
+        world_vertex, _ = maps.hypothesis_correspondence(h, walk)
+        if h.key() == truth.key():
+            assert offsets.tolist() == walk.slips.tolist()
+            assert world_vertex == truth.world_vertex
+        other_turns += offsets.tolist() != walk.slips.tolist()
+    assert other_turns > 5  # leaves that took other turns than the robot did
+    # A leaf that took other turns than the robot, early (step 2) and late: found at once
+    # among the paths the degree test allows.
+    walk = simulation.random_walk(
+        world, 120, np.random.default_rng(1), policy="no_reversal", p_slip=0.2
+    )
+    slam = topo_slam.TopoSlam(
+        walk.initial_degree,
+        walk.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        p_slip=0.2,
+        max_hypotheses=300,
+        on_limit="keep_best",
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the max_hypotheses cut
+        slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    best = slam.best()
+    offsets = maps.hypothesis_slips(best, walk)
+    replay_check(best, walk, offsets)
+    assert offsets[1] != walk.slips[1] and np.count_nonzero(offsets != walk.slips) > 3
+    # A tracker that models wrong turns, on a walk without them.
+    plain = simulation.random_walk(world, 40, np.random.default_rng(1), policy="no_reversal")
+    slam = topo_slam.TopoSlam(
+        plain.initial_degree,
+        plain.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        p_slip=0.15,
+    )
+    slam.run(plain.us, plain.degrees, plain.edge_measurements, plain.vertex_measurements)
+    for h in slam.hypotheses(top=30):
+        replay_check(h, plain, maps.hypothesis_slips(h, plain))
+    # A tracker without wrong turns: every leaf's path is the one without them.
+    slam = topo_slam.TopoSlam(
+        plain.initial_degree, plain.initial_vertex_measurement, edge_noise=0.01, vertex_noise=0.01
+    )
+    slam.run(plain.us, plain.degrees, plain.edge_measurements, plain.vertex_measurements)
+    for h in slam.hypotheses():
+        assert maps.hypothesis_slips(h, plain).tolist() == [0] * len(plain)
+    # A map that does not explain the walk.
+    with pytest.raises(ValueError, match="does not explain"):
+        maps.hypothesis_slips(slam.best(), walk)
+    with pytest.raises(ValueError, match="steps must be in 0..40"):
+        maps.hypothesis_slips(slam.best(), plain, 41)

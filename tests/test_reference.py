@@ -20,6 +20,8 @@ from topo_slam.simulation import (
 )
 
 from reference import (
+    DormantBranch,
+    LimitExceeded,
     Reference,
     RefHypothesis,
     TrackingLost,
@@ -1251,3 +1253,300 @@ def test_revival_properties(seed, n, steps, gate, tau, limit, revival, p_slip):
         assert all(1 <= d.step <= ref.k for d in ref.dormant)
         if len(ref.leaves) > MAX_TREE:
             break
+
+
+# --- beyond the paper: revival when the fit collapses ----------------------------------
+
+# collapse_ref is lost_track_ref's "posterior" walk (derivations at DROPS): after step 3
+# the one leaf is the new-vertex branch at (1, 1), log L 0, and the dormant set holds the
+# two step-2 closures onto (0, 1) and (0, 2) (serials 0, 1; log L -6.25 each; N 2).
+# Step 4 (u 2) returns to vertex 0 along edge 0 (every edge d^2 is 0):
+#  the new-vertex branch (N 3): vertex 0 at (mu 0, M 1), C = 2: d^2 = z^2 / 2, gain
+#    -z^2 / 4 (gate 16: passes for |z| <= 4 sqrt 2);
+#  a closure replayed from step 2: step 3 moves it back to (1, 1) along its closure edge
+#    (vertex 1 at (0, 1): d^2 0, so log L stays -6.25, p 1/2 each among the two); step 4
+#    reaches vertex 0 at (mu 2.5, M 2), C = 1.5: d^2 = (z - 2.5)^2 / 1.5.
+# z = 5: gain -6.25; the closures get d^2 = 25 / 6, log L = -6.25 - 25 / 12.
+#  Unnormalised log-posteriors at step 4 (BIC log 4): -6.25 - 3 log 4 (own), then
+#  -6.25 - 25 / 12 - 2 log 4 twice (replayed).
+Z4 = 5.0
+OWN = -6.25 - 3 * math.log(4)
+REPLAYED = -6.25 - 25 / 12 - 2 * math.log(4)
+
+
+def collapse_ref(collapse, **kw):
+    kw.setdefault("posterior_threshold", 0.01)
+    ref = Reference(3, 0.0, edge_noise=1.0, vertex_noise=1.0, revival=2, collapse=collapse, **kw)
+    ref.step(0, 3, 0.0, 0.0)
+    ref.step(1, 3, 0.0, 5.0)
+    ref.step(0, 3, 0.0, 0.0)
+    assert [(d.step, d.serial) for d in ref.dormant] == [(2, 0), (2, 1)] and len(ref.leaves) == 1
+    return ref
+
+
+def posteriors(unnormalised):
+    p = np.exp(np.array(unnormalised) - max(unnormalised))
+    return (p / p.sum()).tolist()
+
+
+def test_collapse_revives_the_whole_dormant_set():
+    plain = collapse_ref(None)
+    expected = plain.step(2, 3, 0.0, Z4)
+    assert expected["revivals"] == 0 and expected["leaves"] == 1
+    assert plain.leaves[0].log_likelihood == -6.25 and len(plain.dormant) == 2
+
+    ref = collapse_ref(5.0)
+    c = ref.step(2, 3, 0.0, Z4)
+    # Gain -6.25 < -5: both closures revived at step 2, steps 3 and 4 replayed (2 passes).
+    assert c == {**expected, "revivals": 2, "replayed": 2, "leaves": 3}
+    assert ref.k == 4 and len(ref.history) == 4
+    own, r1, r2 = ref.leaves  # the step's own leaf first, then the replayed in D's order
+    assert own.slots == [[(1, 0), None, None], [(0, 0), (2, 0), None], [(1, 1), None, None]]
+    assert r1.slots == [[(1, 0), (1, 1), None], [(0, 0), (0, 1), None]]
+    assert r2.slots == [[(1, 0), None, (1, 1)], [(0, 0), (0, 2), None]]
+    assert states(ref) == [(0, 0)] * 3
+    assert own.log_likelihood == -6.25
+    for h in (r1, r2):
+        # Steps 3 and 4 scored with their own measurements: vertex 0 saw z_v0, z_v2, z_v4;
+        # vertex 1 z_v1, z_v3; edge 0 steps 1 and 4; the closure edge steps 2 and 3.
+        assert h.log_likelihood == pytest.approx(-6.25 - 25 / 12, rel=1e-12)
+        assert h.vertex_counts == [3, 2] and h.edge_counts == [2, 2]
+        assert h.vertex_means[0].tolist() == pytest.approx([10 / 3])
+    # Normalised over all three (BIC log 4); no posterior test (tau 0.01 is below them).
+    expect = posteriors([OWN, REPLAYED, REPLAYED])
+    assert [h.posterior for h in ref.leaves] == pytest.approx(expect, rel=1e-12)
+    assert math.fsum(h.posterior for h in ref.leaves) == pytest.approx(1.0, abs=1e-12)
+    # The dormant set was taken out whole; the replay passes dropped nothing.
+    assert ref.dormant == [] and ref.next_serial == 2
+
+
+def test_collapse_limit_cuts_the_least_probable_in_order():
+    # max_hypotheses 2: the normal passes never exceed it; the final three do. The
+    # replayed closures tie: the first in order is kept. Renormalised over the two kept.
+    ref = collapse_ref(5.0, max_hypotheses=2)
+    c = ref.step(2, 3, 0.0, Z4)
+    assert c["revivals"] == 2 and c["replayed"] == 2
+    assert c["leaves"] == 2 and c["pruned_limit"] == 1
+    assert ref.leaves[1].slots == [[(1, 0), (1, 1), None], [(0, 0), (0, 1), None]]
+    expect = posteriors([OWN, REPLAYED])
+    assert [h.posterior for h in ref.leaves] == pytest.approx(expect, rel=1e-12)
+    assert ref.dormant == []  # the cut leaf is dropped, not made dormant
+
+    # max_hypotheses 1: the replay pass of step 3 has two leaves (p 1/2 each) and cuts
+    # the second, which becomes dormant as dropped at step 3 (score log 1/2, the next
+    # serial). The final two: the own leaf (1/64 > e^(-25/12) / 16) is kept.
+    ref = collapse_ref(5.0, max_hypotheses=1)
+    c = ref.step(2, 3, 0.0, Z4)
+    assert c["revivals"] == 2 and c["replayed"] == 2
+    assert c["leaves"] == 1 and c["pruned_limit"] == 1
+    (h,) = ref.leaves
+    assert h.num_vertices == 3 and h.log_posterior == 0.0
+    assert [(d.step, d.serial) for d in ref.dormant] == [(3, 2)] and ref.next_serial == 3
+    assert ref.dormant[0].score == pytest.approx(-math.log(2), rel=1e-12)
+    (d,) = ref.dormant
+    assert d.hypothesis.slots == [[(1, 0), None, (1, 1)], [(0, 0), (0, 2), None]]
+    assert (d.hypothesis.vertex, d.hypothesis.arrival_edge) == (1, 1)
+
+
+def test_collapse_failed_replay_pass_empties_the_replayed_leaves():
+    # z = -3: the own leaf passes (d^2 4.5), gain -2.25 < -1. The replayed closures are
+    # gated at step 4 ((-5.5)^2 / 1.5 > 16): that pass fails, adds nothing to the
+    # dormant set, and no branch is left to replay. Only the own leaf remains.
+    ref = collapse_ref(1.0)
+    c = ref.step(2, 3, 0.0, -3.0)
+    assert c["revivals"] == 2 and c["replayed"] == 2 and c["leaves"] == 1
+    assert c["pruned_gate"] == 0  # the report's counts are of the step's own pass
+    (h,) = ref.leaves
+    assert h.num_vertices == 3 and h.log_posterior == 0.0 and h.log_likelihood == -2.25
+    assert ref.dormant == [] and ref.next_serial == 2
+
+
+def test_collapse_does_not_fire_unless_best_gain_below_minus_c():
+    # Gain -6.25 exactly: c = 6.25 does not fire (strictly below), nor does a huge c;
+    # the next float below 6.25 does.
+    plain = collapse_ref(None)
+    expected = plain.step(2, 3, 0.0, Z4)
+    for c in (6.25, 1e300):
+        ref = collapse_ref(c)
+        assert ref.step(2, 3, 0.0, Z4) == expected
+        assert snapshot(ref) == snapshot(plain)
+    ref = collapse_ref(math.nextafter(6.25, 0.0))
+    assert ref.step(2, 3, 0.0, Z4)["revivals"] == 2
+    # Gain 0 (z = 0, the own leaf fits perfectly): no collapse whatever c.
+    plain = collapse_ref(None)
+    expected = plain.step(2, 3, 0.0, 0.0)
+    ref = collapse_ref(1e-300)
+    assert ref.step(2, 3, 0.0, 0.0) == expected
+    assert snapshot(ref) == snapshot(plain)
+
+
+def test_collapse_needs_a_dormant_branch_and_no_revival_this_step():
+    # An empty dormant set: nothing happens (revival 1 keeps one closure; after
+    # reviving it in a collapse the set is empty and a second bad step changes nothing).
+    ref = Reference(3, 0.0, edge_noise=1.0, vertex_noise=1.0, revival=1, collapse=1e-9)
+    ref.step(0, 3, 0.0, 0.0)
+    assert ref.dormant == []
+    plain = Reference(3, 0.0, edge_noise=1.0, vertex_noise=1.0, revival=1)
+    plain.step(0, 3, 0.0, 0.0)
+    # u 0 returns along edge 0 to vertex 0 with z_v 1: gain -1/4, but nothing dormant.
+    assert ref.step(0, 3, 0.0, 1.0) == plain.step(0, 3, 0.0, 1.0)
+    assert snapshot(ref) == snapshot(plain)
+    # A step that revived (lost_track_ref's step 4) does not also collapse: the revived
+    # closure's gain this step is -4/3 < -1e-9 and the other closure is still dormant.
+    ref = lost_track_ref("gate", revival=2)
+    ref.collapse = 1e-9
+    plain = lost_track_ref("gate", revival=2)
+    c = ref.step(2, 3, 0.0, 4.0)
+    assert c == plain.step(2, 3, 0.0, 4.0) and c["revivals"] == 1
+    assert snapshot(ref) == snapshot(plain) and len(ref.dormant) == 1
+
+
+def test_collapse_appends_branches_of_step_k_last():
+    # Hand-built step 1: two dead ends 0 -- 1, the robot at (0, 0). Leaves P (vertex 1 at
+    # mean 0) and Q (mean 10); a dormant branch R (mean 3, log L 0, score -1, serial 0,
+    # dropped at step 1). Step 2, u 0, z_v 3, R = 1, gate 16: P moves to (1, 0),
+    # d^2 9/2, log L -2.25, gain -2.25 < -1; Q's child is gated (49 / 2 > 16), log L
+    # -12.25, score -12.25 - (-2.25) = -10 (N 2 both), serial 1. D = [R, Q']: R is
+    # replayed through step 2 (d^2 0, log L 0), Q' appended last. Final [P', R', Q'],
+    # all N 2: posteriors ~ e^-2.25, 1, e^-12.25; Q' (~4.5e-6 < tau 1e-3) stays.
+    slots = [[(1, 0)], [(0, 0)]]
+    p, q, r = (make_hyp(slots, 0, 0) for _ in range(3))
+    q.vertex_means[1] = np.array([10.0])
+    r.vertex_means[1] = np.array([3.0])
+    p.log_posterior = q.log_posterior = math.log(0.5)
+    kw = dict(edge_noise=1.0, vertex_noise=1.0, posterior_threshold=1e-3, revival=3)
+    ref = Reference(1, 0.0, collapse=1.0, **kw)
+    ref.leaves = [p, q]
+    ref.k = 1
+    ref.history = [(0, 1, np.zeros(1), np.zeros(1))]
+    ref.dormant = [DormantBranch(-1.0, 0, 1, r)]
+    ref.next_serial = 1
+    c = ref.step(0, 1, 0.0, 3.0)
+    assert c["created"] == 2 and c["pruned_gate"] == 1 and c["pruned_limit"] == 0
+    assert c["revivals"] == 2 and c["replayed"] == 1 and c["leaves"] == 3
+    assert [h.vertex_means[1].tolist() for h in ref.leaves] == [[1.5], [3.0], [6.5]]
+    assert [h.log_likelihood for h in ref.leaves] == [-2.25, 0.0, -12.25]
+    expect = posteriors([-2.25, 0.0, -12.25])
+    assert [h.posterior for h in ref.leaves] == pytest.approx(expect, rel=1e-12)
+    assert ref.dormant == [] and ref.next_serial == 2
+    assert r.vertex_counts == [1, 1]  # the dormant branch itself is not touched
+
+
+def test_collapse_runs_no_pass_from_no_leaf():
+    # Hand-built step 2: the same two dead ends; the leaf P at (1, 0), vertex 0 at mean
+    # 0; a dormant branch R dropped at step 1, at (0, 0), vertex 1 at mean 3. Step 3
+    # (u 0, z_v 3): P returns to vertex 0, d^2 9/2, gain -2.25 < -1. D = [R]: the replay
+    # pass of step 2 (recorded z_v 100: R's move is gated, 97^2 / 2 > 16) leaves nothing,
+    # and no branch of D was dropped at step 2, so step 3 has no replay pass: 1 counted.
+    slots = [[(1, 0)], [(0, 0)]]
+    p, r = make_hyp(slots, 1, 0), make_hyp(slots, 0, 0)
+    r.vertex_means[1] = np.array([3.0])
+    ref = Reference(1, 0.0, edge_noise=1.0, vertex_noise=1.0, revival=3, collapse=1.0)
+    ref.leaves = [p]
+    ref.k = 2
+    ref.history = [(0, 1, np.zeros(1), np.zeros(1)), (0, 1, np.zeros(1), np.full(1, 100.0))]
+    ref.dormant = [DormantBranch(-1.0, 0, 1, r)]
+    ref.next_serial = 1
+    c = ref.step(0, 1, 0.0, 3.0)
+    assert c["revivals"] == 1 and c["replayed"] == 1 and c["leaves"] == 1
+    assert [h.log_likelihood for h in ref.leaves] == [-2.25]
+    assert ref.leaves[0].log_posterior == 0.0
+    assert ref.dormant == [] and ref.next_serial == 1
+
+
+def test_collapse_abandoned_when_a_replay_pass_would_raise():
+    # max_hypotheses 1, on_limit "raise": the normal passes keep one leaf, but the replay
+    # pass of step 3 would keep two. The collapse revival is abandoned: everything, the
+    # dormant set and serials included, is as with collapse off.
+    kw = dict(max_hypotheses=1, on_limit="raise")
+    plain = collapse_ref(None, **kw)
+    expected = plain.step(2, 3, 0.0, Z4)
+    ref = collapse_ref(5.0, **kw)
+    assert ref.step(2, 3, 0.0, Z4) == expected
+    assert snapshot(ref) == snapshot(plain)
+    assert [(d.step, d.serial) for d in ref.dormant] == [(2, 0), (2, 1)]
+    # Still usable.
+    assert ref.step(0, 3, 0.0, 0.0) == plain.step(0, 3, 0.0, 0.0)
+
+
+def test_collapse_option_is_validated():
+    for bad in (0, 0.0, -1.0, math.nan, math.inf, -math.inf, True, False, "1", [1.0]):
+        with pytest.raises(ValueError, match="collapse"):
+            open_ref(3, revival=2, collapse=bad)
+    for value in (1.0, 2, 1e-300):  # also without revival: needs revival
+        with pytest.raises(ValueError, match="collapse"):
+            open_ref(3, collapse=value)
+    assert open_ref(3, revival=2, collapse=2).collapse == 2.0
+    assert open_ref(3, revival=2).collapse is None
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 5),
+    steps=st.integers(1, 8),
+    gate=st.sampled_from([2.0, 6.0]),
+    tau=st.sampled_from([0.05, 0.3]),
+    limit=st.sampled_from([None, 3]),
+    on_limit=st.sampled_from(["keep_best", "raise"]),
+    revival=st.sampled_from([1, 3]),
+    collapse=st.sampled_from([0.5, 2.0]),
+)
+def test_collapse_properties(seed, n, steps, gate, tau, limit, on_limit, revival, collapse):
+    # Side by side with collapse off: until the first collapse both agree bit for bit;
+    # a collapse happens exactly when the step did not revive, something is dormant and
+    # the best gain is below -c; it revives the whole dormant set, counts k - j0 passes
+    # and keeps the step's own leaves first.
+    rng = np.random.default_rng(seed)
+    world = small_world(rng, n, planar=False)
+    walk = small_walk(rng, world, steps)
+    kw = dict(
+        edge_noise=NOISE,
+        vertex_noise=NOISE,
+        gate=gate,
+        posterior_threshold=tau,
+        allow_self_loops=True,
+        max_hypotheses=limit,
+        on_limit=on_limit,
+        revival=revival,
+    )
+    z0 = walk.initial_vertex_measurement
+    plain = Reference(walk.initial_degree, z0, **kw)
+    ref = Reference(walk.initial_degree, z0, collapse=collapse, **kw)
+    for step in walk.steps():
+        before = snapshot(ref)
+        try:
+            expected = plain.step(*step)
+        except (TrackingLost, LimitExceeded) as error:
+            with pytest.raises(type(error)):
+                ref.step(*step)
+            assert snapshot(ref) == before
+            break
+        c = ref.step(*step)
+        gain = max(h.log_likelihood - h.parent_log_likelihood for h in plain.leaves)
+        fires = expected["revivals"] == 0 and plain.dormant and gain < -collapse
+        if c == expected and snapshot(ref) == snapshot(plain):
+            # Not fired, or abandoned (only a replay pass raising can abandon it).
+            assert not fires or on_limit == "raise"
+            continue
+        assert fires
+        assert c["revivals"] == len(plain.dormant)
+        # One pass per step from j0 to k - 1, but none while a failed pass left nothing.
+        assert 0 <= c["replayed"] <= ref.k - min(d.step for d in plain.dormant)
+        others = ("created", "pruned_degree", "pruned_gate", "pruned_planarity")
+        assert all(c[key] == expected[key] for key in others + ("pruned_posterior",))
+        assert c["leaves"] == len(ref.leaves) >= 1
+        assert c["pruned_limit"] >= expected["pruned_limit"]
+        if limit is not None:
+            assert len(ref.leaves) <= limit
+        else:
+            assert c["pruned_limit"] == expected["pruned_limit"]
+            assert [h.key() for h in ref.leaves[: len(plain.leaves)]] == [
+                h.key() for h in plain.leaves
+            ]
+        assert math.fsum(h.posterior for h in ref.leaves) == pytest.approx(1.0)
+        assert len(ref.dormant) <= revival
+        keys = [d.sort_key() for d in ref.dormant]
+        assert keys == sorted(keys)
+        assert all(plain.next_serial <= d.serial < ref.next_serial for d in ref.dormant)
+        break  # the trackers differ from here on

@@ -541,17 +541,21 @@ def test_noise_free_walk_measures_true_features():
     np.testing.assert_array_equal(walk.initial_vertex_measurement, w.vertex_features[0])
 
 
+# The fields of a small valid walk, for tests that vary one of them.
+VALID_WALK = {
+    "initial_degree": 2,
+    "initial_vertex_measurement": [1.0],
+    "us": [0, 1],
+    "degrees": [2, 2],
+    "edge_measurements": [[1.0], [1.0]],
+    "vertex_measurements": [[1.0], [1.0]],
+    "true_vertices": [0, 1, 0],
+    "true_slots": [0, 0, 0],
+}
+
+
 def test_walk_validation():
-    ok = {
-        "initial_degree": 2,
-        "initial_vertex_measurement": [1.0],
-        "us": [0, 1],
-        "degrees": [2, 2],
-        "edge_measurements": [[1.0], [1.0]],
-        "vertex_measurements": [[1.0], [1.0]],
-        "true_vertices": [0, 1, 0],
-        "true_slots": [0, 0, 0],
-    }
+    ok = dict(VALID_WALK)
     assert len(Walk(**ok)) == 2
     for field, bad in [
         ("initial_degree", 0),
@@ -593,16 +597,7 @@ def test_walk_without_slips_is_unchanged():
 
 
 def test_walk_slips_field():
-    ok = {
-        "initial_degree": 2,
-        "initial_vertex_measurement": [1.0],
-        "us": [0, 1],
-        "degrees": [2, 2],
-        "edge_measurements": [[1.0], [1.0]],
-        "vertex_measurements": [[1.0], [1.0]],
-        "true_vertices": [0, 1, 0],
-        "true_slots": [0, 0, 0],
-    }
+    ok = dict(VALID_WALK)
     plain = Walk(**ok)
     assert plain.slips.tolist() == [0, 0]
     zeros = Walk(**ok, slips=[0, 0])

@@ -5,9 +5,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from topo_slam import worlds
-from topo_slam.simulation import World, true_hypothesis
+from topo_slam.simulation import World, random_walk, true_hypothesis
 
 needs_scipy = pytest.mark.skipif(
     importlib.util.find_spec("scipy") is None,
@@ -353,3 +355,54 @@ def test_make_walk_policies_and_reproducibility():
             assert nr.us[i] != 0
     with pytest.raises(ValueError, match="policy"):
         worlds.make_walk(placed, 5, 0, policy="teleport")
+
+
+# --------------------------------------------------------------------------------------
+# Wrong turns
+# --------------------------------------------------------------------------------------
+
+SLIP_PLACED = worlds.office_world(1)
+SLIP_LIBRARY = worlds.MeasurementLibrary.record(SLIP_PLACED, 0, trials=3)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    p_slip=st.sampled_from([0.0, 0.3, 0.9]),
+    policy=st.sampled_from(["uniform", "no_reversal"]),
+)
+def test_replay_follows_the_path_actually_driven(seed, p_slip, policy):
+    w, lib = SLIP_PLACED.world, SLIP_LIBRARY
+    walk = worlds.make_walk(w, 40, seed, policy=policy, p_slip=p_slip)
+    assert walk == random_walk(w, 40, np.random.default_rng(seed), policy=policy, p_slip=p_slip)
+    replayed = lib.replay(w, walk)
+    assert np.array_equal(replayed.slips, walk.slips) and np.array_equal(replayed.us, walk.us)
+    assert np.array_equal(replayed.true_vertices, walk.true_vertices)
+    assert np.array_equal(replayed.true_slots, walk.true_slots)
+    # The edge traversed is the one the robot arrived by, whatever it meant to take.
+    tv, ts = walk.true_vertices, walk.true_slots
+    edge_visits: dict[int, int] = {}
+    vertex_visits = {int(tv[0]): 1}
+    assert np.array_equal(replayed.initial_vertex_measurement, lib.vertex_measurement(tv[0], 0))
+    for i in range(len(walk)):
+        e, x = w.edge_id(int(tv[i + 1]), int(ts[i + 1])), int(tv[i + 1])
+        j, edge_visits[e] = edge_visits.get(e, 0), edge_visits.get(e, 0) + 1
+        assert np.array_equal(replayed.edge_measurements[i], lib.edge_measurement(e, j))
+        j, vertex_visits[x] = vertex_visits.get(x, 0), vertex_visits.get(x, 0) + 1
+        assert np.array_equal(replayed.vertex_measurements[i], lib.vertex_measurement(x, j))
+    assert true_hypothesis(w, replayed).key() == true_hypothesis(w, walk).key()
+    # make_walk with the library is the same replay.
+    assert worlds.make_walk(w, 40, seed, policy=policy, p_slip=p_slip, library=lib) == replayed
+
+
+def test_make_walk_with_wrong_turns():
+    w = SLIP_PLACED.world
+    walk = worlds.make_walk(w, 200, 3, p_slip=0.2)
+    assert np.count_nonzero(walk.slips) > 10
+    assert worlds.make_walk(w, 50, 3, p_slip=0.0) == worlds.make_walk(w, 50, 3)
+    assert worlds.make_walk(w, 50, 3, policy="explore", p_slip=0.0) == worlds.make_walk(
+        w, 50, 3, policy="explore"
+    )
+    with pytest.raises(ValueError, match="explore"):
+        worlds.make_walk(w, 50, 3, policy="explore", p_slip=0.1)
+    with pytest.raises(ValueError, match="p_slip"):
+        worlds.make_walk(w, 50, 3, p_slip=1.0)

@@ -52,6 +52,7 @@ fuzz_target!(|data: &[u8]| {
             0 => None,
             n => Some(usize::from(n) * 3),
         },
+        collapse: (flags & 64 != 0).then(|| b.f64()),
         threads: 1 + b.u8() as usize % 2,
         ..Options::new(edge_noise, vertex_noise)
     };

@@ -138,6 +138,7 @@ class TopoSlam:
         edge_prior: tuple[ArrayLike, ArrayLike] | None = None,
         vertex_prior: tuple[ArrayLike, ArrayLike] | None = None,
         revival: int | None = None,
+        collapse: float | None = None,
         threads: int | None = None,
     ) -> TopoSlam:
         """Start at a place with ``initial_degree`` corridors and its measurement."""
@@ -208,6 +209,9 @@ class TopoSlam:
     @property
     def revival(self) -> int | None:
         """Dropped branches kept for revival, or ``None`` when revival is off."""
+    @property
+    def collapse(self) -> float | None:
+        """Revive also when the best leaf's log-likelihood gain in a step is below ``-collapse``."""
     @property
     def num_dormant(self) -> int:
         """Dormant branches kept for revival now."""

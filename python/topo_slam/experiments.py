@@ -215,7 +215,8 @@ class TruthTracker:
     """The true hypothesis of a walk, built step by step (MODEL.md section 6).
 
     ``key`` after each :meth:`advance` equals ``simulation.true_hypothesis(world, walk,
-    k).key()``; ``d2_edge``/``d2_vertex`` are the squared Mahalanobis distances the
+    k).key()``: the path actually driven, wrong turns (``walk.slips``) included;
+    ``d2_edge``/``d2_vertex`` are the squared Mahalanobis distances the
     gate sees for the truth at that step (NaN for a new element), from the truth's own
     running means, with ``C = (1 + 1/M) R``.
     """
@@ -262,7 +263,9 @@ class TruthTracker:
         w_, tv, ts = self.world, self.walk.true_vertices, self.walk.true_slots
         v, a = int(tv[i]), int(ts[i])
         w, t = int(tv[i + 1]), int(ts[i + 1])
-        beta = (a + int(self.walk.us[i])) % w_.degree(v)
+        slips = getattr(self.walk, "slips", None)
+        slip = 0 if slips is None else int(slips[i])  # the wrong turn taken, if any
+        beta = (a + int(self.walk.us[i]) + slip) % w_.degree(v)
         ze = np.asarray(self.walk.edge_measurements[i], dtype=np.float64)
         zv = np.asarray(self.walk.vertex_measurements[i], dtype=np.float64)
         e = w_.edge_id(v, beta)
@@ -1168,6 +1171,13 @@ EVIDENCE_CONFIGS: dict[str, dict] = {
     "revival": {"revival": 1000},
     "predictive": {"likelihood": "predictive"},
     "predictive+revival": {"likelihood": "predictive", "revival": 1000},
+    "revival=10^4+collapse=4": {"revival": 10_000, "collapse": 4.0},
+    "gate=25 tau=1e-9 revival=10^4+collapse=4": {
+        "gate": 25.0,
+        "posterior_threshold": 1e-9,
+        "revival": 10_000,
+        "collapse": 4.0,
+    },
 }
 
 

@@ -168,8 +168,12 @@ def hypothesis_layout(hypothesis, world, walk, steps=None):
     ``x`` (or -1 if the replay does not reach it), ``visits[x]`` the set of all of them.
     Also returns per map edge the set of world edges it stood for, as a third value.
     ``steps``: how many steps of the walk the hypothesis has seen (default: all).
-    Raises ValueError if the walk cannot be replayed on the map.
+    With wrong turns the map side follows the hypothesis's own departures
+    (``topo_slam.maps.hypothesis_slips``) and the world side the path truly driven
+    (``walk.slips``). Raises ValueError if the walk cannot be replayed on the map.
     """
+    from topo_slam.maps import hypothesis_slips
+
     slots = hypothesis.slots
     n = len(slots)
     first = [-1] * n
@@ -184,14 +188,18 @@ def hypothesis_layout(hypothesis, world, walk, steps=None):
     first[0] = int(tv[0])
     visits[0].add(int(tv[0]))
     steps = len(walk) if steps is None else int(steps)
+    offsets = hypothesis_slips(hypothesis, walk, steps)  # the map's departures
+    true_slips = getattr(walk, "slips", None)  # the world's departures
+    if true_slips is None:
+        true_slips = np.zeros(steps, dtype=np.int64)
     for i in range(steps):
         deg = len(slots[v])
-        beta = (a + int(walk.us[i])) % deg
+        beta = (a + int(walk.us[i]) + int(offsets[i])) % deg
         twin = slots[v][beta]
         if twin is None:
             raise ValueError(f"step {i + 1} leaves map vertex {v} by unexplored slot {beta}")
         wv = int(tv[i])
-        wbeta = (int(ts[i]) + int(walk.us[i])) % world.degree(wv)
+        wbeta = (int(ts[i]) + int(walk.us[i]) + int(true_slips[i])) % world.degree(wv)
         edge_world[edge_index[v, beta]].add(world.edge_id(wv, wbeta))
         v, a = twin
         if first[v] < 0:

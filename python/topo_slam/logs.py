@@ -4,8 +4,8 @@ A *log* holds the tracker's inputs (MODEL.md section 2): the start place's degre
 measurement, then per step ``k = 1..K`` the motion input ``u``, the degree seen at the
 arrival place and the edge and vertex measurements ``z_e``, ``z_v``. It may also carry
 free-form metadata and, for simulated walks, the ground truth (the world vertex and the
-world slot the robot arrived by at every time ``0..K``). ``docs/log-format.md`` specifies
-both file formats:
+world slot the robot arrived by at every time ``0..K``, and per step the wrong turn taken,
+if any: ``slips``). ``docs/log-format.md`` specifies both file formats:
 
 - ``.jsonl``: a start record on the first non-blank line, then one step record per line;
   easy to write from any robot stack, append-friendly, readable in a text editor.
@@ -168,6 +168,11 @@ class MeasurementLog:
     ``initial_vertex_measurement``. ``meta`` is any JSON object (stored as a copy).
     ``true_vertices`` / ``true_slots`` (both or neither, ``(K + 1,)``) are the world vertex
     and the world slot the robot arrived by at times ``0..K``, as in ``simulation.Walk``.
+    ``slips`` ``(K,)`` belongs to the ground truth too: the offset (0, +1 or -1) of the slot
+    the robot actually left by at each step relative to the intended ``(arrival + u) mod
+    degree`` (``Walk.slips``, docs/beyond-the-paper.md). With the truth it is always an
+    array (None or omitted: no wrong turns, all zeros); without the truth it is None (an
+    all-zero array is accepted and dropped, anything else raises).
     A log with no steps has ``edge_measurements`` of shape ``(0, d_e)``; ``d_e`` is 0 when
     unknown. Arrays are stored read-only; invalid content raises ``ValueError``.
     """
@@ -181,6 +186,7 @@ class MeasurementLog:
     meta: dict = field(default_factory=dict)
     true_vertices: np.ndarray | None = None
     true_slots: np.ndarray | None = None
+    slips: np.ndarray | None = None
 
     def __post_init__(self):
         put = object.__setattr__
@@ -211,6 +217,19 @@ class MeasurementLog:
         if self.true_vertices is not None:
             put(self, "true_vertices", _int_array(self.true_vertices, "true_vertices", k + 1, 0))
             put(self, "true_slots", _int_array(self.true_slots, "true_slots", k + 1, 0))
+        if self.slips is not None or self.true_vertices is not None:
+            slips = np.zeros(k, np.int64) if self.slips is None else self.slips
+            slips = _int_array(slips, "slips", k, -1)
+            if slips.size and int(slips.max()) > 1:
+                i = int(np.argmax(slips))
+                raise ValueError(f"slips must be 0, +1 or -1, got {int(slips[i])} at index {i}")
+            if self.true_vertices is None:
+                if np.any(slips):
+                    raise ValueError(
+                        "slips belong to the ground truth: give true_vertices and true_slots"
+                    )
+                slips = None
+            put(self, "slips", slips)
 
     # --- sizes ------------------------------------------------------------------------
 
@@ -234,6 +253,17 @@ class MeasurementLog:
         if self.true_vertices is None or self.true_slots is None:
             raise ValueError("the log has no ground truth (true_vertices / true_slots)")
         return self.true_vertices, self.true_slots
+
+    def _slips(self) -> np.ndarray:
+        """The slips of a log with ground truth (zeros if it has no wrong turns)."""
+        if self.slips is None:  # only without the truth; __post_init__ fills it otherwise
+            return np.zeros(len(self), dtype=np.int64)
+        return self.slips
+
+    @property
+    def num_slips(self) -> int:
+        """How many steps of the ground truth are wrong turns (0 without the truth)."""
+        return 0 if self.slips is None else int(np.count_nonzero(self.slips))
 
     def steps(self):
         """Yield ``(u, degree, z_e, z_v)`` per step, as ``TopoSlam.step`` takes them."""
@@ -266,6 +296,7 @@ class MeasurementLog:
             vertex_measurements=self.vertex_measurements,
             true_vertices=tv,
             true_slots=ts,
+            slips=self._slips(),
         )
 
     def _edge_rows(self) -> np.ndarray:
@@ -275,7 +306,7 @@ class MeasurementLog:
 
 
 def from_walk(walk: simulation.Walk, meta: dict | None = None) -> MeasurementLog:
-    """A log of a simulated walk, ground truth included."""
+    """A log of a simulated walk, with its ground truth (wrong turns included)."""
     return MeasurementLog(
         initial_degree=walk.initial_degree,
         initial_vertex_measurement=walk.initial_vertex_measurement,
@@ -286,6 +317,7 @@ def from_walk(walk: simulation.Walk, meta: dict | None = None) -> MeasurementLog
         meta={} if meta is None else meta,
         true_vertices=walk.true_vertices,
         true_slots=walk.true_slots,
+        slips=walk.slips,
     )
 
 
@@ -333,9 +365,10 @@ def _completion(log: MeasurementLog):
     if sum(deg) > _MAX_TRUTH_SLOTS:
         raise ValueError("ground truth: the visited places have too many corridors to check")
     rows: list[list[Any]] = [[None] * d for d in deg]  # (vertex, slot) twins once joined
-    for i, u in enumerate(int(u) for u in log.us):
+    slips = log._slips()
+    for i, (u, slip) in enumerate(zip(log.us.tolist(), slips.tolist())):
         x, a = index[tv[i]], ts[i]
-        beta = (a + u) % deg[x]
+        beta = (a + u + slip) % deg[x]  # the slot actually left by
         y, t = index[tv[i + 1]], ts[i + 1]
         if (x, beta) == (y, t):
             raise ValueError(
@@ -372,6 +405,7 @@ def _completion(log: MeasurementLog):
         vertex_measurements=log.vertex_measurements,
         true_vertices=np.array([index[v] for v in tv], dtype=np.int64),
         true_slots=np.array(ts, dtype=np.int64),
+        slips=slips,
     )
     return world, walk, labels
 
@@ -465,11 +499,14 @@ def _jsonl_lines(log: MeasurementLog):
     us, degrees = log.us.tolist(), log.degrees.tolist()
     ze, zv = log.edge_measurements.tolist(), log.vertex_measurements.tolist()
     tv, ts = (truth[0].tolist(), truth[1].tolist()) if truth is not None else ([], [])
+    slips = log._slips().tolist()
     for i in range(len(log)):
         rec = {"type": "step", "u": us[i], "degree": degrees[i], "z_e": ze[i], "z_v": zv[i]}
         if truth is not None:
             rec["true_vertex"] = tv[i + 1]
             rec["true_slot"] = ts[i + 1]
+            if slips[i]:  # written only for a wrong turn; absent means 0
+                rec["slip"] = slips[i]
         yield _dumps(rec)
 
 
@@ -527,12 +564,12 @@ def _get(rec: dict, key: str, what: str):
     return rec[key]
 
 
-def _json_int(value, key: str, lo: int = _INT64_MIN) -> int:
+def _json_int(value, key: str, lo: int = _INT64_MIN, hi: int = _INT64_MAX) -> int:
     # JSON true/false arrive as bool, a subclass of int; 2.0 arrives as a float.
     if isinstance(value, bool) or not isinstance(value, int):
         raise _LineError(f"{key!r} must be an integer, got {_show(value)}")
-    if not lo <= value <= _INT64_MAX:
-        raise _LineError(f"{key!r} must be in {lo}..{_INT64_MAX}, got {value}")
+    if not lo <= value <= hi:
+        raise _LineError(f"{key!r} must be in {lo}..{hi}, got {value}")
     return value
 
 
@@ -585,7 +622,8 @@ def read_jsonl(path) -> MeasurementLog:
     JSON, NaN/Infinity, duplicate keys, a missing key, a wrong type such as ``true`` or
     ``2.0`` where an integer belongs, a non-finite or out-of-range number, dimensions that
     differ from earlier lines, a step before the start record, a second start record, an
-    unknown record type, a newer version), ``OSError`` if the file cannot be read.
+    unknown record type, a newer version, a ``slip`` other than -1, 0 or 1 or in a log
+    without ground truth), ``OSError`` if the file cannot be read.
     """
     path = Path(path)
     data = path.read_bytes()
@@ -602,6 +640,7 @@ def read_jsonl(path) -> MeasurementLog:
     zv: list[list[float]] = []
     tv: list[int] = []
     ts: list[int] = []
+    slips: list[int] = []
     for lineno, raw in enumerate(data.split(b"\n"), start=1):
         if not raw.strip():
             continue
@@ -680,6 +719,14 @@ def read_jsonl(path) -> MeasurementLog:
                         f" initial_vertex_measurement (line {start_line}) has {len(z0)}"
                     )
                 truth = _truth_pair(rec, what, truth0 is not None)
+                slip = 0
+                if "slip" in rec:
+                    if truth is None:
+                        raise _LineError(
+                            "step record has 'slip' but no ground truth ('slip' belongs to"
+                            " the ground truth: 'true_vertex'/'true_slot')"
+                        )
+                    slip = _json_int(rec["slip"], "slip", -1, 1)
                 us.append(u)
                 degrees.append(degree)
                 ze.append(z_e)
@@ -687,6 +734,7 @@ def read_jsonl(path) -> MeasurementLog:
                 if truth is not None:
                     tv.append(truth[0])
                     ts.append(truth[1])
+                    slips.append(slip)
             elif isinstance(kind, str):
                 raise _LineError(f"unknown record type {kind!r} (expected 'start' or 'step')")
             else:
@@ -707,6 +755,7 @@ def read_jsonl(path) -> MeasurementLog:
             meta=meta,
             true_vertices=None if truth0 is None else np.array(tv, dtype=np.int64),
             true_slots=None if truth0 is None else np.array(ts, dtype=np.int64),
+            slips=None if truth0 is None else np.array(slips, dtype=np.int64),
         )
     except ValueError as exc:  # every field was checked line by line; kept as a guard
         raise ValueError(f"{path}: {exc}") from None
@@ -728,7 +777,8 @@ _NPZ_REQUIRED = (
 )
 
 
-_NPZ_FIELDS = frozenset(_NPZ_REQUIRED) | {"meta", "true_vertices", "true_slots"}
+_NPZ_OPTIONAL = ("meta", "true_vertices", "true_slots", "slips")
+_NPZ_FIELDS = frozenset(_NPZ_REQUIRED) | frozenset(_NPZ_OPTIONAL)
 
 
 def write_npz(path, log: MeasurementLog) -> None:
@@ -747,6 +797,8 @@ def write_npz(path, log: MeasurementLog) -> None:
     }
     if log.has_truth:
         arrays["true_vertices"], arrays["true_slots"] = log._truth()
+        if log.num_slips:  # written only when there is a wrong turn; absent means zeros
+            arrays["slips"] = log._slips()
     _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
@@ -785,9 +837,7 @@ def read_npz(path) -> MeasurementLog:
             for name in _NPZ_REQUIRED:
                 if name not in names:
                     raise ValueError(f"{path}: missing array {name!r}")
-            wanted = list(_NPZ_REQUIRED) + [
-                n for n in ("meta", "true_vertices", "true_slots") if n in names
-            ]
+            wanted = list(_NPZ_REQUIRED) + [n for n in _NPZ_OPTIONAL if n in names]
             for name in wanted:
                 try:
                     arrays[name] = npz[name]
@@ -822,7 +872,12 @@ def read_npz(path) -> MeasurementLog:
                 raise ValueError("array 'meta' must hold a JSON object")
         if ("true_vertices" in arrays) != ("true_slots" in arrays):
             raise ValueError("arrays 'true_vertices' and 'true_slots' must be present together")
-        for name in ("us", "degrees", "true_vertices", "true_slots"):
+        if "slips" in arrays and "true_vertices" not in arrays:
+            raise ValueError(
+                "array 'slips' belongs to the ground truth: 'true_vertices' and 'true_slots'"
+                " are missing"
+            )
+        for name in ("us", "degrees", "true_vertices", "true_slots", "slips"):
             if name in arrays and arrays[name].dtype.kind == "b":
                 raise ValueError(f"array {name!r} must hold integers, got dtype bool")
         for name in ("initial_vertex_measurement", "edge_measurements", "vertex_measurements"):
@@ -838,6 +893,7 @@ def read_npz(path) -> MeasurementLog:
             meta=meta,
             true_vertices=arrays.get("true_vertices"),
             true_slots=arrays.get("true_slots"),
+            slips=arrays.get("slips"),
         )
     except ValueError as exc:
         msg = str(exc)
@@ -886,6 +942,14 @@ def _log_path(text: str) -> str:
     if Path(text).suffix.lower() not in SUFFIXES:
         raise argparse.ArgumentTypeError(f"must end in .jsonl or .npz, got {text!r}")
     return text
+
+
+def _slip_probability(text: str) -> float:
+    """A probability of a wrong turn in ``[0, 1)``."""
+    value = argtypes.real(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text!r}")
+    return value
 
 
 def _one_line(exc) -> str:
@@ -1132,9 +1196,10 @@ def run_log(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _fail(prog, f"cannot create {outdir}: {exc}")
 
+    slipped = f" ({log.num_slips} wrong turns)" if log.num_slips else ""
     print(
         f"log: {args.log}: {len(log)} steps, edge dim {log.edge_dim}, vertex dim"
-        f" {log.vertex_dim}, ground truth {'yes' if log.has_truth else 'no'}",
+        f" {log.vertex_dim}, ground truth {'yes' if log.has_truth else 'no'}{slipped}",
         file=out,
     )
     print(
@@ -1273,7 +1338,9 @@ def add_simulate_cli(subparsers) -> None:
             " (simulation.default_world()) and write it as a measurement log with ground"
             " truth (.jsonl or .npz by the suffix of LOG, docs/log-format.md). The log's"
             " meta records the noise variances, which `topo-slam run` then uses by"
-            " default. Exit status: 0 done, 1 cannot write, 2 bad arguments."
+            " default. With --p-slip the robot sometimes takes a wrong turn; the ground"
+            " truth records it (per step 'slip'). Exit status: 0 done, 1 cannot write,"
+            " 2 bad arguments."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -1302,11 +1369,24 @@ def add_simulate_cli(subparsers) -> None:
         default="no_reversal",
         help="how the simulated robot picks its next corridor",
     )
+    p.add_argument(
+        "--p-slip",
+        type=_slip_probability,
+        default=0.0,
+        metavar="P",
+        help="probability of a wrong turn per step, in [0, 1): the robot reports the"
+        " intended u but leaves by a neighbouring corridor (recorded in the ground truth)",
+    )
     p.set_defaults(run=run_simulate)
 
 
-def simulate_log(steps: int, seed: int, *, edge_sd=0.1, vertex_sd=0.1, policy="no_reversal"):
-    """The log ``topo-slam simulate`` writes: a walk in the default world, with truth."""
+def simulate_log(
+    steps: int, seed: int, *, edge_sd=0.1, vertex_sd=0.1, policy="no_reversal", p_slip=0.0
+):
+    """The log ``topo-slam simulate`` writes: a walk in the default world, with truth.
+
+    ``p_slip > 0`` simulates wrong turns (``simulation.random_walk``) and records it in
+    ``meta.p_slip``; with ``p_slip == 0`` the log is as without the option."""
     world = simulation.default_world()
     walk = simulation.random_walk(
         world,
@@ -1315,6 +1395,7 @@ def simulate_log(steps: int, seed: int, *, edge_sd=0.1, vertex_sd=0.1, policy="n
         edge_sd=edge_sd,
         vertex_sd=vertex_sd,
         policy=policy,
+        p_slip=p_slip,
     )
     meta = {
         "source": "topo-slam simulate",
@@ -1327,22 +1408,31 @@ def simulate_log(steps: int, seed: int, *, edge_sd=0.1, vertex_sd=0.1, policy="n
         "edge_noise": edge_sd**2,
         "vertex_noise": vertex_sd**2,
     }
+    if p_slip:
+        meta["p_slip"] = p_slip
     return from_walk(walk, meta)
 
 
 def run_simulate(args: argparse.Namespace) -> int:
     """Run ``topo-slam simulate``; returns the exit code (0 ok, 1 error)."""
     prog = f"{PROG} simulate"
+    p_slip = getattr(args, "p_slip", 0.0)
     log = simulate_log(
-        args.steps, args.seed, edge_sd=args.edge_sd, vertex_sd=args.vertex_sd, policy=args.policy
+        args.steps,
+        args.seed,
+        edge_sd=args.edge_sd,
+        vertex_sd=args.vertex_sd,
+        policy=args.policy,
+        p_slip=p_slip,
     )
     try:
         write_log(args.out, log)
     except (OSError, ValueError) as exc:
         return _fail(prog, f"cannot write {args.out}: {exc}")
+    slipped = f", p_slip {p_slip:g}: {log.num_slips} wrong turns" if p_slip else ""
     print(
         f"wrote {args.out}: {len(log)} steps in the default world (seed {args.seed}, policy"
-        f" {args.policy}), with ground truth",
+        f" {args.policy}{slipped}), with ground truth",
         file=sys.stdout,
     )
     return 0

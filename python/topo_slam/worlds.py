@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from topo_slam import simulation
 from topo_slam.simulation import Walk, World, random_walk, scripted_walk
 
 __all__ = [
@@ -1097,7 +1098,11 @@ class MeasurementLibrary:
         return self._record(1, vertex, visit)
 
     def replay(self, world: World, walk: Walk) -> Walk:
-        """``walk`` with its measurements replaced by library records (motions kept)."""
+        """``walk`` with its measurements replaced by library records (motions kept).
+
+        The records follow the path actually driven: step ``i`` traverses the world edge
+        at slot ``(true_slots[i] + us[i] + slips[i]) mod deg`` (``Walk.slips``, wrong
+        turns included), and the walk's slips are kept."""
         if len(self.edge_class) != world.num_edges or len(self.vertex_class) != (
             world.num_vertices
         ):
@@ -1113,9 +1118,10 @@ class MeasurementLibrary:
 
         z0 = self.vertex_measurement(int(tv[0]), visit(vv, int(tv[0])))
         ze, zv = [], []
+        slips = np.zeros(len(walk), np.int64) if walk.slips is None else walk.slips
         for i in range(len(walk)):
             v, a = int(tv[i]), int(ts[i])
-            beta = (a + int(walk.us[i])) % world.degree(v)
+            beta = (a + int(walk.us[i]) + int(slips[i])) % world.degree(v)
             e = world.edge_id(v, beta)
             ze.append(self.edge_measurement(e, visit(ev, e)))
             w = int(tv[i + 1])
@@ -1131,6 +1137,7 @@ class MeasurementLibrary:
             vertex_measurements=np.array(zv).reshape(len(walk), d_v),
             true_vertices=walk.true_vertices,
             true_slots=walk.true_slots,
+            slips=slips,
         )
 
     # --- statistics -------------------------------------------------------------------
@@ -1296,16 +1303,21 @@ def make_walk(
     edge_sd=0.1,
     vertex_sd=0.1,
     library: MeasurementLibrary | None = None,
+    p_slip: float = 0.0,
 ) -> Walk:
     """A walk with any of ``POLICIES``; measurements from noise or from ``library``.
 
     ``"uniform"`` and ``"no_reversal"`` are ``simulation.random_walk``'s; ``"explore"``
     is :func:`explore_walk`. With a library, the walk's noise is replaced by replayed
-    records (``MeasurementLibrary.replay``).
+    records (``MeasurementLibrary.replay``, which follows the path actually driven).
+    ``p_slip``: wrong turns as in ``simulation.random_walk`` (``"uniform"`` and
+    ``"no_reversal"`` only; ``"explore"`` plans every turn and refuses ``p_slip > 0``).
     """
     rng = _rng(rng)
     w = world.world if isinstance(world, PlacedWorld) else world
     if policy == "explore":
+        if simulation._slip_probability(p_slip) > 0.0:
+            raise ValueError("policy 'explore' does not simulate wrong turns; use p_slip=0")
         return explore_walk(
             w,
             steps,
@@ -1327,5 +1339,6 @@ def make_walk(
         edge_sd=edge_sd,
         vertex_sd=vertex_sd,
         policy=policy,
+        p_slip=p_slip,
     )
     return library.replay(w, walk) if library is not None else walk

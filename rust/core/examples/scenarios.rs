@@ -73,6 +73,7 @@ fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
         gate,
         posterior_threshold: tau,
         planarity,
+        threads: 1,
         ..Options::new(
             Noise::isotropic("edge_noise", sd * sd).unwrap(),
             Noise::isotropic("vertex_noise", sd * sd).unwrap(),
@@ -116,14 +117,6 @@ fn main() {
             sd: 0.2,
             gate: Some(16.0),
             tau: 1e-9,
-        },
-        Case {
-            name: "office 8x6, tau 1e-15",
-            world: office(8, 6, 0.6, 0.5, 7),
-            steps: 150,
-            sd: 0.2,
-            gate: Some(16.0),
-            tau: 1e-15,
         },
         Case {
             name: "office 5x4, exhaustive",

@@ -54,6 +54,8 @@ pub struct Options {
     pub likelihood: Likelihood,
     /// Dropped branches kept for revival; `None` disables revival.
     pub revival: Option<usize>,
+    /// Also revive when the best leaf's log-likelihood gain in a step is below `-collapse`.
+    pub collapse: Option<f64>,
     /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
     /// on it, so checkpoints do not record it.
     pub threads: usize,
@@ -85,6 +87,7 @@ impl Options {
             p_slip: 0.0,
             likelihood: Likelihood::Paper,
             revival: None,
+            collapse: None,
             threads: 0,
         }
     }
@@ -123,6 +126,14 @@ impl Options {
         ] {
             if let Some(g) = prior {
                 check_vector(name, &g.mean, g.covariance.dim())?;
+            }
+        }
+        if let Some(c) = self.collapse {
+            if self.revival.is_none() || !c.is_finite() || c <= 0.0 {
+                return Err(Error::invalid(
+                    "collapse",
+                    format!("is a log-likelihood drop, finite and > 0, and needs revival (the dormant branches it revives); got {c}{}", if self.revival.is_none() { " without revival" } else { "" }),
+                ));
             }
         }
         let p = self.p_slip;
@@ -300,6 +311,8 @@ pub struct Tracker {
     pool: OnceLock<Arc<rayon::ThreadPool>>,
     /// Buffers of the expansion's runs (never part of the tracker's state).
     runs: Vec<Run>,
+    /// The best leaf's log-likelihood gain in the last pass (for `collapse`).
+    best_gain: f64,
 }
 
 impl Clone for Tracker {
@@ -316,6 +329,7 @@ impl Clone for Tracker {
             history: self.history.clone(),
             pool: self.pool.clone(),
             runs: Vec::new(),
+            best_gain: self.best_gain,
         }
     }
 }
@@ -440,6 +454,7 @@ impl Tracker {
             history,
             pool: OnceLock::new(),
             runs: Vec::new(),
+            best_gain: 0.0,
         })
     }
 
@@ -532,7 +547,7 @@ impl Tracker {
     fn advance(&mut self, interrupted: &mut dyn FnMut() -> bool) -> Result<StepReport> {
         let target = self.k + 1;
         let lost = match self.pass(interrupted) {
-            Ok(report) => return Ok(report),
+            Ok(report) => return Ok(self.unless_collapsed(report, interrupted)),
             Err(Failure::Error(e)) => return Err(e),
             Err(Failure::Lost(lost)) => lost,
         };
@@ -549,6 +564,97 @@ impl Tracker {
             *self = before;
         }
         result
+    }
+
+    /// `report`'s step, completed, with the collapse revival when its best leaf's fit
+    /// collapsed (docs/beyond-the-paper.md); abandoned (the step as it completed) when a
+    /// replay pass fails otherwise than by losing its leaves.
+    fn unless_collapsed(
+        &mut self,
+        report: StepReport,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> StepReport {
+        let Some(c) = self.options.collapse else {
+            return report;
+        };
+        if self.dormant.is_empty() || self.best_gain >= -c {
+            return report;
+        }
+        let before = self.clone();
+        match self.revive_all(report, interrupted) {
+            Ok(r) => r,
+            Err(_) => {
+                *self = before;
+                report
+            }
+        }
+    }
+
+    /// Replay the whole dormant set to the current step and add its leaves to the step's.
+    fn revive_all(
+        &mut self,
+        mut report: StepReport,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<StepReport> {
+        let k = self.k;
+        let dormant = std::mem::take(&mut self.dormant);
+        let own = std::mem::take(&mut self.leaves);
+        self.log_post.clear();
+        let j0 = dormant.iter().map(|d| d.step).min().unwrap_or(k);
+        let at = |i: usize| dormant.iter().filter(move |d| d.step == i).map(|d| d.node);
+        let mut passes = 0u64;
+        for i in j0..k {
+            self.leaves.extend(at(i));
+            if self.leaves.is_empty() {
+                continue;
+            }
+            self.log_post = vec![0.0; self.leaves.len()];
+            self.k = i;
+            passes += 1;
+            match self.pass(interrupted) {
+                Ok(_) => {}
+                Err(Failure::Lost(_)) => self.abandon_leaves(),
+                Err(Failure::Error(e)) => return Err(e),
+            }
+        }
+        self.k = k;
+        let replayed: Vec<NodeId> = std::mem::take(&mut self.leaves)
+            .into_iter()
+            .chain(at(k))
+            .collect();
+        let mut leaves: Vec<NodeId> = own.into_iter().chain(replayed).collect();
+        let ln_k = (k as f64).ln();
+        let scores: Vec<f64> = leaves
+            .iter()
+            .map(|&l| {
+                let n = self.tree.node(l);
+                n.log_lik - f64::from(n.extent.vertices) * ln_k
+            })
+            .collect();
+        let mut posts = log_normalise_posts(&scores);
+        if let Some(max) = self.options.max_hypotheses.filter(|&m| leaves.len() > m) {
+            let keep = keep_best(&posts, max);
+            let (mut kept, mut kept_posts) = (Vec::with_capacity(max), Vec::with_capacity(max));
+            for (j, (&leaf, &p)) in leaves.iter().zip(&posts).enumerate() {
+                if keep[j] {
+                    kept.push(leaf);
+                    kept_posts.push(p);
+                } else {
+                    self.tree.release(leaf, true);
+                    report.pruned_limit += 1;
+                }
+            }
+            leaves = kept;
+            posts = log_normalise_posts(&kept_posts);
+        }
+        let tips: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
+        self.tree.fold_chains(leaves.iter().copied().chain(tips));
+        report.revivals += dormant.len() as u64;
+        report.replayed += passes;
+        report.leaves = leaves.len() as u64;
+        self.leaves = leaves;
+        self.log_post = posts;
+        Ok(report)
     }
 
     /// Revive dormant branches and replay from them until step `target` has leaves.
@@ -859,9 +965,12 @@ impl Tracker {
 
         // Commit: nothing below can fail.
         let mut leaves = Vec::with_capacity(survivors.len());
+        self.best_gain = f64::NEG_INFINITY;
         for &(bi, i) in &survivors {
             let b = &broods[bi];
             let kid = &b.kids[i];
+            let gain = kid.spec.log_lik - self.tree.node(kid.spec.parent).log_lik;
+            self.best_gain = self.best_gain.max(gain);
             leaves.push(
                 self.tree
                     .add_child(kid.spec.clone(), &b.means[i * stride..(i + 1) * stride]),
@@ -1703,6 +1812,8 @@ impl Tracker {
         encode_prior(&mut out, o.vertex_prior());
         out.u8(u8::from(o.revival.is_some()));
         out.u64(o.revival.unwrap_or(0) as u64);
+        out.u8(u8::from(o.collapse.is_some()));
+        out.f64(o.collapse.unwrap_or(0.0));
         out.u32(self.d_e.map_or(u32::MAX, |d| d as u32));
         out.u32(self.d_v as u32);
         out.u64(self.k as u64);
@@ -1770,6 +1881,8 @@ impl Tracker {
         };
         let has_revival = input.u8()? != 0;
         let revival = input.u64()?;
+        let has_collapse = input.u8()? != 0;
+        let collapse = input.f64()?;
         let options = Options {
             edge_noise,
             vertex_noise,
@@ -1783,6 +1896,7 @@ impl Tracker {
             p_slip,
             likelihood,
             revival: has_revival.then_some(revival as usize),
+            collapse: has_collapse.then_some(collapse),
             threads,
         };
         options.validate().map_err(|e| input.fail(&e.to_string()))?;
@@ -1910,6 +2024,7 @@ impl Tracker {
             history,
             pool: OnceLock::new(),
             runs: Vec::new(),
+            best_gain: 0.0,
         };
         tracker.check_maps().map_err(|what| input.fail(what))?;
         Ok(tracker)

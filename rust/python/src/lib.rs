@@ -293,8 +293,8 @@ impl TopoSlam {
                         on_limit = Given::Default, p_slip = Given::Default,
                         likelihood = Given::Default, edge_prior = Given::Default,
                         vertex_prior = Given::Default, revival = Given::Default,
-                        threads = Given::Default),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, threads=None)")]
+                        collapse = Given::Default, threads = Given::Default),
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, threads=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new(
         initial_degree: &Bound<'_, PyAny>,
@@ -313,6 +313,7 @@ impl TopoSlam {
         edge_prior: Given<'_>,
         vertex_prior: Given<'_>,
         revival: Given<'_>,
+        collapse: Given<'_>,
         threads: Given<'_>,
     ) -> PyResult<Self> {
         let defaults = core::Options::new(
@@ -395,6 +396,10 @@ impl TopoSlam {
                     })?)
                 }
                 _ => defaults.revival,
+            },
+            collapse: match collapse {
+                Given::Value(v) if !v.is_none() => Some(convert::real(&v, "collapse")?),
+                _ => defaults.collapse,
             },
             threads: match &threads {
                 Given::Value(v) => threads_arg(Some(v))?,
@@ -618,6 +623,11 @@ impl TopoSlam {
     #[getter]
     fn revival(&self) -> Option<usize> {
         self.tracker.options().revival
+    }
+    /// The log-likelihood drop of the best leaf in a step that also revives, or `None`.
+    #[getter]
+    fn collapse(&self) -> Option<f64> {
+        self.tracker.options().collapse
     }
     /// Dormant branches kept for revival now.
     #[getter]
