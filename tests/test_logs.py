@@ -671,11 +671,15 @@ def test_run_options_reach_the_tracker(tmp_path):
         posterior_threshold=0.0,
         planarity=False,
         max_hypotheses=7,
+        p_slip=0.05,
+        revival=20,
+        collapse=3.0,
     )
     world, walk, slam, reports, best_per_step = independent(40, 5, **options)
     outdir = tmp_path / "out"
     argv = ["run", log_path, "--out", outdir, "--edge-noise", "0.02", "--vertex-noise", "0.03"]
     argv += ["--gate", "none", "--threshold", "0", "--no-planarity", "--max-hypotheses", "7"]
+    argv += ["--p-slip", "0.05", "--revival", "20", "--collapse", "3", "--threads", "2"]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         assert cli(*argv) == 0
@@ -690,6 +694,10 @@ def test_run_options_reach_the_tracker(tmp_path):
         "planarity": False,
         "max_hypotheses": 7,
         "on_limit": "keep_best",
+        "p_slip": 0.05,
+        "likelihood": "paper",
+        "revival": 20,
+        "collapse": 3.0,
     }
     assert sum(r.pruned_limit for r in reports) > 0
 

@@ -68,3 +68,11 @@ def threshold(text: str) -> float:
     if not 0 <= value < 1:
         raise argparse.ArgumentTypeError(f"must be in [0, 1) (0 disables), got {text!r}")
     return value
+
+
+def probability(text: str) -> float:
+    """A probability in ``[0, 1)`` (of a wrong turn: 1 would leave no intended departure)."""
+    value = real(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text!r}")
+    return value

@@ -944,14 +944,6 @@ def _log_path(text: str) -> str:
     return text
 
 
-def _slip_probability(text: str) -> float:
-    """A probability of a wrong turn in ``[0, 1)``."""
-    value = argtypes.real(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text!r}")
-    return value
-
-
 def _one_line(exc) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
@@ -1048,6 +1040,40 @@ def add_cli(subparsers) -> None:
         choices=("keep_best", "raise"),
         default="keep_best",
         help="with --max-hypotheses: keep the N most probable, or stop with exit status 1",
+    )
+    p.add_argument(
+        "--p-slip",
+        type=argtypes.probability,
+        default=0.0,
+        metavar="P",
+        help="probability of a wrong turn (leaving by a neighbouring slot) the tracker models",
+    )
+    p.add_argument(
+        "--likelihood",
+        choices=("paper", "predictive"),
+        default="paper",
+        help="the paper's likelihood, or full Gaussian densities with fitted priors",
+    )
+    p.add_argument(
+        "--revival",
+        type=argtypes.int_at_least(1),
+        default=None,
+        metavar="B",
+        help="keep B dropped branches and revive the best when no leaf survives",
+    )
+    p.add_argument(
+        "--collapse",
+        type=argtypes.positive_float,
+        default=None,
+        metavar="C",
+        help="with --revival: also revive when the best leaf loses more than C in a step",
+    )
+    p.add_argument(
+        "--threads",
+        type=argtypes.int_at_least(1),
+        default=None,
+        metavar="N",
+        help="threads for large steps (default: one per core; results do not depend on it)",
     )
     p.add_argument(
         "--checkpoint",
@@ -1186,6 +1212,11 @@ def run_log(args: argparse.Namespace) -> int:
             planarity=not args.no_planarity,
             max_hypotheses=args.max_hypotheses,
             on_limit=args.on_limit,
+            p_slip=args.p_slip,
+            likelihood=args.likelihood,
+            revival=args.revival,
+            collapse=args.collapse,
+            threads=args.threads,
         )
     except (TypeError, ValueError) as exc:
         return _fail(prog, f"{args.log}: {exc}")
@@ -1284,6 +1315,10 @@ def run_log(args: argparse.Namespace) -> int:
             "planarity": not args.no_planarity,
             "max_hypotheses": args.max_hypotheses,
             "on_limit": args.on_limit,
+            "p_slip": args.p_slip,
+            "likelihood": args.likelihood,
+            "revival": args.revival,
+            "collapse": args.collapse,
         },
         "truth": None,
     }
@@ -1371,7 +1406,7 @@ def add_simulate_cli(subparsers) -> None:
     )
     p.add_argument(
         "--p-slip",
-        type=_slip_probability,
+        type=argtypes.probability,
         default=0.0,
         metavar="P",
         help="probability of a wrong turn per step, in [0, 1): the robot reports the"
