@@ -454,7 +454,20 @@ NPZ_BAD = [
 ]
 
 
-@pytest.mark.parametrize("change, fragment", NPZ_BAD)
+# Wrong turns belong to the ground truth and are one of -1, 0, +1 per step.
+NPZ_BAD_SLIPS = [
+    ({"slips": np.array([0, 2, 0, 0])}, "array 'slips': must be 0, +1 or -1"),
+    ({"slips": np.array([0, 0, 0])}, "array 'slips': must have length 4"),
+    ({"slips": np.array([0.0, 1.0, 0.0, 0.0])}, "array 'slips': must hold integers"),
+    ({"slips": np.array([True, False, False, False])}, "array 'slips' must hold integers"),
+    (
+        {"slips": np.array([0, 1, 0, 0]), "true_vertices": None, "true_slots": None},
+        "array 'slips' belongs to the ground truth",
+    ),
+]
+
+
+@pytest.mark.parametrize("change, fragment", NPZ_BAD + NPZ_BAD_SLIPS)
 def test_npz_bad_content_names_the_array(tmp_path, change, fragment):
     arrays = npz_arrays(logs.from_walk(small_walk(4)[1]))
     for name, value in change.items():
@@ -962,34 +975,6 @@ def test_bad_slip_names_its_line(tmp_path, lines, lineno, fragment):
     msg = str(info.value)
     assert msg.startswith(f"{path}:{lineno}: ") and fragment in msg, msg
     assert info.value.__cause__ is None
-
-
-@pytest.mark.parametrize(
-    "change, fragment",
-    [
-        ({"slips": np.array([0, 2, 0, 0])}, "array 'slips': must be 0, +1 or -1"),
-        ({"slips": np.array([0, 0, 0])}, "array 'slips': must have length 4"),
-        ({"slips": np.array([0.0, 1.0, 0.0, 0.0])}, "array 'slips': must hold integers"),
-        ({"slips": np.array([True, False, False, False])}, "array 'slips' must hold integers"),
-        (
-            {"slips": np.array([0, 1, 0, 0]), "true_vertices": None, "true_slots": None},
-            "array 'slips' belongs to the ground truth",
-        ),
-    ],
-)
-def test_npz_bad_slips_name_the_array(tmp_path, change, fragment):
-    arrays = npz_arrays(logs.from_walk(small_walk(4)[1]))
-    for name, value in change.items():
-        if value is None:
-            del arrays[name]
-        else:
-            arrays[name] = value
-    path = tmp_path / "log.npz"
-    np.savez(path, **arrays)
-    with pytest.raises(ValueError) as info:
-        logs.read_npz(path)
-    msg = str(info.value)
-    assert msg.startswith(f"{path}: ") and fragment in msg, msg
 
 
 def test_simulate_with_wrong_turns(tmp_path, capsys):

@@ -345,15 +345,11 @@ impl TopoSlam {
                 defaults.allow_self_loops,
             )?,
             planarity: switch(planarity, "planarity", defaults.planarity)?,
-            max_hypotheses: match max_hypotheses {
-                Given::Value(v) if !v.is_none() => {
-                    let m = convert::int(&v, "max_hypotheses")?;
-                    Some(usize::try_from(m).map_err(|_| {
-                        PyValueError::new_err("max_hypotheses must be >= 1 (or None for no limit)")
-                    })?)
-                }
-                _ => defaults.max_hypotheses,
-            },
+            max_hypotheses: optional_count(
+                max_hypotheses,
+                "max_hypotheses",
+                "must be >= 1 (or None for no limit)",
+            )?,
             on_limit: match on_limit {
                 Given::Default => defaults.on_limit,
                 Given::Value(v) => convert::on_limit(&v)?,
@@ -388,15 +384,11 @@ impl TopoSlam {
                     core::Likelihood::Paper
                 }
             },
-            revival: match revival {
-                Given::Value(v) if !v.is_none() => {
-                    let b = convert::int(&v, "revival")?;
-                    Some(usize::try_from(b).map_err(|_| {
-                        PyValueError::new_err("revival is the number of dropped branches kept and must be >= 1 (or None to disable revival)")
-                    })?)
-                }
-                _ => defaults.revival,
-            },
+            revival: optional_count(
+                revival,
+                "revival",
+                "is the number of dropped branches kept and must be >= 1 (or None to disable revival)",
+            )?,
             collapse: match collapse {
                 Given::Value(v) if !v.is_none() => Some(convert::real(&v, "collapse")?),
                 _ => defaults.collapse,
@@ -666,6 +658,20 @@ impl TopoSlam {
             self.tracker.k(),
             self.tracker.num_leaves()
         )
+    }
+}
+
+/// An optional count (`None` or absent: `None`); negative ones are refused with `message`,
+/// 0 by the core.
+fn optional_count(given: Given<'_>, name: &str, message: &str) -> PyResult<Option<usize>> {
+    match given {
+        Given::Value(v) if !v.is_none() => {
+            let n = convert::int(&v, name)?;
+            usize::try_from(n)
+                .map(Some)
+                .map_err(|_| PyValueError::new_err(format!("{name} {message}")))
+        }
+        _ => Ok(None),
     }
 }
 
