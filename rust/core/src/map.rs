@@ -90,6 +90,9 @@ impl Map {
     pub fn num_vertices(&self) -> u32 {
         self.extent.vertices
     }
+    pub fn num_edges(&self) -> u32 {
+        self.extent.edges
+    }
     pub fn num_slots(&self) -> u32 {
         self.extent.slots
     }

@@ -1341,7 +1341,7 @@ impl Offer<'_, '_> {
         };
         let spare = &mut self.brood.spare;
         spare.push((kid, [em, vm].concat()));
-        if spare.len() >= 2 * budget {
+        if spare.len() >= budget.saturating_mul(2) {
             // The best `budget` of a run hold every one of it the dormant set could keep.
             spare.sort_by(|a, b| b.0.score.total_cmp(&a.0.score).then(a.0.pos.cmp(&b.0.pos)));
             spare.truncate(budget);
@@ -1949,6 +1949,9 @@ impl Tracker {
             }
             dormant.push(Dormant { node, step, score });
         }
+        if dormant.windows(2).any(|w| w[0].score < w[1].score) {
+            return Err(input.fail("its dormant branches are not best first"));
+        }
         if dormant.len() > options.revival.unwrap_or(0) {
             return Err(input.fail("it keeps more dormant branches than its revival budget"));
         }
@@ -2082,5 +2085,26 @@ impl Tracker {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A checkpoint whose checksum is right but whose leaf records a larger map than its
+    /// changes build (found in review: the next step indexed past the map) is refused.
+    #[test]
+    fn a_node_that_misstates_its_size_is_refused() {
+        let noise = || Noise::isotropic("n", 1.0).unwrap();
+        let mut t = Tracker::new(3, &[0.0], Options::new(noise(), noise())).unwrap();
+        t.step(0, 3, &[0.0], &[0.0]).unwrap();
+        assert!(Tracker::from_bytes(&t.to_bytes(), 1).is_ok());
+        let leaf = t.leaves[0];
+        t.tree.node_mut(leaf).extent.vertices += 1;
+        let err = Tracker::from_bytes(&t.to_bytes(), 1)
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("checkpoint"), "{err}");
     }
 }

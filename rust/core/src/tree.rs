@@ -214,18 +214,36 @@ impl Delta {
     }
 
     /// Write this delta into the map (the map must be at the state it was written on).
+    /// The checks are what lets a checkpoint's damaged delta be refused (the loader
+    /// materialises every leaf and catches the panic) rather than corrupt a map.
     fn apply(&self, map: &mut Map, d_e: usize, d_v: usize) {
         for (i, v) in self.vertices.iter().enumerate() {
-            if v.degree != 0 && v.x >= map.num_vertices() {
-                debug_assert_eq!(v.offset, map.num_slots());
+            if v.degree != 0 {
+                // Created here: the next vertex, after every slot so far.
+                assert!(
+                    v.x == map.num_vertices() && v.offset == map.num_slots(),
+                    "a delta creates a vertex out of order"
+                );
                 map.push_vertex(v.x, v.degree);
+            } else {
+                assert!(v.x < map.num_vertices(), "a delta updates a missing vertex");
             }
             map.set_vertex_stats(v.x, v.count, &self.vertex_means[i * d_v..(i + 1) * d_v]);
         }
         for s in &self.slots {
+            assert!(
+                s.s < map.num_slots() && s.twin < map.num_slots(),
+                "a delta twins a missing slot"
+            );
             map.set_slot(s.s, s.twin, s.edge);
         }
         for (i, e) in self.edges.iter().enumerate() {
+            let fits = if e.from_slot == UNEXPLORED {
+                e.e < map.num_edges()
+            } else {
+                e.e == map.num_edges()
+            };
+            assert!(fits, "a delta writes an edge out of order");
             map.set_edge(
                 e.e,
                 e.count,
@@ -507,6 +525,11 @@ impl Tree {
         &self.nodes[id]
     }
 
+    #[cfg(test)]
+    pub(crate) fn node_mut(&mut self, id: NodeId) -> &mut Node {
+        &mut self.nodes[id]
+    }
+
     pub fn num_nodes(&self) -> usize {
         self.nodes.len()
     }
@@ -762,7 +785,11 @@ impl Cursor {
                 self.scratch.apply(&mut self.map, d_e, d_v);
             }
         }
-        debug_assert_eq!(self.map.extent(), tree.nodes[id].extent);
+        assert_eq!(
+            self.map.extent(),
+            tree.nodes[id].extent,
+            "a node's map has another size than it records"
+        );
     }
 }
 
