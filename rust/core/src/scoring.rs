@@ -9,12 +9,34 @@ use crate::noise::Noise;
 /// the result stays exact however large the logs are (with `x_i - (max + log sum)`, the
 /// log sum vanishes next to a max of 1e300).
 pub fn log_normalise(xs: &[f64]) -> Option<Vec<f64>> {
-    let max = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if max == f64::NEG_INFINITY {
-        return None;
+    let n = Normaliser::of(|| xs.iter().copied())?;
+    Some(xs.iter().map(|&x| n.log_posterior(x)).collect())
+}
+
+/// The normaliser of logs that may be spread over several buffers: `of` visits them
+/// (twice, in the same order, so that the sum is the same whatever holds them).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Normaliser {
+    max: f64,
+    ln_sum: f64,
+}
+
+impl Normaliser {
+    /// `None` when every term is `-inf` (or there is none).
+    pub fn of<I: Iterator<Item = f64>>(xs: impl Fn() -> I) -> Option<Normaliser> {
+        let max = xs().fold(f64::NEG_INFINITY, f64::max);
+        if max == f64::NEG_INFINITY {
+            return None;
+        }
+        let ln_sum = xs().map(|x| (x - max).exp()).sum::<f64>().ln();
+        Some(Normaliser { max, ln_sum })
     }
-    let ln_sum = xs.iter().map(|x| (x - max).exp()).sum::<f64>().ln();
-    Some(xs.iter().map(|x| (x - max) - ln_sum).collect())
+
+    /// `log(x_i / sum_j x_j)` of one term given as its log.
+    #[inline]
+    pub fn log_posterior(&self, x: f64) -> f64 {
+        (x - self.max) - self.ln_sum
+    }
 }
 
 /// How a child's log-likelihood grows (MODEL.md section 5, docs/beyond-the-paper.md).

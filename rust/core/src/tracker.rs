@@ -19,7 +19,7 @@ use crate::error::{Error, Result};
 use crate::map::{Extent, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
 use crate::planarity::Faces;
-use crate::scoring::{Gaussian, Likelihood, Moments};
+use crate::scoring::{Gaussian, Likelihood, Moments, Normaliser};
 use crate::tree::{Change, ChildSpec, Cursor, Memory, NodeId, Tree, View};
 
 /// How many leaves an expansion handles between two looks at its interrupt flag.
@@ -311,8 +311,6 @@ pub struct Tracker {
     pool: OnceLock<Arc<rayon::ThreadPool>>,
     /// Buffers of the expansion's runs (never part of the tracker's state).
     runs: Vec<Run>,
-    /// The best leaf's log-likelihood gain in the last pass (for `collapse`).
-    best_gain: f64,
 }
 
 impl Clone for Tracker {
@@ -329,7 +327,6 @@ impl Clone for Tracker {
             history: self.history.clone(),
             pool: self.pool.clone(),
             runs: Vec::new(),
-            best_gain: self.best_gain,
         }
     }
 }
@@ -454,7 +451,6 @@ impl Tracker {
             history,
             pool: OnceLock::new(),
             runs: Vec::new(),
-            best_gain: 0.0,
         })
     }
 
@@ -547,7 +543,7 @@ impl Tracker {
     fn advance(&mut self, interrupted: &mut dyn FnMut() -> bool) -> Result<StepReport> {
         let target = self.k + 1;
         let lost = match self.pass(interrupted) {
-            Ok(report) => return Ok(self.unless_collapsed(report, interrupted)),
+            Ok(done) => return Ok(self.unless_collapsed(done, interrupted)),
             Err(Failure::Error(e)) => return Err(e),
             Err(Failure::Lost(lost)) => lost,
         };
@@ -571,13 +567,13 @@ impl Tracker {
     /// replay pass fails otherwise than by losing its leaves.
     fn unless_collapsed(
         &mut self,
-        report: StepReport,
+        Passed { report, best_gain }: Passed,
         interrupted: &mut dyn FnMut() -> bool,
     ) -> StepReport {
         let Some(c) = self.options.collapse else {
             return report;
         };
-        if self.dormant.is_empty() || self.best_gain >= -c {
+        if self.dormant.is_empty() || best_gain >= -c {
             return report;
         }
         let before = self.clone();
@@ -682,7 +678,7 @@ impl Tracker {
             while self.k < target {
                 replayed += 1;
                 match self.pass(interrupted) {
-                    Ok(report) => last = report,
+                    Ok(done) => last = done.report,
                     Err(Failure::Error(e)) => return Err(e),
                     Err(Failure::Lost(again)) => {
                         failed = Some(again);
@@ -765,7 +761,7 @@ impl Tracker {
     fn pass(
         &mut self,
         interrupted: &mut dyn FnMut() -> bool,
-    ) -> std::result::Result<StepReport, Failure> {
+    ) -> std::result::Result<Passed, Failure> {
         let k = self.k + 1;
         let d_e = self.d_e.expect("fixed before the first pass");
         let inputs = self.history.inputs(k, d_e, self.d_v);
@@ -867,7 +863,7 @@ impl Tracker {
         k: usize,
         model: &StepModel,
         broods: &[&Brood],
-    ) -> std::result::Result<StepReport, Failure> {
+    ) -> std::result::Result<Passed, Failure> {
         let mut report = StepReport {
             step: k,
             ..StepReport::default()
@@ -883,19 +879,24 @@ impl Tracker {
         };
         // Posterior (MODEL.md 5): log L - N log k, normalised over every child that passed
         // tests 1-3, including those already known to fail test 4; summed in leaf order.
-        let max = broods
-            .iter()
-            .flat_map(|b| &b.scores)
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max);
         let scored: usize = broods.iter().map(|b| b.scores.len()).sum();
-        let ln_sum = broods
-            .iter()
-            .flat_map(|b| &b.scores)
-            .map(|x| (x - max).exp())
-            .sum::<f64>()
-            .ln();
-        let normalise = |score: f64| (score - max) - ln_sum;
+        // A failed pass keeps nothing: its children have no normaliser to be scored with.
+        let failure = |error: Error, report| Failure::Lost(Box::new(Lost { error, report }));
+        if scored == 0 {
+            return Err(failure(
+                lost("every child failed the degree, gate or planarity test"),
+                report,
+            ));
+        }
+        let Some(normaliser) =
+            Normaliser::of(|| broods.iter().flat_map(|b| b.scores.iter().copied()))
+        else {
+            return Err(failure(
+                lost("every hypothesis has zero likelihood"),
+                report,
+            ));
+        };
+        let normalise = |score: f64| normaliser.log_posterior(score);
         // Every child as (brood, index in it), survivors and candidates for dormancy.
         let mut survivors: Vec<(usize, usize)> = Vec::new();
         let mut posts = Vec::new();
@@ -921,18 +922,11 @@ impl Tracker {
             }
         }
         report.pruned_posterior = (scored - survivors.len()) as u64;
-        // A failed pass keeps nothing: its children have no normaliser to be scored with.
-        let failure = |error: Error| Failure::Lost(Box::new(Lost { error, report }));
-        if scored == 0 {
-            return Err(failure(lost(
-                "every child failed the degree, gate or planarity test",
-            )));
-        }
-        if max == f64::NEG_INFINITY {
-            return Err(failure(lost("every hypothesis has zero likelihood")));
-        }
         if survivors.is_empty() {
-            return Err(failure(lost("the posterior test removed every hypothesis")));
+            return Err(failure(
+                lost("the posterior test removed every hypothesis"),
+                report,
+            ));
         }
         if let Some(max_h) = self.options.max_hypotheses.filter(|&m| survivors.len() > m) {
             if self.options.on_limit == OnLimit::Raise {
@@ -965,12 +959,12 @@ impl Tracker {
 
         // Commit: nothing below can fail.
         let mut leaves = Vec::with_capacity(survivors.len());
-        self.best_gain = f64::NEG_INFINITY;
+        let mut best_gain = f64::NEG_INFINITY;
         for &(bi, i) in &survivors {
             let b = &broods[bi];
             let kid = &b.kids[i];
             let gain = kid.spec.log_lik - self.tree.node(kid.spec.parent).log_lik;
-            self.best_gain = self.best_gain.max(gain);
+            best_gain = best_gain.max(gain);
             leaves.push(
                 self.tree
                     .add_child(kid.spec.clone(), &b.means[i * stride..(i + 1) * stride]),
@@ -989,7 +983,7 @@ impl Tracker {
         self.leaves = leaves;
         self.log_post = posts;
         self.k = k;
-        Ok(report)
+        Ok(Passed { report, best_gain })
     }
 
     /// Merge the candidates dropped at step `step` (in child order) into the dormant set,
@@ -1071,6 +1065,12 @@ impl Tracker {
 }
 
 const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// A completed pass: its report, and its best leaf's log-likelihood gain (for `collapse`).
+struct Passed {
+    report: StepReport,
+    best_gain: f64,
+}
 
 /// Why a pass failed: lost (revival may help) or anything else.
 enum Failure {
@@ -1580,13 +1580,13 @@ fn closures(
         }
         let off = map.offset(x);
         // The vertex's fit and new mean are shared by all its slots.
+        let vc = map.vertex_count(x);
         let mut fit: Option<f64> = None;
         for sa in off..off + dx {
             if sa == s || map.twin(sa) != UNEXPLORED {
                 continue;
             }
             tested += 1;
-            let vc = map.vertex_count(x);
             let d2v = *fit.get_or_insert_with(|| {
                 updated_mean(
                     &mut scratch.vertex_mean,
@@ -2027,7 +2027,6 @@ impl Tracker {
             history,
             pool: OnceLock::new(),
             runs: Vec::new(),
-            best_gain: 0.0,
         };
         tracker.check_maps().map_err(|what| input.fail(what))?;
         Ok(tracker)
