@@ -1,8 +1,8 @@
-"""Multi-hypothesis topological SLAM on edge-ordered graphs: the Rust engine (stubs)."""
+"""Multi-hypothesis topological SLAM on edge-ordered graphs: the Rust engine."""
 
 import os
 from collections.abc import Sequence
-from typing import Any, ClassVar, Literal, final
+from typing import Any, ClassVar, Literal, TypedDict, final
 
 import networkx as nx
 import numpy as np
@@ -18,11 +18,41 @@ __all__ = [
     "is_planar",
 ]
 
+# A noise as ``TopoSlam.options`` gives it: a variance, or a ``(d, d)`` covariance.
+_Noise = float | NDArray[np.float64]
+
+class _DefaultOptions(TypedDict):
+    """The keywords of ``TopoSlam`` that have defaults (``TopoSlam.default_options()``)."""
+
+    gate: float | None
+    posterior_threshold: float
+    degree_test: bool
+    allow_self_loops: bool
+    planarity: bool
+    max_hypotheses: int | None
+    on_limit: Literal["keep_best", "raise"]
+    p_slip: float
+    likelihood: Literal["paper", "predictive"]
+    edge_prior: tuple[NDArray[np.float64], _Noise] | None
+    vertex_prior: tuple[NDArray[np.float64], _Noise] | None
+    revival: int | None
+    collapse: float | None
+    threads: int | None
+
+class _Options(_DefaultOptions):
+    """Every keyword of ``TopoSlam`` after the start (``TopoSlam.options``)."""
+
+    edge_noise: _Noise
+    vertex_noise: _Noise
+
 class TrackingLost(RuntimeError):
     """No hypothesis survived a step; the tracker is left at its last completed step."""
 
 class HypothesisLimitExceeded(RuntimeError):
-    """A step would exceed ``max_hypotheses`` with ``on_limit="raise"``; nothing changed."""
+    """A step would leave more than ``max_hypotheses`` leaves, with ``on_limit="raise"``.
+
+    The tracker is left at its last completed step.
+    """
 
 @final
 class StepReport:
@@ -64,7 +94,10 @@ class StepReport:
 
 @final
 class Hypothesis:
-    """One leaf of the tree: a map, the robot's place in it and its scores (a snapshot)."""
+    """One leaf of the tree: a map, the robot's place in it and its scores.
+
+    A snapshot: it does not change when the tracker steps on.
+    """
 
     @property
     def vertex(self) -> int:
@@ -74,7 +107,7 @@ class Hypothesis:
         """The slot of ``vertex`` the robot arrived by."""
     @property
     def log_likelihood(self) -> float:
-        """Log-likelihood of the measurements under this map (MODEL.md section 5)."""
+        """Log-likelihood of the measurements under this map (docs/model.md section 5)."""
     @property
     def log_posterior(self) -> float:
         """Normalised log-posterior among the current leaves."""
@@ -89,7 +122,10 @@ class Hypothesis:
         """Edges of the map."""
     @property
     def slots(self) -> tuple[tuple[tuple[int, int] | None, ...], ...]:
-        """Per vertex, per slot: ``None`` (unexplored) or the twin ``(vertex, slot)``."""
+        """Per vertex, per slot: ``None`` (unexplored) or the twin ``(vertex, slot)``.
+
+        A vertex's slots are numbered counter-clockwise from slot 0.
+        """
     @property
     def edges(self) -> tuple[tuple[int, int, int, int], ...]:
         """Per edge in creation order: ``(x, s, w, t)``, first departed by slot ``s`` of ``x``."""
@@ -112,12 +148,19 @@ class Hypothesis:
         self,
     ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], int, int]:
         """``(slots, vertex, arrival_edge)``: the identity of map and state, hashable."""
-    def to_networkx(self) -> nx.MultiGraph:
+    def to_networkx(self) -> nx.MultiGraph[int]:
         """The map as a ``networkx.MultiGraph`` (see ``topo_slam.export.to_networkx``)."""
 
 @final
 class TopoSlam:
-    """Multi-hypothesis topological SLAM on edge-ordered graphs (Tully et al., IROS 2009)."""
+    """Multi-hypothesis topological SLAM on edge-ordered graphs (Tully et al., IROS 2009).
+
+    ``TopoSlam(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise,
+    ...)`` starts at a place with ``initial_degree`` corridors. A noise is a variance, a
+    diagonal or a covariance matrix; every other keyword has the default of
+    ``TopoSlam.default_options()`` (the paper's tests), and ``TopoSlam.options`` gives
+    them all back.
+    """
 
     def __new__(
         cls,
@@ -149,7 +192,11 @@ class TopoSlam:
         edge_measurement: ArrayLike,
         vertex_measurement: ArrayLike,
     ) -> StepReport:
-        """One step: leave by offset ``u``, arrive at a place of ``degree`` corridors."""
+        """One step: leave by offset ``u``, arrive at a place of ``degree`` corridors.
+
+        ``u`` counts slots from the one the robot arrived by; the edge and the place are
+        measured on the way.
+        """
     def run(
         self,
         us: Sequence[int] | NDArray[np.integer[Any]],
@@ -157,18 +204,36 @@ class TopoSlam:
         edge_measurements: ArrayLike,
         vertex_measurements: ArrayLike,
     ) -> list[StepReport]:
-        """Whole sequences, one row per step, in one call; every row is checked first."""
+        """Whole sequences, one row per step, in one call with the GIL released.
+
+        Every row is checked first. Ctrl-C stops the run within a step, leaving the tracker
+        at the last completed step. When a step fails (or Ctrl-C stops the run), the
+        exception's ``reports`` attribute holds the reports of the steps that completed.
+        """
     def hypotheses(self, top: int | None = None) -> list[Hypothesis]:
-        """Leaves, most probable first; ``top`` keeps only the first ``top``."""
+        """Leaves, most probable first; ``top`` keeps only the first ``top``.
+
+        Ties are in tree order, the order Algorithm 1 creates them: earlier parents first,
+        a new vertex before loop closures, closures by vertex then slot.
+        """
     def best(self) -> Hypothesis:
         """The most probable leaf."""
     def __len__(self) -> int:
         """Number of leaves."""
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Save the whole tracker to ``path`` (versioned checkpoint, replaced atomically)."""
+        """Save the whole tracker (tree, options, step count) to ``path``.
+
+        The format is the versioned checkpoint of docs/checkpoint-format.md. The file is
+        written beside its destination and renamed over it, so a failed save never leaves
+        half a file in place of a good one.
+        """
     @staticmethod
     def load(path: str | os.PathLike[str], *, threads: int | None = None) -> TopoSlam:
-        """A tracker saved by ``save``; ``ValueError`` for a bad or newer file."""
+        """A tracker saved by ``save``.
+
+        A truncated, damaged or newer-version file raises ``ValueError``. ``threads`` is
+        as in the constructor (checkpoints do not record it: it never changes results).
+        """
     def __reduce__(self) -> tuple[Any, tuple[bytes]]:
         """Pickling and ``copy.deepcopy`` go through the checkpoint format."""
     @staticmethod
@@ -181,7 +246,26 @@ class TopoSlam:
     def num_nodes(self) -> int:
         """Nodes alive in the tree: the leaves, the dormant branches and their ancestors."""
     def memory(self) -> dict[str, int]:
-        """Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``."""
+        """Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``.
+
+        ``nodes`` are the nodes alive, ``live_bytes`` what they use and ``allocated_bytes``
+        what is allocated for them, reuse margins included.
+        """
+    @property
+    def options(self) -> _Options:
+        """Every constructor keyword with this tracker's value, as a new dict.
+
+        ``TopoSlam(initial_degree, initial_vertex_measurement, **slam.options)`` builds a
+        tracker with the same options. A noise comes back as its variance (a float) or its
+        covariance matrix (a diagonal one too), a prior as ``(mean, covariance)`` with the
+        mean an array, an unset option as ``None``.
+        """
+    @staticmethod
+    def default_options() -> _DefaultOptions:
+        """The constructor's defaults: every keyword of ``options`` but the two noises.
+
+        A new dict on every call; the noises have no default.
+        """
     @property
     def gate(self) -> float | None:
         """The gate on squared Mahalanobis distances, or ``None`` when disabled."""
@@ -211,7 +295,10 @@ class TopoSlam:
         """Dropped branches kept for revival, or ``None`` when revival is off."""
     @property
     def collapse(self) -> float | None:
-        """Revive also when the best leaf's log-likelihood gain in a step is below ``-collapse``."""
+        """Revive also when the best leaf's log-likelihood gain in a step is below ``-collapse``.
+
+        ``None`` when off.
+        """
     @property
     def num_dormant(self) -> int:
         """Dormant branches kept for revival now."""
@@ -223,13 +310,16 @@ class TopoSlam:
         """What a step that would exceed ``max_hypotheses`` does."""
     @property
     def edge_dim(self) -> int | None:
-        """Dimension of edge measurements (``None`` until fixed by the noise or first step)."""
+        """Dimension of edge measurements (``None`` until a noise, prior or first step fixes it)."""
     @property
     def vertex_dim(self) -> int:
         """Dimension of vertex measurements."""
 
 def genus(slots: Sequence[Sequence[tuple[int, int] | None]]) -> int:
-    """Genus of a rotation system in the ``Hypothesis.slots`` form: 0 iff edge-ordered planar."""
+    """Genus of a rotation system in the ``Hypothesis.slots`` form: 0 iff edge-ordered planar.
+
+    Summed over its connected components; unexplored slots are stubs.
+    """
 
 def is_planar(slots: Sequence[Sequence[tuple[int, int] | None]]) -> bool:
     """Whether a rotation system in the ``Hypothesis.slots`` form is planar with its order."""

@@ -23,6 +23,31 @@ impl<'a, 'py> FromPyObject<'a, 'py> for Given<'py> {
     }
 }
 
+impl<'py> Given<'py> {
+    /// `default` when left out, else the value through `convert`.
+    pub fn or<T>(
+        self,
+        default: T,
+        convert: impl FnOnce(&Bound<'py, PyAny>) -> PyResult<T>,
+    ) -> PyResult<T> {
+        match self {
+            Given::Default => Ok(default),
+            Given::Value(v) => convert(&v),
+        }
+    }
+
+    /// `None` when left out or `None`, else the value through `convert`.
+    pub fn optional<T>(
+        self,
+        convert: impl FnOnce(&Bound<'py, PyAny>) -> PyResult<T>,
+    ) -> PyResult<Option<T>> {
+        match self {
+            Given::Value(v) if !v.is_none() => convert(&v).map(Some),
+            _ => Ok(None),
+        }
+    }
+}
+
 fn type_name(obj: &Bound<'_, PyAny>) -> String {
     obj.get_type()
         .name()
@@ -64,6 +89,28 @@ fn is_bool(obj: &Bound<'_, PyAny>) -> bool {
             .import("numpy")
             .and_then(|np| np.getattr("bool_"))
             .is_ok_and(|b| obj.is_instance(&b).unwrap_or(false))
+}
+
+/// A count >= 0; a negative one is refused with `message` (after the name).
+pub fn count(obj: &Bound<'_, PyAny>, name: &str, message: &str) -> PyResult<usize> {
+    let n = int(obj, name)?;
+    usize::try_from(n).map_err(|_| PyValueError::new_err(format!("{name} {message}")))
+}
+
+/// `threads`: `None` (0: one per core) or a count >= 1.
+pub fn threads(obj: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
+    match obj {
+        Some(v) if !v.is_none() => {
+            let n = int(v, "threads")?;
+            match usize::try_from(n) {
+                Ok(n) if n >= 1 => Ok(n),
+                _ => Err(PyValueError::new_err(format!(
+                    "threads must be >= 1 (or None for one per core), got {n}"
+                ))),
+            }
+        }
+        _ => Ok(0),
+    }
 }
 
 /// A real number (not a bool).
