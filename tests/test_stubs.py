@@ -4,15 +4,23 @@ With mypy installed, ``mypy.stubtest`` compares them with the runtime. Without i
 plain-Python check does the essential part: it parses the stub with ``ast`` and compares
 public names, class members, parameter names, kinds and defaults with ``inspect`` of the
 runtime objects, and checks the annotated return types against real values.
+
+The stub's docstrings and signatures are a checked copy of the binding's: every docstring
+the binding sets (``///`` comments in ``rust/python/src``) must equal the stub's, and every
+``__text_signature__`` must be the stub's signature without its annotations. A change on
+one side fails here with a diff until the other side follows. Names only the stub has
+(``TypedDict``s and aliases for type checkers) must be private.
 """
 
 from __future__ import annotations
 
 import ast
+import difflib
 import importlib.util
 import inspect
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import networkx as nx
@@ -132,9 +140,26 @@ def _public(name: str) -> bool:
 
 
 STUB_TOP = _top_level(_tree())
-STUB_CLASSES = {n: c for n, c in STUB_TOP.items() if isinstance(c, ast.ClassDef)}
+# Names for type checkers only (the TypedDicts of ``TopoSlam.options``, aliases).
+TYPING_ONLY = {n for n in STUB_TOP if not hasattr(_core, n) and not n.startswith("__")}
+STUB_CLASSES = {
+    n: c for n, c in STUB_TOP.items() if isinstance(c, ast.ClassDef) and n not in TYPING_ONLY
+}
 STUB_FUNCTIONS = {n: f for n, f in STUB_TOP.items() if isinstance(f, ast.FunctionDef)}
+TYPED_DICTS = {
+    n: c for n, c in STUB_TOP.items() if isinstance(c, ast.ClassDef) and n in TYPING_ONLY
+}
+ALIASES = {
+    n: a.value for n, a in STUB_TOP.items() if isinstance(a, ast.Assign) and n in TYPING_ONLY
+}
 RUNTIME_PUBLIC = {n for n in dir(_core) if _public(n)}
+
+
+def test_names_only_the_stub_has_are_private_typing_helpers():
+    assert TYPING_ONLY == set(TYPED_DICTS) | set(ALIASES)
+    assert all(n.startswith("_") for n in TYPING_ONLY), sorted(TYPING_ONLY)
+    for name, node in TYPED_DICTS.items():
+        assert {ast.unparse(b) for b in node.bases} <= {"TypedDict"} | set(TYPED_DICTS), name
 
 
 def test_public_names_match():
@@ -147,20 +172,127 @@ def test_public_names_match():
     assert set(topo_slam.__all__) == RUNTIME_PUBLIC
 
 
-def test_every_stub_object_has_a_one_line_docstring():
-    def check(node, where):
-        doc = ast.get_docstring(node, clean=False)
-        assert doc, f"{where} has no docstring"
-        assert "\n" not in doc.strip(), f"{where}: docstring is not one line"
-
-    check(_tree(), "the module")
+def _documented():
+    """``(where, stub node)`` of every object of the stub that carries a docstring."""
+    yield "the module", _tree()
     for name, node in STUB_TOP.items():
         if isinstance(node, (ast.ClassDef, ast.FunctionDef)):
-            check(node, name)
+            yield name, node
         if isinstance(node, ast.ClassDef):
             for member, sub in _members(node).items():
                 if isinstance(sub, ast.FunctionDef):
-                    check(sub, f"{name}.{member}")
+                    yield f"{name}.{member}", sub
+
+
+def test_every_stub_docstring_opens_with_a_one_line_summary():
+    # PEP 257: a summary line, then (if there is more) a blank line and the details.
+    for where, node in _documented():
+        doc = ast.get_docstring(node)
+        assert doc, f"{where} has no docstring"
+        lines = doc.splitlines()
+        assert lines[0].endswith("."), f"{where}: the summary is not one line"
+        assert len(lines) == 1 or (lines[1] == "" and len(lines) > 2), (
+            f"{where}: a blank line must separate the summary from the details"
+        )
+
+
+def _runtime_attr(owner: type, member: str):
+    attr = inspect.getattr_static(owner, member)
+    return attr.__func__ if isinstance(attr, staticmethod) else attr
+
+
+def _set_by_binding(member: str, attr) -> bool:
+    """Whether the binding gives ``attr`` its docstring and signature.
+
+    pyo3 implements ``__new__``, ``__len__``, ``__eq__``... as type slots, whose docstrings
+    and signatures are CPython's ("Return len(self)."); the stub documents them itself.
+    """
+    return not (member == "__new__" or isinstance(attr, types.WrapperDescriptorType))
+
+
+def _runtime_counterparts():
+    """``(where, stub node, runtime object)`` of every stub object the binding documents."""
+    yield "the module", _tree(), _core
+    for name in sorted(RUNTIME_PUBLIC):
+        node, runtime = STUB_TOP[name], getattr(_core, name)
+        yield name, node, runtime
+        if not isinstance(node, ast.ClassDef) or issubclass(runtime, BaseException):
+            continue
+        for member, sub in _members(node).items():
+            attr = _runtime_attr(runtime, member)
+            if isinstance(sub, ast.FunctionDef) and _set_by_binding(member, attr):
+                yield f"{name}.{member}", sub, attr
+
+
+def test_docstrings_match_the_binding():
+    diffs = []
+    for where, node, runtime in _runtime_counterparts():
+        stub_doc = ast.get_docstring(node) or ""
+        runtime_doc = inspect.cleandoc(runtime.__doc__ or "")
+        if stub_doc != runtime_doc:
+            diffs += difflib.unified_diff(
+                runtime_doc.splitlines(),
+                stub_doc.splitlines(),
+                f"{where} (binding)",
+                f"{where} (_core.pyi)",
+                lineterm="",
+            )
+    assert not diffs, "docstrings differ; make both sides say the same:\n" + "\n".join(diffs)
+
+
+def _text_signature(fn: ast.FunctionDef, first: str | None) -> str:
+    """``fn``'s signature as CPython writes ``__text_signature__``: no annotations, the
+    bound first parameter as ``first`` (``$self``) or dropped (``None``)."""
+    a = fn.args
+    positional = a.posonlyargs + a.args
+    defaults = [None] * (len(positional) - len(a.defaults)) + list(a.defaults)
+    params = [
+        p.arg + ("" if d is None else "=" + ast.unparse(d)) for p, d in zip(positional, defaults)
+    ]
+    if a.posonlyargs:
+        params.insert(len(a.posonlyargs), "/")
+    if a.vararg:
+        params.append("*" + a.vararg.arg)
+    elif a.kwonlyargs:
+        params.append("*")
+    params += [
+        p.arg + ("" if d is None else "=" + ast.unparse(d))
+        for p, d in zip(a.kwonlyargs, a.kw_defaults)
+    ]
+    if a.kwarg:
+        params.append("**" + a.kwarg.arg)
+    if "staticmethod" not in _decorators(fn) and first != "function":
+        params = ([first] if first else []) + params[1:]
+    return "(" + ", ".join(params) + ")"
+
+
+def _signature_counterparts():
+    """``(where, stub signature, runtime __text_signature__)`` of every binding callable."""
+    for name, fn in STUB_FUNCTIONS.items():
+        yield name, _text_signature(fn, "function"), getattr(_core, name).__text_signature__
+    for name, cls in STUB_CLASSES.items():
+        runtime = getattr(_core, name)
+        for member, sub in _members(cls).items():
+            if not isinstance(sub, ast.FunctionDef) or "property" in _decorators(sub):
+                continue
+            if member == "__new__" and not issubclass(runtime, BaseException):
+                # pyo3 gives the constructor's signature to the class (without ``cls``).
+                yield f"{name}()", _text_signature(sub, None), runtime.__text_signature__
+                continue
+            attr = _runtime_attr(runtime, member)
+            if _set_by_binding(member, attr):
+                yield f"{name}.{member}", _text_signature(sub, "$self"), attr.__text_signature__
+
+
+def test_text_signatures_match_the_binding():
+    cases = list(_signature_counterparts())
+    assert {w for w, _, _ in cases} >= {"TopoSlam()", "TopoSlam.run", "TopoSlam.load", "genus"}
+    diffs = [
+        f"{where}:\n  binding   {runtime}\n  _core.pyi {stub}"
+        for where, stub, runtime in cases
+        if stub != runtime
+    ]
+    assert not diffs, "signatures differ:\n" + "\n".join(diffs)
 
 
 @pytest.mark.parametrize("name", sorted(RUNTIME_PUBLIC))
@@ -348,12 +480,21 @@ def _conforms(value, ann: ast.expr) -> bool:  # noqa: C901 - one case per annota
             if t is int and isinstance(value, bool):
                 return False
             return type(value) is t
+        if ann.id in ALIASES:
+            return _conforms(value, ALIASES[ann.id])
+        if ann.id in TYPED_DICTS:
+            fields = _typed_dict_fields(ann.id)
+            return (
+                type(value) is dict
+                and set(value) == set(fields)
+                and all(_conforms(value[k], fields[k]) for k in fields)
+            )
         return isinstance(value, getattr(_core, ann.id))
-    if isinstance(ann, ast.Attribute) and ast.unparse(ann) == "nx.MultiGraph":
-        return type(value) is nx.MultiGraph
     if isinstance(ann, ast.Subscript):
         head = ast.unparse(ann.value)
         args = ann.slice.elts if isinstance(ann.slice, ast.Tuple) else [ann.slice]
+        if head == "nx.MultiGraph":
+            return type(value) is nx.MultiGraph and all(_conforms(n, args[0]) for n in value)
         if head == "Literal":
             return any(type(value) is type(a.value) and value == a.value for a in args)
         if head == "NDArray":
@@ -372,6 +513,19 @@ def _conforms(value, ann: ast.expr) -> bool:  # noqa: C901 - one case per annota
                 return all(_conforms(v, args[0]) for v in value)
             return len(value) == len(args) and all(map(_conforms, value, args))
     raise AssertionError(f"annotation form not handled: {ast.unparse(ann)}")
+
+
+def _typed_dict_fields(name: str) -> dict[str, ast.expr]:
+    """Annotations of a stub TypedDict's keys, inherited ones first."""
+    node = TYPED_DICTS[name]
+    fields: dict[str, ast.expr] = {}
+    for base in node.bases:
+        if ast.unparse(base) in TYPED_DICTS:
+            fields.update(_typed_dict_fields(ast.unparse(base)))
+    for sub in node.body:
+        if isinstance(sub, ast.AnnAssign) and isinstance(sub.target, ast.Name):
+            fields[sub.target.id] = sub.annotation
+    return fields
 
 
 def _returns(cls_name: str, member: str) -> ast.expr:
