@@ -92,6 +92,41 @@ def test_stubtest_reports_no_errors(tmp_path):
     assert "Success" in proc.stdout
 
 
+# What the options' TypedDicts promise: ``TopoSlam(degree, z, **slam.options)`` type-checks,
+# and a key set to a value of the wrong type does not.
+OPTIONS_USE = """
+from topo_slam import TopoSlam
+
+slam = TopoSlam(2, 1.0, edge_noise=1.0, vertex_noise=1.0)
+again = TopoSlam(2, 1.0, **slam.options)
+paper = TopoSlam(2, 1.0, edge_noise=[1.0], vertex_noise=1.0, **TopoSlam.default_options())
+gate: float | None = again.options["gate"]
+"""
+OPTIONS_MISUSE = """
+from topo_slam import TopoSlam
+
+options = TopoSlam.default_options()
+options["on_limit"] = "ignore"
+"""
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mypy") is None, reason="mypy is not installed")
+@pytest.mark.parametrize(("source", "errors"), [(OPTIONS_USE, 0), (OPTIONS_MISUSE, 1)])
+def test_options_are_typed_as_the_constructor_keywords(tmp_path, source, errors):
+    from mypy import api
+
+    (tmp_path / "use.py").write_text(source)
+    config = tmp_path / "mypy.ini"
+    config.write_text("[mypy]\nstrict = True\n\n[mypy-networkx.*]\nignore_missing_imports = True\n")
+    out, err, status = api.run(
+        [str(tmp_path / "use.py"), "--config-file", str(config), "--cache-dir", str(tmp_path)]
+    )
+    found = [line for line in out.splitlines() if ": error:" in line]
+    assert len(found) == errors, out + err
+    if errors:
+        assert "on_limit" in found[0], found
+
+
 # --------------------------------------------------------------------------------------
 # Plain-Python check: parse the stub
 # --------------------------------------------------------------------------------------

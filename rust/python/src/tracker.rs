@@ -44,6 +44,8 @@ impl TopoSlam {
 
 #[pymethods]
 impl TopoSlam {
+    // `Given::Default` has no Python form, so the text signature spells the defaults out;
+    // tests/test_binding_options.py checks them against `default_options()`, the core's.
     #[new]
     #[pyo3(signature = (initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise,
                         gate = Given::Default, posterior_threshold = Given::Default,
