@@ -15,6 +15,9 @@ import pytest
 import topo_slam
 from topo_slam import experiments as ex
 from topo_slam import figures, worlds
+from topo_slam.cli.common import seeds
+from topo_slam.experiments import runner
+from topo_slam.io.records import jsonable
 from topo_slam.simulation import (
     default_world,
     random_planar_world,
@@ -192,7 +195,7 @@ def test_record_round_trip(tmp_path, suffix):
     rec, _ = ex.run_tracker(world, walk, edge_noise=0.01, vertex_noise=0.01, meta={"x": 1})
     path = rec.save(tmp_path / f"rec{suffix}")
     back = ex.load_record(path)
-    assert back.meta == json.loads(json.dumps(ex._clean(rec.meta)))
+    assert back.meta == json.loads(json.dumps(jsonable(rec.meta)))
     for k in ex.COLUMNS:
         np.testing.assert_array_equal(back.columns[k], rec.columns[k])
         assert back.columns[k].dtype == rec.columns[k].dtype
@@ -373,11 +376,11 @@ def test_cli_sweep(tmp_path, capsys):
 
 
 def test_seeds_argument():
-    assert ex._seeds_arg("3") == [0, 1, 2]
-    assert ex._seeds_arg("5-7") == [5, 6, 7]
-    assert ex._seeds_arg("1,4") == [1, 4]
+    assert seeds("3") == [0, 1, 2]
+    assert seeds("5-7") == [5, 6, 7]
+    assert seeds("1,4") == [1, 4]
     with pytest.raises(argparse.ArgumentTypeError):
-        ex._seeds_arg("x")
+        seeds("x")
 
 
 # --------------------------------------------------------------------------------------
@@ -431,12 +434,12 @@ def test_find_truth_rank_is_the_rank_in_the_full_list():
     )
     slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
     leaves = slam.hypotheses()
-    assert len(leaves) > ex._TRUTH_TOP * ex._TRUTH_GROWTH  # every search stage is used
-    for rank in (1, 2, ex._TRUTH_TOP, ex._TRUTH_TOP + 1, len(leaves) // 2, len(leaves)):
-        found, h, best = ex._find_truth(slam, leaves[rank - 1].key())
+    assert len(leaves) > runner._TRUTH_TOP * runner._TRUTH_GROWTH  # every search stage is used
+    for rank in (1, 2, runner._TRUTH_TOP, runner._TRUTH_TOP + 1, len(leaves) // 2, len(leaves)):
+        found, h, best = ex.find_truth(slam, leaves[rank - 1].key())
         assert found == rank and h.key() == leaves[rank - 1].key()
         assert best.key() == leaves[0].key()
-    assert ex._find_truth(slam, ((), 0, 0))[:2] == (0, None)
+    assert ex.find_truth(slam, ((), 0, 0))[:2] == (0, None)
 
 
 def test_blame_tells_the_limit_from_the_posterior_test():
@@ -521,7 +524,7 @@ def test_evidence_sweep_fractions_agree_with_the_runs():
         ("bogus", {"no_such_option": 1}),
     )
     rows, skipped = ex.evidence_sweep(
-        [TINY_CASE], configs, executor=ex._SerialExecutor(), progress=False
+        [TINY_CASE], configs, executor=ex.SerialExecutor(), progress=False
     )
     assert list(skipped) == ["bogus"] and "no_such_option" in skipped["bogus"]
     assert [(r["config"], r["seed"]) for r in rows] == [

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 import topo_slam
 from topo_slam import logs, simulation
+from topo_slam.io import logs as io_logs
 from topo_slam.logs import MeasurementLog
 
 # --------------------------------------------------------------------------------------
@@ -417,7 +418,7 @@ def test_damaged_npz_raises_only_value_error(data):
             assert isinstance(back, MeasurementLog)
 
 
-@pytest.mark.parametrize("name", logs._NPZ_REQUIRED)
+@pytest.mark.parametrize("name", io_logs._NPZ_REQUIRED)
 def test_npz_missing_array(tmp_path, name):
     arrays = npz_arrays(logs.from_walk(small_walk(4)[1]))
     del arrays[name]
@@ -539,7 +540,7 @@ def test_atomic_write(tmp_path, monkeypatch, name):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(np, "savez_compressed", half)
-    monkeypatch.setattr(logs, "_jsonl_lines", lambda log: iter(["{", 1]))  # TypeError midway
+    monkeypatch.setattr(io_logs, "_jsonl_lines", lambda log: iter(["{", 1]))  # TypeError midway
     with pytest.raises((KeyboardInterrupt, TypeError)):
         logs.write_log(path, new)
     monkeypatch.undo()
@@ -704,6 +705,8 @@ def test_run_options_reach_the_tracker(tmp_path):
         "vertex_noise": 0.03,
         "gate": None,
         "posterior_threshold": 0.0,
+        "degree_test": True,
+        "allow_self_loops": False,
         "planarity": False,
         "max_hypotheses": 7,
         "on_limit": "keep_best",

@@ -24,6 +24,7 @@ Image = pytest.importorskip("PIL.Image")
 
 import topo_slam  # noqa: E402
 from topo_slam import maps, simulation  # noqa: E402
+from topo_slam.gvg import extract  # noqa: E402
 
 RES = 0.05
 FREE, UNKNOWN, WALL = 254, 205, 0
@@ -384,14 +385,14 @@ def test_disagreeing_directions_are_repaired_not_trusted():
     coords = np.concatenate(
         [coords, [[10 - k, 10] for k in range(1, 9)], [[10 + k, 10] for k in range(1, 9)]]
     )
-    g = maps._Graph(coords, np.full(len(coords), 3.0))
+    g = extract._Graph(coords, np.full(len(coords), 3.0))
     east, north, south = list(range(0, 9)), [0] + list(range(9, 17)), [0] + list(range(17, 25))
     g.path = {0: east, 1: north, 2: south}
     for v, hs in ((0, [0, 4, 2]), (8, [1]), (16, [3]), (24, [5])):
         g.pix[v], g.rot[v] = v, hs
         for h in hs:
             g.hv[h] = v
-    world, positions, _, repaired, geo_planar = maps._to_world(g, 30, 1.0, (0.0, 0.0, 0.0))
+    world, positions, _, repaired, geo_planar = extract._to_world(g, 30, 1.0, (0.0, 0.0, 0.0))
     assert repaired == (0,) and geo_planar
     # Vertex 0 is the centre; slot 0 east, then the kept order: south, north.
     ends = [positions[w] - positions[0] for (w, _) in world.rotation[0]]
@@ -407,7 +408,7 @@ def test_a_non_planar_result_raises(tmp_path, monkeypatch):
     def fake(*args, **kwargs):
         return torus, np.zeros((1, 2)), (np.zeros((2, 2)),) * 2, (), False
 
-    monkeypatch.setattr(maps, "_to_world", fake)
+    monkeypatch.setattr(extract, "_to_world", fake)
     with pytest.raises(ValueError, match="planar"):
         maps.build_gvg(path)
 

@@ -1,51 +1,34 @@
-"""Simulated worlds and walks for multi-hypothesis topological SLAM.
+"""Worlds for multi-hypothesis topological SLAM: the place graph a robot drives through.
 
 A *world* is a complete rotation system (MODEL.md section 1): vertex ``x`` has
 ``deg(x) >= 1`` slots numbered counter-clockwise, and every slot ``(x, s)`` holds its
 twin ``(w, t)``. Parallel edges and self-loops are allowed. Every undirected edge has a
 true feature vector (e.g. its length) and every vertex one (e.g. its clearance).
 
-A *walk* is what the robot senses while driving through a world (MODEL.md section 2),
-together with the true states it passed through. ``true_hypothesis`` turns a walk into
-the map/state pair a correct tracker must hold (MODEL.md section 6).
-
+:func:`default_world` is the demo's office floor; :func:`random_planar_world` and
+:func:`random_world` draw random ones from a caller-supplied ``numpy.random.Generator``.
 Only numpy and the standard library are used, so this module works without the engine.
-All randomness comes from a caller-supplied ``numpy.random.Generator``.
 """
 
 from __future__ import annotations
 
 import math
 import operator
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from topo_slam._arrays import array_key, fields_equal, readonly
+
 __all__ = [
-    "TrueHypothesis",
-    "Walk",
     "World",
     "default_world",
     "default_world_layout",
     "random_planar_world",
-    "random_walk",
     "random_world",
-    "scripted_walk",
-    "true_hypothesis",
 ]
 
 Slot = tuple[int, int]
-
-
-# --------------------------------------------------------------------------------------
-# Helpers
-# --------------------------------------------------------------------------------------
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 def _float_matrix(a, rows: int | None, name: str) -> np.ndarray:
@@ -59,43 +42,7 @@ def _float_matrix(a, rows: int | None, name: str) -> np.ndarray:
         raise ValueError(f"{name} must have at least one column, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains non-finite values")
-    return _readonly(arr)
-
-
-def _int_vector(a, length: int | None, name: str) -> np.ndarray:
-    arr = np.asarray(a)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be 1-D, got shape {arr.shape}")
-    if arr.size and not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"{name} must hold integers, got dtype {arr.dtype}")
-    if length is not None and arr.shape[0] != length:
-        raise ValueError(f"{name} must have length {length}, got {arr.shape[0]}")
-    return _readonly(arr.astype(np.int64))
-
-
-def _fields_equal(a, b) -> bool:
-    """Field-by-field equality; arrays compare by shape and value."""
-    if type(a) is not type(b):
-        return NotImplemented
-    for f in fields(a):
-        if not f.compare:
-            continue
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-            if not (
-                isinstance(x, np.ndarray)
-                and isinstance(y, np.ndarray)
-                and x.shape == y.shape
-                and np.array_equal(x, y)
-            ):
-                return False
-        elif x != y:
-            return False
-    return True
-
-
-def _array_key(a: np.ndarray) -> tuple:
-    return (a.shape, a.tobytes())
+    return readonly(arr)
 
 
 def _value_rows(values, name: str) -> np.ndarray:
@@ -198,14 +145,14 @@ class World:
         )
 
     def __eq__(self, other):
-        return _fields_equal(self, other)
+        return fields_equal(self, other)
 
     def __hash__(self):
         return hash(
             (
                 self.rotation,
-                _array_key(self.edge_features),
-                _array_key(self.vertex_features),
+                array_key(self.edge_features),
+                array_key(self.vertex_features),
             )
         )
 
@@ -643,368 +590,3 @@ def random_world(
         rot[y].append(2 * e + 1)
     rot = [[lst[i] for i in rng.permutation(len(lst))] for lst in rot]
     return _finish_world(rng, rot, edge_values, vertex_values)
-
-
-# --------------------------------------------------------------------------------------
-# Walks
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Walk:
-    """Inputs the robot senses on a walk (MODEL.md section 2) plus its true states.
-
-    Step ``k = 1..K`` uses index ``k - 1`` of ``us``, ``degrees`` and the measurement
-    arrays; ``true_vertices[k]`` / ``true_slots[k]`` are the world vertex and the world
-    slot it arrived by at time ``k`` (time 0: the start vertex and ``start_slot``).
-    ``slips[k - 1]`` is the offset (0, +1 or -1) of the slot the robot actually left by at
-    step ``k`` relative to the intended ``(arrival slot + u) mod deg``
-    (docs/beyond-the-paper.md); None (the default) means no slip at any step.
-    """
-
-    initial_degree: int
-    initial_vertex_measurement: np.ndarray
-    us: np.ndarray
-    degrees: np.ndarray
-    edge_measurements: np.ndarray
-    vertex_measurements: np.ndarray
-    true_vertices: np.ndarray
-    true_slots: np.ndarray
-    slips: np.ndarray | None = None
-
-    def __post_init__(self):
-        d0 = int(self.initial_degree)
-        if d0 < 1:
-            raise ValueError("initial_degree must be >= 1")
-        object.__setattr__(self, "initial_degree", d0)
-        z0 = np.asarray(self.initial_vertex_measurement, dtype=np.float64)
-        if z0.ndim != 1 or z0.size < 1:
-            raise ValueError("initial_vertex_measurement must be a non-empty 1-D array")
-        object.__setattr__(self, "initial_vertex_measurement", _readonly(z0))
-        us = _int_vector(self.us, None, "us")
-        k = len(us)
-        object.__setattr__(self, "us", us)
-        degrees = _int_vector(self.degrees, k, "degrees")
-        if np.any(degrees < 1):
-            raise ValueError("degrees must be >= 1")
-        object.__setattr__(self, "degrees", degrees)
-        ze = np.asarray(self.edge_measurements, dtype=np.float64)
-        if ze.ndim != 2 or ze.shape[0] != k or ze.shape[1] < 1:
-            raise ValueError(f"edge_measurements must have shape ({k}, d_e)")
-        zv = np.asarray(self.vertex_measurements, dtype=np.float64)
-        if zv.ndim != 2 or zv.shape != (k, z0.size):
-            raise ValueError(f"vertex_measurements must have shape ({k}, {z0.size})")
-        object.__setattr__(self, "edge_measurements", _readonly(ze))
-        object.__setattr__(self, "vertex_measurements", _readonly(zv))
-        object.__setattr__(
-            self,
-            "true_vertices",
-            _int_vector(self.true_vertices, k + 1, "true_vertices"),
-        )
-        object.__setattr__(self, "true_slots", _int_vector(self.true_slots, k + 1, "true_slots"))
-        if self.slips is None:
-            slips = _readonly(np.zeros(k, dtype=np.int64))
-        else:
-            slips = _int_vector(self.slips, k, "slips")
-            if np.any(np.abs(slips) > 1):
-                raise ValueError("slips must be 0, +1 or -1")
-        object.__setattr__(self, "slips", slips)
-
-    def __len__(self) -> int:
-        return len(self.us)
-
-    def __eq__(self, other):
-        return _fields_equal(self, other)
-
-    def __hash__(self):
-        return hash(
-            (self.initial_degree,)
-            + tuple(
-                _array_key(getattr(self, f.name))
-                for f in fields(self)
-                if f.name != "initial_degree"
-            )
-        )
-
-    def steps(self):
-        """Yield ``(u, degree, z_e, z_v)`` per step, as a tracker consumes them."""
-        for i in range(len(self)):
-            yield (
-                int(self.us[i]),
-                int(self.degrees[i]),
-                self.edge_measurements[i],
-                self.vertex_measurements[i],
-            )
-
-
-def _noise_sd(sd, dim: int, name: str) -> np.ndarray:
-    arr = np.asarray(sd, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = np.full(dim, float(arr))
-    if arr.shape != (dim,):
-        raise ValueError(f"{name} must be a scalar or have shape ({dim},)")
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"{name} must be finite and >= 0")
-    return arr
-
-
-def _slip_probability(p_slip) -> float:
-    try:
-        p = float(p_slip)
-    except (TypeError, ValueError):
-        raise ValueError(f"p_slip must be a number in [0, 1), got {p_slip!r}") from None
-    if not 0.0 <= p < 1.0:  # also refuses NaN
-        raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
-    return p
-
-
-def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip=0.0):
-    """Shared walk simulation: ``us_source(i, deg)`` gives each motion input.
-
-    With ``p_slip > 0`` every step draws one uniform ``r`` after its ``u``: the robot
-    leaves by ``beta + 1`` if ``r < p_slip / 2`` and by ``beta - 1`` if
-    ``p_slip / 2 <= r < p_slip`` (degree >= 3), by ``beta + 1`` if ``r < p_slip``
-    (degree 2), never slips at degree 1. With ``p_slip == 0`` nothing extra is drawn.
-    """
-    start, start_slot, steps = int(start), int(start_slot), int(steps)
-    p = _slip_probability(p_slip)
-    if steps < 0:
-        raise ValueError("steps must be >= 0")
-    if not 0 <= start < world.num_vertices:
-        raise ValueError(f"start vertex {start} out of range")
-    if not 0 <= start_slot < world.degree(start):
-        raise ValueError(f"start_slot {start_slot} out of range at vertex {start}")
-    esd = _noise_sd(edge_sd, world.edge_dim, "edge_sd")
-    vsd = _noise_sd(vertex_sd, world.vertex_dim, "vertex_sd")
-    vertices = np.empty(steps + 1, dtype=np.int64)
-    slots = np.empty(steps + 1, dtype=np.int64)
-    us = np.empty(steps, dtype=np.int64)
-    slips = np.zeros(steps, dtype=np.int64)
-    edges = np.empty(steps, dtype=np.int64)
-    v, a = start, start_slot
-    vertices[0], slots[0] = v, a
-    for i in range(steps):
-        deg = world.degree(v)
-        u = us_source(i, deg)
-        slip = 0
-        if p > 0.0:
-            r = float(rng.random())
-            if deg == 2 and r < p:
-                slip = 1
-            elif deg >= 3 and r < p:
-                slip = 1 if r < p / 2.0 else -1
-        beta = (a + u + slip) % deg
-        edges[i] = world.edge_id(v, beta)
-        v, a = world.rotation[v][beta]
-        us[i], slips[i], vertices[i + 1], slots[i + 1] = u, slip, v, a
-    # Noise drawn after the motions, in one block per kind: z_v0 and the vertex noise
-    # first, then the edge noise.
-    vnoise = rng.standard_normal((steps + 1, world.vertex_dim)) * vsd
-    enoise = rng.standard_normal((steps, world.edge_dim)) * esd
-    zv = world.vertex_features[vertices] + vnoise
-    ze = world.edge_features[edges] + enoise
-    return Walk(
-        initial_degree=world.degree(start),
-        initial_vertex_measurement=zv[0],
-        us=us,
-        degrees=world.degrees()[vertices[1:]],
-        edge_measurements=ze,
-        vertex_measurements=zv[1:],
-        true_vertices=vertices,
-        true_slots=slots,
-        slips=slips,
-    )
-
-
-def random_walk(
-    world: World,
-    steps: int,
-    rng: np.random.Generator,
-    *,
-    start: int = 0,
-    start_slot: int = 0,
-    edge_sd=0.1,
-    vertex_sd=0.1,
-    policy: str = "uniform",
-    p_slip: float = 0.0,
-) -> Walk:
-    """Simulate ``steps`` edge traversals from ``(start, start_slot)``.
-
-    Each step picks ``u`` (``"uniform"``: uniform in ``0..deg-1``; ``"no_reversal"``:
-    uniform in ``1..deg-1`` when ``deg > 1``, else 0), departs by world slot
-    ``(arrival_slot + u) mod deg`` and arrives at its twin. Measurements are the true
-    features plus independent ``N(0, sd^2)`` noise per component; ``edge_sd`` and
-    ``vertex_sd`` are scalars or per-component arrays. The start vertex is measured too
-    (``initial_vertex_measurement``).
-
-    ``p_slip`` in ``[0, 1)`` (docs/beyond-the-paper.md, "Wrong turns"): with this
-    probability per step the robot leaves by a neighbouring slot instead (``+1`` or
-    ``-1`` with equal probability at degree >= 3, the other slot at degree 2, never at
-    degree 1). ``us`` keeps the intended inputs, ``slips`` the offsets taken, and the
-    true states follow the path actually driven. With ``p_slip == 0`` (the default) no
-    extra random numbers are drawn, so walks are as without the option.
-    """
-    if policy == "uniform":
-
-        def pick(_, deg):
-            return int(rng.integers(deg))
-
-    elif policy == "no_reversal":
-
-        def pick(_, deg):
-            return 1 + int(rng.integers(deg - 1)) if deg > 1 else 0
-
-    else:
-        raise ValueError(f"unknown policy {policy!r}; use 'uniform' or 'no_reversal'")
-    return _drive(world, pick, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip)
-
-
-def scripted_walk(
-    world: World,
-    us,
-    rng: np.random.Generator | None = None,
-    *,
-    start: int = 0,
-    start_slot: int = 0,
-    edge_sd=0.0,
-    vertex_sd=0.0,
-) -> Walk:
-    """A walk with the given motion inputs ``us``; noise-free unless sds are given.
-
-    ``us`` are stored reduced modulo the degree at which each is applied.
-    """
-    us = [int(u) for u in us]
-    if rng is None:
-        rng = np.random.default_rng(0)
-    return _drive(
-        world,
-        lambda i, deg: us[i] % deg,
-        len(us),
-        rng,
-        start,
-        start_slot,
-        edge_sd,
-        vertex_sd,
-    )
-
-
-# --------------------------------------------------------------------------------------
-# True hypothesis
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TrueHypothesis:
-    """The map/state pair a correct tracker holds after a walk (MODEL.md section 6).
-
-    Hypothesis vertices are numbered by first visit; slot ``j`` of vertex ``x`` is world
-    slot ``(s_x + j) mod deg`` where ``s_x`` is the slot ``x`` was first entered by (the
-    start vertex: ``start_slot``). ``slots[x][j]`` is the twin ``(y, i)`` or None if not
-    yet traversed. ``edges`` lists ``(x, s, w, t)`` in order of first traversal, ``(x, s)``
-    the slot it was first departed by; ``edge_means``/``edge_counts`` follow that order.
-    ``vertex_means``/``vertex_counts`` include ``z_v0`` for vertex 0.
-    """
-
-    slots: tuple[tuple[tuple[int, int] | None, ...], ...]
-    vertex: int
-    arrival_edge: int
-    edges: tuple[tuple[int, int, int, int], ...]
-    edge_means: np.ndarray
-    edge_counts: np.ndarray
-    vertex_means: np.ndarray
-    vertex_counts: np.ndarray
-    world_vertex: tuple[int, ...]
-
-    def __eq__(self, other):
-        return _fields_equal(self, other)
-
-    def __hash__(self):
-        return hash(self.key())
-
-    @property
-    def num_vertices(self) -> int:
-        return len(self.slots)
-
-    @property
-    def num_edges(self) -> int:
-        return len(self.edges)
-
-    def key(self) -> tuple:
-        """``(slots, vertex, arrival_edge)``: the hashable identity of map and state."""
-        return (self.slots, self.vertex, self.arrival_edge)
-
-
-def true_hypothesis(world: World, walk: Walk, k: int | None = None) -> TrueHypothesis:
-    """The true hypothesis after the first ``k`` steps of ``walk`` (default: all).
-
-    The path is the one actually driven: step ``i`` leaves by world slot
-    ``(arrival slot + us[i] + slips[i]) mod deg``. Raises ValueError if the walk is not a
-    walk in ``world``.
-    """
-    steps = len(walk) if k is None else int(k)
-    if not 0 <= steps <= len(walk):
-        raise ValueError(f"k must be in 0..{len(walk)}, got {k}")
-    tv, ts, slips = walk.true_vertices, walk.true_slots, walk.slips
-    assert slips is not None  # Walk.__post_init__ turns None into zeros
-    v0, a0 = int(tv[0]), int(ts[0])
-    if not (0 <= v0 < world.num_vertices and 0 <= a0 < world.degree(v0)):
-        raise ValueError("walk start is not a slot of the world")
-    if walk.initial_degree != world.degree(v0):
-        raise ValueError("initial_degree does not match the world")
-
-    hyp_of: dict[int, int] = {v0: 0}  # world vertex -> hypothesis vertex
-    world_of = [v0]
-    offset = [a0]  # s_x per hypothesis vertex
-    slots: list[list[Slot | None]] = [[None] * world.degree(v0)]
-    edge_index: dict[int, int] = {}  # world edge id -> hypothesis edge index
-    edges: list[tuple[int, int, int, int]] = []
-    edge_z: list[list[np.ndarray]] = []
-    vertex_z: list[list[np.ndarray]] = [[walk.initial_vertex_measurement]]
-
-    for i in range(steps):
-        v, a = int(tv[i]), int(ts[i])
-        w, t = int(tv[i + 1]), int(ts[i + 1])
-        deg = world.degree(v)
-        beta = (a + int(walk.us[i]) + int(slips[i])) % deg
-        if world.rotation[v][beta] != (w, t):
-            raise ValueError(f"step {i + 1}: true states do not follow the rotation")
-        if int(walk.degrees[i]) != world.degree(w):
-            raise ValueError(f"step {i + 1}: degree does not match the world")
-        x = hyp_of[v]
-        hb = (beta - offset[x]) % deg
-        if w not in hyp_of:
-            hyp_of[w] = len(world_of)
-            world_of.append(w)
-            offset.append(t)
-            slots.append([None] * world.degree(w))
-            vertex_z.append([])
-        y = hyp_of[w]
-        ht = (t - offset[y]) % world.degree(w)
-        e = world.edge_id(v, beta)
-        if e not in edge_index:
-            edge_index[e] = len(edges)
-            edges.append((x, hb, y, ht))
-            edge_z.append([])
-            slots[x][hb] = (y, ht)
-            slots[y][ht] = (x, hb)
-        edge_z[edge_index[e]].append(walk.edge_measurements[i])
-        vertex_z[y].append(walk.vertex_measurements[i])
-
-    d_e = walk.edge_measurements.shape[1]
-    d_v = walk.initial_vertex_measurement.shape[0]
-    # Plain averages of the assigned measurements, independent of any running update.
-    edge_means = np.array([np.mean(z, axis=0) for z in edge_z]).reshape(len(edges), d_e)
-    vertex_means = np.array([np.mean(z, axis=0) for z in vertex_z]).reshape(len(world_of), d_v)
-    vf, af = int(tv[steps]), int(ts[steps])
-    yf = hyp_of[vf]
-    return TrueHypothesis(
-        slots=tuple(tuple(row) for row in slots),
-        vertex=yf,
-        arrival_edge=(af - offset[yf]) % world.degree(vf),
-        edges=tuple(edges),
-        edge_means=_readonly(edge_means),
-        edge_counts=_readonly(np.array([len(z) for z in edge_z], dtype=np.int64)),
-        vertex_means=_readonly(vertex_means),
-        vertex_counts=_readonly(np.array([len(z) for z in vertex_z], dtype=np.int64)),
-        world_vertex=tuple(world_of),
-    )

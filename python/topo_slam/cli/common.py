@@ -1,0 +1,196 @@
+"""What the commands share: the tracker's flags (from ``topo_slam.options``), the walk's
+flags, and the one-line error."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from pathlib import Path
+from typing import Any
+
+from topo_slam import argtypes
+from topo_slam.io.files import one_line
+from topo_slam.io.logs import SUFFIXES
+from topo_slam.options import DEFAULTS, OPTIONS, Option, TrackerOptions, by_keyword, onoff
+
+__all__ = [
+    "PROG",
+    "add_tracker_flags",
+    "add_walk_flags",
+    "describe_options",
+    "fail",
+    "log_path",
+    "seeds",
+    "tracker_option_sets",
+    "tracker_options",
+]
+
+PROG = "topo-slam"
+
+
+def fail(prog: str, message) -> int:
+    """Print ``prog: message`` as one line on stderr; the exit status 1."""
+    print(f"{prog}: {one_line(message)}", file=sys.stderr)
+    return 1
+
+
+# --------------------------------------------------------------------------------------
+# Argument types beyond topo_slam.argtypes
+# --------------------------------------------------------------------------------------
+
+
+def log_path(text: str) -> str:
+    """A log file name: ``.jsonl`` or ``.npz``."""
+    if Path(text).suffix.lower() not in SUFFIXES:
+        raise argparse.ArgumentTypeError(f"must end in .jsonl or .npz, got {text!r}")
+    return text
+
+
+def seeds(text: str) -> list[int]:
+    """``N`` (seeds 0..N-1), ``A-B`` (inclusive) or ``a,b,c``."""
+    try:
+        if "," in text:
+            return [int(v) for v in text.split(",") if v.strip()]
+        if "-" in text.strip()[1:]:
+            a, b = text.split("-", 1)
+            return list(range(int(a), int(b) + 1))
+        return list(range(int(text)))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds: N, A-B or a,b,c; got {text!r}") from None
+
+
+# --------------------------------------------------------------------------------------
+# The tracker's flags
+# --------------------------------------------------------------------------------------
+
+
+def _add_option(group, o: Option, grid: bool) -> None:
+    assert o.flag is not None
+    many = grid and o.grid
+    default = [o.default] if many else o.default
+    if o.switch:
+        group.add_argument(
+            o.flag,
+            dest=o.keyword,
+            action="store_const",
+            const=not o.default,
+            default=default,
+            help=o.help,
+        )
+        return
+    names = [o.flag]
+    if many and o.type is not onoff:
+        names.append(o.flag + "s")  # sweep's --gates and --thresholds
+    group.add_argument(
+        *names,
+        dest=o.keyword,
+        type=o.type,
+        choices=o.choices,
+        nargs="+" if many else None,
+        default=default,
+        metavar=o.metavar,
+        help=o.help + (" (several values: one run each)" if many else ""),
+    )
+    if o.type is onoff:  # --no-planarity, as run has always had it
+        group.add_argument(
+            "--no-" + o.flag[2:],
+            dest=o.keyword,
+            action="store_const",
+            const=[False] if many else False,
+            help=f"the same as {o.flag} off",
+        )
+
+
+def add_tracker_flags(parser: argparse.ArgumentParser, *, grid: bool = False) -> None:
+    """Add a flag for every option of ``topo_slam.options.OPTIONS`` that has one, stored
+    under its ``TopoSlam`` keyword; with ``grid`` the options marked ``grid`` take several
+    values (a list)."""
+    group = parser.add_argument_group("tracker options (TopoSlam keywords)")
+    for o in OPTIONS:
+        if o.flag is not None:
+            _add_option(group, o, grid)
+
+
+def tracker_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The parsed tracker flags as ``TopoSlam`` keywords."""
+    return {o.keyword: getattr(args, o.keyword) for o in OPTIONS if o.flag is not None}
+
+
+def _value(o: Option, value) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if value is None:
+        return "none"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def describe_options(options: dict[str, Any]) -> str:
+    """``gate G, posterior threshold T, planarity test on|off`` and every other option
+    whose value is not the default, for a command's summary line."""
+    shown = ("gate", "posterior_threshold", "planarity")
+    parts = []
+    for o in OPTIONS:
+        if o.keyword in options and (
+            o.keyword in shown or options[o.keyword] != DEFAULTS[o.keyword]
+        ):
+            parts.append(f"{o.label} {_value(o, options[o.keyword])}")
+    return ", ".join(parts)
+
+
+# --------------------------------------------------------------------------------------
+# The walk's flags
+# --------------------------------------------------------------------------------------
+
+
+def add_walk_flags(
+    parser: argparse.ArgumentParser,
+    *,
+    steps: int | None,
+    min_steps: int = 0,
+    policies: tuple[str, ...] = ("uniform", "no_reversal"),
+    policy: str | None = "no_reversal",
+    edge_sd: float = 0.1,
+    vertex_sd: float = 0.1,
+    sd_help: str = "noise sd of the {} (m)",
+) -> None:
+    """``--steps``, ``--policy``, ``--edge-sd`` and ``--vertex-sd`` of a simulated walk."""
+    parser.add_argument(
+        "--steps",
+        type=argtypes.int_at_least(min_steps),
+        default=steps,
+        help="edges to traverse",
+    )
+    parser.add_argument(
+        "--policy",
+        choices=policies,
+        default=policy,
+        help="how the simulated robot picks its next corridor",
+    )
+    parser.add_argument(
+        "--edge-sd",
+        type=argtypes.positive_float,
+        default=edge_sd,
+        help=sd_help.format("edge lengths"),
+    )
+    parser.add_argument(
+        "--vertex-sd",
+        type=argtypes.positive_float,
+        default=vertex_sd,
+        help=sd_help.format("clearances"),
+    )
+
+
+def tracker_option_sets(args: argparse.Namespace) -> list[TrackerOptions]:
+    """The parsed tracker flags as ``TrackerOptions``: one per combination of the values of
+    the grid flags (one set without ``grid``). Options at their default stay out of
+    ``extra``, so that a run without them is recorded as it always was."""
+    options = tracker_options(args)
+    grid = [k for k, v in options.items() if by_keyword(k).grid and isinstance(v, list)]
+    named = set(TrackerOptions.__dataclass_fields__)
+    out = []
+    for values in itertools.product(*(options[k] for k in grid)):
+        chosen = {**options, **dict(zip(grid, values))}
+        kept = {k: v for k, v in chosen.items() if k in named or v != DEFAULTS[k]}
+        out.append(TrackerOptions.from_kwargs(kept))
+    return out

@@ -1,0 +1,235 @@
+"""The tracker's options: one table of ``TopoSlam`` keywords, defaults and flags.
+
+``OPTIONS`` lists every keyword of ``TopoSlam(initial_degree, initial_vertex_measurement,
+*, edge_noise, vertex_noise, **options)`` after the two noise arguments, with its default
+(the paper's behaviour) and, where the command line offers it, its flag. The command line
+builds its tracker flags from it (``topo_slam.cli.args``), the experiments and the logs
+read their defaults and pass a mapping of these keywords straight to ``TopoSlam``;
+``tests/test_layout.py`` checks the table against the engine's own signature.
+
+:class:`TrackerOptions` is a hashable, picklable set of options for sweeps (the five tests
+of the paper by name, every other keyword in ``extra``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from topo_slam import argtypes
+
+__all__ = ["DEFAULTS", "NOISE_KEYWORDS", "OPTIONS", "Option", "TrackerOptions", "by_keyword"]
+
+# The required keywords, before the options (variances: a scalar, a diagonal or a matrix).
+NOISE_KEYWORDS = ("edge_noise", "vertex_noise")
+
+
+def onoff(text: str) -> bool:
+    """``on``/``off`` (also true/false, 1/0, yes/no) as a bool."""
+    t = text.strip().lower()
+    if t in ("on", "true", "1", "yes"):
+        return True
+    if t in ("off", "false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected on/off, got {text!r}")
+
+
+@dataclass(frozen=True)
+class Option:
+    """One ``TopoSlam`` keyword.
+
+    ``flag``: its command-line flag (None: the API only), parsed by ``type`` (a function
+    of the text, raising ``argparse.ArgumentTypeError``), or one of ``choices``, or a
+    switch when ``switch`` is set (the flag sets the value that is not the default).
+    ``grid``: ``topo-slam sweep`` takes several values and runs each. ``affects_results``:
+    False for an option the results do not depend on (the thread count), which records
+    leave out. ``label``: how summaries name it.
+    """
+
+    keyword: str
+    default: Any
+    flag: str | None = None
+    type: Callable[[str], Any] | None = None
+    choices: tuple[str, ...] | None = None
+    switch: bool = False
+    metavar: str | None = None
+    help: str = ""
+    grid: bool = False
+    affects_results: bool = True
+    label: str = ""
+
+
+OPTIONS: tuple[Option, ...] = (
+    Option(
+        "gate",
+        16.0,
+        "--gate",
+        argtypes.gate,
+        metavar="G|none",
+        help="gate on squared Mahalanobis distances (16 = 4 sigma; 'none' disables)",
+        grid=True,
+        label="gate",
+    ),
+    Option(
+        "posterior_threshold",
+        1e-6,
+        "--threshold",
+        argtypes.threshold,
+        metavar="TAU",
+        help="drop leaves with posterior below this (0 disables)",
+        grid=True,
+        label="posterior threshold",
+    ),
+    Option(
+        "degree_test",
+        True,
+        "--degree-test",
+        onoff,
+        metavar="on|off",
+        help="the degree test",
+        label="degree test",
+    ),
+    Option(
+        "allow_self_loops",
+        False,
+        "--self-loops",
+        switch=True,
+        help="also propose loop closures onto the vertex itself",
+        label="self-loops",
+    ),
+    Option(
+        "planarity",
+        True,
+        "--planarity",
+        onoff,
+        metavar="on|off",
+        help="the edge-ordered planarity test (--no-planarity: off)",
+        grid=True,
+        label="planarity test",
+    ),
+    Option(
+        "max_hypotheses",
+        None,
+        "--max-hypotheses",
+        argtypes.int_at_least(1),
+        metavar="N",
+        help="keep at most N leaves after each step (default: no limit)",
+        label="max hypotheses",
+    ),
+    Option(
+        "on_limit",
+        "keep_best",
+        "--on-limit",
+        choices=("keep_best", "raise"),
+        help="with --max-hypotheses: keep the N most probable, or stop (exit status 1)",
+        label="on limit",
+    ),
+    Option(
+        "p_slip",
+        0.0,
+        "--p-slip",
+        argtypes.probability,
+        metavar="P",
+        help="probability of a wrong turn (leaving by a neighbouring slot) the tracker models",
+        label="p_slip",
+    ),
+    Option(
+        "likelihood",
+        "paper",
+        "--likelihood",
+        choices=("paper", "predictive"),
+        help="the paper's likelihood, or full Gaussian densities with fitted priors",
+        label="likelihood",
+    ),
+    Option("edge_prior", None, label="edge prior"),
+    Option("vertex_prior", None, label="vertex prior"),
+    Option(
+        "revival",
+        None,
+        "--revival",
+        argtypes.int_at_least(1),
+        metavar="B",
+        help="keep B dropped branches and revive the best when no leaf survives",
+        label="revival",
+    ),
+    Option(
+        "collapse",
+        None,
+        "--collapse",
+        argtypes.positive_float,
+        metavar="C",
+        help="with --revival: also revive when the best leaf loses more than C in a step",
+        label="collapse",
+    ),
+    Option(
+        "threads",
+        None,
+        "--threads",
+        argtypes.int_at_least(1),
+        metavar="N",
+        help="threads for large steps (default: one per core; results do not depend on it)",
+        affects_results=False,
+        label="threads",
+    ),
+)
+
+DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
+
+
+def by_keyword(keyword: str) -> Option:
+    """The table's entry for ``keyword`` (KeyError if the engine has no such option)."""
+    for o in OPTIONS:
+        if o.keyword == keyword:
+            return o
+    raise KeyError(keyword)
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """``TopoSlam`` options (defaults: the paper's).
+
+    The paper's five tests are fields; ``extra`` holds any other keyword of ``OPTIONS``
+    as sorted ``(name, value)`` pairs (the engine checks them when a tracker is made);
+    :meth:`from_kwargs` builds both from a dict.
+    """
+
+    gate: float | None = DEFAULTS["gate"]
+    posterior_threshold: float = DEFAULTS["posterior_threshold"]
+    degree_test: bool = DEFAULTS["degree_test"]
+    allow_self_loops: bool = DEFAULTS["allow_self_loops"]
+    planarity: bool = DEFAULTS["planarity"]
+    extra: tuple[tuple[str, Any], ...] = ()
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict) -> TrackerOptions:
+        """Named fields from ``kwargs``, every other keyword into ``extra`` (sorted)."""
+        names = {f for f in cls.__dataclass_fields__ if f != "extra"}
+        known = {k: v for k, v in kwargs.items() if k in names}
+        extra = tuple(sorted((k, v) for k, v in kwargs.items() if k not in names))
+        return cls(**known, extra=extra)
+
+    def kwargs(self) -> dict:
+        """The options as ``TopoSlam`` keywords."""
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "extra"}
+        out.update(dict(self.extra))
+        return out
+
+    def get(self, name: str, default=None):
+        """The value of a field or of an ``extra`` keyword."""
+        if name in self.__dataclass_fields__ and name != "extra":
+            return getattr(self, name)
+        return dict(self.extra).get(name, default)
+
+    def label(self) -> str:
+        gate = "none" if self.gate is None else f"{self.gate:g}"
+        s = f"gate={gate} tau={self.posterior_threshold:g}"
+        if not self.planarity:
+            s += " no-planarity"
+        if not self.degree_test:
+            s += " no-degree"
+        if self.allow_self_loops:
+            s += " self-loops"
+        for k, v in self.extra:
+            s += f" {k}={v}"
+        return s
