@@ -1,7 +1,9 @@
 """Run one simulated walk through the Rust engine and through the tests' pure-Python
 reference of MODEL.md, and print children per second, peak memory and the ratio.
 
-    python benches/compare_reference.py [--world default|planar] [--steps N] [--seed S]
+    python -m benches.compare_reference [--world default|planar] [--steps N] [--seed S]
+
+(from the repository root, where ``tests.reference`` imports from).
 
 Both see the same walk and the same options, and must end with the same leaves (checked).
 Engine memory is the hypothesis tree's own accounting (`TopoSlam.memory()`, allocated
@@ -12,18 +14,14 @@ machine, so run it on an idle one and repeat.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 
 import topo_slam
+from tests.reference import Reference
 from topo_slam import simulation
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from reference import Reference  # noqa: E402
 
 
 def make_walk(args):

@@ -15,10 +15,9 @@ from hypothesis import event, given
 from hypothesis import strategies as st
 
 import topo_slam
+from tests.reference import LimitExceeded, Reference
+from tests.reference import TrackingLost as RefTrackingLost
 from topo_slam.simulation import random_walk, random_world
-
-from reference import LimitExceeded, Reference
-from reference import TrackingLost as RefTrackingLost
 
 # Stop a case before the exhaustive tree gets too big for the slow reference.
 MAX_LEAVES = 1500

@@ -25,14 +25,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import topo_slam
+from tests.reference import is_planar as ref_is_planar
 from topo_slam.simulation import (
     random_planar_world,
     random_walk,
     random_world,
     true_hypothesis,
 )
-
-from reference import is_planar as ref_is_planar
 
 # --------------------------------------------------------------------------------------
 # Rotation systems as half-edge labels

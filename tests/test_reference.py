@@ -12,14 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal as mvn
 
-from topo_slam.simulation import (
-    random_planar_world,
-    random_walk,
-    random_world,
-    true_hypothesis,
-)
-
-from reference import (
+from tests.reference import (
     DormantBranch,
     LimitExceeded,
     Reference,
@@ -27,6 +20,12 @@ from reference import (
     TrackingLost,
     is_planar,
     noise_matrix,
+)
+from topo_slam.simulation import (
+    random_planar_world,
+    random_walk,
+    random_world,
+    true_hypothesis,
 )
 
 

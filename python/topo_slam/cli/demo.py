@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,7 @@ from topo_slam.simulation import default_world, random_walk, true_hypothesis
 
 __all__ = ["DEMO_DEFAULTS", "add_parser", "run"]
 
-DEMO_DEFAULTS = {
+DEMO_DEFAULTS: dict[str, Any] = {
     "steps": 200,
     "seed": 0,
     "edge_sd": 0.1,

@@ -97,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         return fail(prog, f"cannot create {outdir}: {exc}")
     stem = map_path.stem
     st = gvg.stats()
-    h, w = gvg.shape
+    assert gvg.free is not None  # an extracted map has its grid
+    h, w = gvg.free.shape
     print(
         f"map: {map_path} ({w} x {h} px, {gvg.resolution:g} m/px,"
         f" {gvg.source.get('mode', 'trinary')})",

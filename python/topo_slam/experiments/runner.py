@@ -24,6 +24,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -196,7 +197,7 @@ def run_tracker(
     )
     truth = TruthTracker(world, walk, edge_noise, vertex_noise)
     cols: dict[str, list] = {k: [] for k in COLUMNS}
-    state = {"present": True, "lost_step": None, "lost_by": None, "aborted": None}
+    state: dict[str, Any] = {"present": True, "lost_step": None, "lost_by": None, "aborted": None}
     totals = {"limit_steps": 0, "pruned_limit": 0, "revivals": 0, "replayed": 0}
     truth_ll = [0.0]  # the truth's log-likelihood at the last step it was seen (0 at the root)
     wall0 = time.perf_counter()

@@ -209,15 +209,15 @@ def _build_graph(coords, neighbours, clearance_px) -> _Graph:
     g = _Graph(coords, clearance_px)
     for e, path in enumerate(paths):
         g.path[e] = path
-    for u in np.flatnonzero(node):
-        u = int(u)
+    for p in np.flatnonzero(node):
+        u = int(p)
         g.pix[u] = u
         g.rot[u] = [half[u, v] for v in neighbours[u]]
         for h in g.rot[u]:
             g.hv[h] = u
     # Isolated skeleton pixels (degree 0) have an empty rotation: drop them.
-    for u in [u for u, r in g.rot.items() if not r]:
-        del g.rot[u], g.pix[u]
+    for lone in [v for v, r in g.rot.items() if not r]:
+        del g.rot[lone], g.pix[lone]
     return g
 
 

@@ -9,6 +9,7 @@ import base64
 import json
 import zlib
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -167,7 +168,7 @@ def load_world(path) -> GvgMap:
         raise ValueError(f"{where}: rotation must be a list of per-vertex lists")
     try:
         world = World(
-            rotation,
+            cast(Any, rotation),  # checked and normalised by World
             _float_array(_require(doc, "edge_features", where), (None,), f"{where}: edge_features"),
             _float_array(
                 _require(doc, "vertex_features", where), (None,), f"{where}: vertex_features"
@@ -198,14 +199,14 @@ def load_world(path) -> GvgMap:
             if arr.shape[0] < 2:
                 raise ValueError(f"{where}: polylines[{e}] needs at least 2 points")
             if positions is not None:
-                x, _, w, _ = world.edges()[e]
+                x, _, y, _ = world.edges()[e]
                 tol = 1e-3 + 1e-9 * float(np.abs(positions).max(initial=0.0))
                 if (
                     np.abs(arr[0] - positions[x]).max() > tol
-                    or np.abs(arr[-1] - positions[w]).max() > tol
+                    or np.abs(arr[-1] - positions[y]).max() > tol
                 ):
                     raise ValueError(
-                        f"{where}: polylines[{e}] must run from vertex {x} to vertex {w}"
+                        f"{where}: polylines[{e}] must run from vertex {x} to vertex {y}"
                     )
             arr.setflags(write=False)
             out.append(arr)
@@ -222,7 +223,8 @@ def load_world(path) -> GvgMap:
         org = _require(m, "origin", f"{where}: map")
         if not isinstance(org, list) or len(org) != 3:
             raise ValueError(f"{where}: map.origin must be [x, y, yaw]")
-        origin = tuple(check_number(o, "map.origin", where) for o in org)
+        ox, oy, yaw = (check_number(o, "map.origin", where) for o in org)
+        origin = (ox, oy, yaw)
         h, w = m.get("height"), m.get("width")
         if m.get("free") is not None or m.get("occupancy") is not None:
             if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (h, w)):

@@ -3,9 +3,11 @@ figures on the Agg canvas (matplotlib imported when a figure is made, no pyplot 
 
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = ["COLOURS", "KIND_STYLE", "new_axes", "new_figure"]
 
-COLOURS = {
+COLOURS: dict[str, Any] = {
     # Occupancy grids.
     "free": (1.0, 1.0, 1.0),
     "cleaned": (0.86, 0.90, 0.97),  # free in the map, dropped by the cleaning

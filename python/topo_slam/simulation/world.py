@@ -282,12 +282,12 @@ class World:
             raise ValueError(
                 f"edge_features must have shape ({len(edge_list)}, d_e), got {ef.shape}"
             )
-        rotation = tuple(tuple(row) for row in table)
+        rotation = tuple(tuple(twin for twin in row if twin is not None) for row in table)
         # Order of first appearance scanning (x, s) lexicographically, as in __post_init__.
         order = []
         done = set()
-        for x, row in enumerate(rotation):
-            for s in range(len(row)):
+        for x, twins in enumerate(rotation):
+            for s in range(len(twins)):
                 i = owner[x, s]
                 if i not in done:
                     done.add(i)

@@ -1,7 +1,7 @@
 """The paper's two experiments over many seeds: hypothesis peak, final leaves, the truth's
 fate, and -- where the truth is lost -- which test removed it.
 
-    python benches/experiments.py [--seeds 20] [--workers N] [--json out.json]
+    python studies/experiments.py [--seeds 20] [--workers N] [--json out.json]
 
 Experiment 1: 100 uniform random traversals of the office floor of ``experiment_world(1)``
 (21 places, 22 corridors, two corridor loops, like the paper's Fig. 1). Experiment 2: 500

@@ -12,9 +12,9 @@ Configurations whose options the installed engine does not accept yet (``revival
 ``likelihood``) are left out with the engine's message, so the same command gives the
 whole table once they exist.
 
-    python benches/evidence.py                      # cases a, b, c, b-dense, c-dense
-    python benches/evidence.py --cases a --configs paper tau=1e-9 --seeds 5
-    python benches/evidence.py --csv runs.csv       # also every run's row
+    python studies/evidence.py                      # cases a, b, c, b-dense, c-dense
+    python studies/evidence.py --cases a --configs paper tau=1e-9 --seeds 5
+    python studies/evidence.py --csv runs.csv       # also every run's row
 """
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ def main(argv=None) -> int:
 
     print(f"machine: {machine()}")
     print(f"engine: {engine_build()}")
-    print(f"command: python benches/evidence.py {' '.join(sys.argv[1:] if argv is None else argv)}")
+    print(f"command: python studies/evidence.py {' '.join(sys.argv[1:] if argv is None else argv)}")
     print()
     print("cases:")
     for case in cases:

@@ -1,7 +1,7 @@
 """Voronoi graphs of real buildings, and random walks through them with realistic noise.
 
 For each map (default: intel and willow-full from ``../shared/maps``, or
-``$TOPO_SLAM_MAPS``): extract the GVG (``topo_slam.maps``), print its size (vertices,
+``$TOPO_SLAM_MAPS``): extract the GVG (``topo_slam.gvg``), print its size (vertices,
 edges, independent loops E - V + 1, degree histogram, parallel edges, self-loops,
 extraction time), then run random walks (policy ``no_reversal``) over several seeds and
 track each with the engine, printing per seed: peak leaves, wall time of the tracking,
@@ -13,8 +13,8 @@ Noise: edge length sd = ``--edge-frac`` (default 3 %) of the map's mean edge len
 clearance sd = ``--vertex-sd`` (default 0.03 m); the tracker uses the same variances, the
 paper's gate 16 and posterior threshold 1e-6.
 
-    python benches/gvg_walks.py                 # 5 seeds x 300 steps on intel, willow-full
-    python benches/gvg_walks.py --seeds 10 --steps 500 --maps intel
+    python studies/gvg_walks.py                 # 5 seeds x 300 steps on intel, willow-full
+    python studies/gvg_walks.py --seeds 10 --steps 500 --maps intel
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 import topo_slam
-from topo_slam import maps, simulation
+from topo_slam import simulation
+from topo_slam.gvg import DEFAULTS, build_gvg
 
 
 def maps_dir() -> Path:
@@ -102,9 +103,9 @@ def main(argv=None) -> int:
     ap.add_argument("--vertex-sd", type=float, default=0.03)
     ap.add_argument("--gate", type=float, default=16.0)
     ap.add_argument("--threshold", type=float, default=1e-6)
-    ap.add_argument("--robot-radius", type=float, default=maps.DEFAULTS["robot_radius"])
-    ap.add_argument("--min-spur", type=float, default=maps.DEFAULTS["min_spur"])
-    ap.add_argument("--speck-area", type=float, default=maps.DEFAULTS["speck_area"])
+    ap.add_argument("--robot-radius", type=float, default=DEFAULTS["robot_radius"])
+    ap.add_argument("--min-spur", type=float, default=DEFAULTS["min_spur"])
+    ap.add_argument("--speck-area", type=float, default=DEFAULTS["speck_area"])
     args = ap.parse_args(argv)
     folder = args.maps_dir or maps_dir()
     if not folder.is_dir():
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
     )
     for name in args.maps:
         t0 = time.perf_counter()
-        gvg = maps.build_gvg(
+        gvg = build_gvg(
             folder / f"{name}.yaml",
             robot_radius=args.robot_radius,
             min_spur=args.min_spur,
