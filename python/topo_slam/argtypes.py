@@ -6,7 +6,15 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["gate", "int_at_least", "nonnegative_float", "positive_float", "real", "threshold"]
+__all__ = [
+    "gate",
+    "int_at_least",
+    "nonnegative_float",
+    "positive_float",
+    "probability",
+    "real",
+    "threshold",
+]
 
 
 def int_at_least(lo: int):
@@ -62,17 +70,18 @@ def gate(text: str) -> float | None:
     return value
 
 
-def threshold(text: str) -> float:
-    """A posterior threshold in ``[0, 1)`` (0 disables)."""
+def _unit(text: str, note: str = "") -> float:
     value = real(text)
     if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1) (0 disables), got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be in [0, 1){note}, got {text!r}")
     return value
+
+
+def threshold(text: str) -> float:
+    """A posterior threshold in ``[0, 1)`` (0 disables)."""
+    return _unit(text, " (0 disables)")
 
 
 def probability(text: str) -> float:
     """A probability in ``[0, 1)`` (of a wrong turn: 1 would leave no intended departure)."""
-    value = real(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text!r}")
-    return value
+    return _unit(text)

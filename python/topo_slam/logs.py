@@ -9,41 +9,20 @@ from topo_slam.cli.run import run as run_log
 from topo_slam.cli.simulate import add_parser as add_simulate_cli
 from topo_slam.cli.simulate import run as run_simulate
 from topo_slam.cli.simulate import simulate_log
-from topo_slam.io.logs import (
-    FORMAT_VERSION,
-    NPZ_FORMAT,
-    SUFFIXES,
-    MeasurementLog,
-    from_walk,
-    read_jsonl,
-    read_log,
-    read_npz,
-    write_jsonl,
-    write_log,
-    write_npz,
-)
+from topo_slam.io import logs as _logs
+from topo_slam.io.logs import *  # noqa: F403
 from topo_slam.simulation.truth import true_hypothesis_from_states as true_hypothesis
 
 __all__ = [
+    *_logs.__all__,
     "BEST_MAP_FORMAT",
     "DEFAULT_NOISE",
-    "FORMAT_VERSION",
-    "NPZ_FORMAT",
     "PROG",
     "STEP_COLUMNS",
-    "SUFFIXES",
-    "MeasurementLog",
     "add_cli",
     "add_simulate_cli",
-    "from_walk",
-    "read_jsonl",
-    "read_log",
-    "read_npz",
     "run_log",
     "run_simulate",
     "simulate_log",
     "true_hypothesis",
-    "write_jsonl",
-    "write_log",
-    "write_npz",
 ]

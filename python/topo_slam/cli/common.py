@@ -18,6 +18,7 @@ __all__ = [
     "PROG",
     "add_tracker_flags",
     "add_walk_flags",
+    "command_parser",
     "describe_options",
     "fail",
     "log_path",
@@ -27,6 +28,13 @@ __all__ = [
 ]
 
 PROG = "topo-slam"
+
+
+def command_parser(subparsers, name: str, **kwargs) -> argparse.ArgumentParser:
+    """The parser of command ``name`` (``help``, ``description``), defaults in --help."""
+    return subparsers.add_parser(
+        name, formatter_class=argparse.ArgumentDefaultsHelpFormatter, **kwargs
+    )
 
 
 def fail(prog: str, message) -> int:

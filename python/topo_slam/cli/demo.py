@@ -18,6 +18,7 @@ from topo_slam.cli.common import (
     PROG,
     add_tracker_flags,
     add_walk_flags,
+    command_parser,
     describe_options,
     tracker_options,
 )
@@ -68,7 +69,8 @@ def _fmt_slot(twin) -> str:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     d = DEMO_DEFAULTS
-    p = subparsers.add_parser(
+    p = command_parser(
+        subparsers,
         "demo",
         help="map the embedded office floor from a simulated random walk",
         description=(
@@ -78,7 +80,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " most probable map, and say whether that map is the true one (exact"
             " comparison of map and robot state)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_walk_flags(
         p,

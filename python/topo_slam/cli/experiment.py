@@ -7,7 +7,12 @@ import argparse
 from pathlib import Path
 
 from topo_slam import argtypes
-from topo_slam.cli.common import add_tracker_flags, add_walk_flags, tracker_option_sets
+from topo_slam.cli.common import (
+    add_tracker_flags,
+    add_walk_flags,
+    command_parser,
+    tracker_option_sets,
+)
 from topo_slam.experiments.paper import EDGE_SD, TRIALS, VERTEX_SD, run_paper_experiment
 from topo_slam.simulation import POLICIES, true_hypothesis
 
@@ -26,7 +31,8 @@ def add_measurement_flags(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
+    p = command_parser(
+        subparsers,
         "experiment",
         help="reproduce the paper's Experiment 1 or 2 (records, Fig. 6, world and map)",
         description=(
@@ -36,7 +42,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " library, and write the per-step record, the two panels of Fig. 6, and"
             " drawings of the world and of the most probable map into --out."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("number", type=int, choices=(1, 2), help="which experiment")
     p.add_argument(

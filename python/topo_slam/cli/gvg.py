@@ -7,16 +7,25 @@ import sys
 from pathlib import Path
 
 from topo_slam import argtypes
-from topo_slam.cli.common import PROG, fail
+from topo_slam.cli.common import PROG, command_parser, fail
 from topo_slam.gvg import DEFAULTS, build_gvg
 from topo_slam.io.world_file import save_world
 
 __all__ = ["add_parser", "run"]
 
 
+# The extraction's parameters (topo_slam.gvg.extract_gvg keywords): metavar, help.
+_PARAMETERS = {
+    "robot_radius": ("M", "opening radius: gaps narrower than twice this are closed"),
+    "min_spur": ("M", "dead-end edges shorter than this are removed"),
+    "speck_area": ("M2", "obstacle islands smaller than this (square metres) are filled"),
+    "merge_distance": ("M", "merge junctions joined by an edge shorter than this (0: off)"),
+}
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    d = DEFAULTS
-    p = subparsers.add_parser(
+    p = command_parser(
+        subparsers,
         "gvg",
         help="extract the Voronoi graph of an occupancy-grid map as a world file",
         description=(
@@ -26,38 +35,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " feature: clearance in m) and write it as DIR/NAME.world.json"
             " (docs/world-format.md) with a figure DIR/NAME.gvg.png."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("map", metavar="MAP", help="map_server YAML file, or an image")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument(
-        "--robot-radius",
-        type=argtypes.nonnegative_float,
-        default=d["robot_radius"],
-        metavar="M",
-        help="opening radius: gaps narrower than twice this are closed",
-    )
-    p.add_argument(
-        "--min-spur",
-        type=argtypes.nonnegative_float,
-        default=d["min_spur"],
-        metavar="M",
-        help="dead-end edges shorter than this are removed",
-    )
-    p.add_argument(
-        "--speck-area",
-        type=argtypes.nonnegative_float,
-        default=d["speck_area"],
-        metavar="M2",
-        help="obstacle islands smaller than this (square metres) are filled",
-    )
-    p.add_argument(
-        "--merge-distance",
-        type=argtypes.nonnegative_float,
-        default=d["merge_distance"],
-        metavar="M",
-        help="merge junctions joined by an edge shorter than this (0: off)",
-    )
+    for name, (metavar, text) in _PARAMETERS.items():
+        p.add_argument(
+            "--" + name.replace("_", "-"),
+            type=argtypes.nonnegative_float,
+            default=DEFAULTS[name],
+            metavar=metavar,
+            help=text,
+        )
     p.add_argument(
         "--resolution",
         type=argtypes.positive_float,
@@ -83,10 +71,7 @@ def run(args: argparse.Namespace) -> int:
         gvg = build_gvg(
             map_path,
             resolution=args.resolution,
-            robot_radius=args.robot_radius,
-            min_spur=args.min_spur,
-            speck_area=args.speck_area,
-            merge_distance=args.merge_distance,
+            **{name: getattr(args, name) for name in _PARAMETERS},
         )
     except (OSError, ValueError, ImportError) as exc:
         return fail(prog, exc)

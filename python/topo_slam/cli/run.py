@@ -18,7 +18,14 @@ import numpy as np
 
 import topo_slam
 from topo_slam import argtypes
-from topo_slam.cli.common import PROG, add_tracker_flags, describe_options, fail, tracker_options
+from topo_slam.cli.common import (
+    PROG,
+    add_tracker_flags,
+    command_parser,
+    describe_options,
+    fail,
+    tracker_options,
+)
 from topo_slam.experiments.runner import find_truth, track
 from topo_slam.io.files import one_line, show, write_text
 from topo_slam.io.logs import read_log
@@ -50,7 +57,8 @@ STEP_COLUMNS = (
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
+    p = command_parser(
+        subparsers,
         "run",
         help="run the tracker on a measurement log and write its results",
         description=(
@@ -63,7 +71,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " Exit status: 0 done, 1 bad or unreadable log, unwritable output or tracking"
             " lost (what was tracked up to then is still written), 2 bad arguments."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("log", metavar="LOG", help="measurement log, .jsonl or .npz")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")

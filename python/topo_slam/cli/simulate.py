@@ -13,7 +13,7 @@ import sys
 import numpy as np
 
 from topo_slam import argtypes
-from topo_slam.cli.common import PROG, add_walk_flags, fail, log_path
+from topo_slam.cli.common import PROG, add_walk_flags, command_parser, fail, log_path
 from topo_slam.io.logs import MeasurementLog, from_walk, write_log
 from topo_slam.io.world_file import load_world
 from topo_slam.simulation import POLICIES, World, default_world, make_walk
@@ -22,7 +22,8 @@ __all__ = ["add_parser", "run", "simulate_log"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
+    p = command_parser(
+        subparsers,
         "simulate",
         help="write a simulated measurement log of the built-in office floor or a world file",
         description=(
@@ -35,7 +36,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " takes a wrong turn; the ground truth records it (per step 'slip'). Exit"
             " status: 0 done, 1 unreadable world file or cannot write, 2 bad arguments."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add_walk_flags(p, steps=200, policies=POLICIES)
     p.add_argument(

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from topo_slam import argtypes
-from topo_slam.cli.common import add_tracker_flags, seeds, tracker_option_sets
+from topo_slam.cli.common import add_tracker_flags, command_parser, seeds, tracker_option_sets
 from topo_slam.cli.experiment import add_measurement_flags
 from topo_slam.experiments.sweep import WORLD_KINDS, SerialExecutor, sweep, sweep_specs, sweep_table
 from topo_slam.simulation import POLICIES
@@ -16,7 +16,8 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
+    p = command_parser(
+        subparsers,
         "sweep",
         help="seeds x noise x world sizes x tracker options, in parallel, with a table",
         description=(
@@ -28,7 +29,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " --gate, --threshold and --planarity take several values: every combination"
             " is run."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--world", choices=WORLD_KINDS, default="office")
     p.add_argument("--seeds", type=seeds, default=list(range(10)), help="N, A-B or a,b,c")

@@ -10,102 +10,34 @@ parallel sweeps and the evidence study.
 Records are ``topo_slam.io.Record``; tracker options ``topo_slam.options.TrackerOptions``.
 """
 
-from topo_slam.experiments.evidence import (
-    EVIDENCE_CASES,
-    EVIDENCE_CONFIGS,
-    EVIDENCE_LIMIT,
-    EVIDENCE_SD,
-    EvidenceCase,
-    EvidenceSpec,
-    engine_refuses,
-    evidence_options,
-    evidence_specs,
-    evidence_sweep,
-    evidence_table,
-    evidence_walk,
-    evidence_world,
-    format_evidence_table,
-    run_evidence,
-)
-from topo_slam.experiments.paper import (
-    EDGE_SD,
-    EXPERIMENTS,
-    TRIALS,
-    VERTEX_SD,
-    ExperimentRun,
-    ExperimentSpec,
-    experiment_world,
-    run_paper_experiment,
-    simulate,
-)
-from topo_slam.experiments.runner import Tracked, find_truth, run_tracker, track
-from topo_slam.experiments.sweep import (
-    GROUP_KEYS,
-    WORLD_KINDS,
-    RunSpec,
-    SerialExecutor,
-    run_spec,
-    spec_setup,
-    spec_world,
-    sweep,
-    sweep_specs,
-    sweep_table,
-    verify_loss,
-)
+from topo_slam.experiments import evidence as _evidence
+from topo_slam.experiments import paper as _paper
+from topo_slam.experiments import runner as _runner
+from topo_slam.experiments import sweep as _sweep
+from topo_slam.experiments.evidence import *  # noqa: F403
+from topo_slam.experiments.paper import *  # noqa: F403
+from topo_slam.experiments.runner import *  # noqa: F403
+from topo_slam.experiments.sweep import *  # noqa: F403
 from topo_slam.io.records import COLUMNS, Record, load_record
 from topo_slam.options import TrackerOptions
 from topo_slam.simulation.truth import TruthTracker
 
 __all__ = [
+    *_evidence.__all__,
+    *_paper.__all__,
+    *_runner.__all__,
+    *_sweep.__all__,
     "COLUMNS",
-    "EDGE_SD",
-    "EVIDENCE_CASES",
-    "EVIDENCE_CONFIGS",
-    "EVIDENCE_LIMIT",
-    "EVIDENCE_SD",
-    "EXPERIMENTS",
-    "GROUP_KEYS",
-    "TRIALS",
-    "VERTEX_SD",
-    "WORLD_KINDS",
-    "EvidenceCase",
-    "EvidenceSpec",
-    "ExperimentRun",
-    "ExperimentSpec",
     "Record",
-    "RunSpec",
-    "SerialExecutor",
     "TrackerOptions",
-    "Tracked",
     "TruthTracker",
     "add_cli",
-    "add_experiment_parser",
-    "add_sweep_parser",
-    "engine_refuses",
-    "evidence_options",
-    "evidence_specs",
-    "evidence_sweep",
-    "evidence_table",
-    "evidence_walk",
-    "evidence_world",
-    "experiment_world",
-    "find_truth",
-    "format_evidence_table",
+    # The command-line parts, from topo_slam.cli (see __getattr__).
+    "add_experiment_parser",  # noqa: F405
+    "add_sweep_parser",  # noqa: F405
+    "run_experiment",  # noqa: F405
+    "run_sweep",  # noqa: F405
     "load_record",
-    "run_evidence",
-    "run_experiment",
-    "run_paper_experiment",
-    "run_spec",
-    "run_sweep",
-    "run_tracker",
-    "simulate",
-    "spec_setup",
-    "spec_world",
-    "sweep",
-    "sweep_specs",
-    "sweep_table",
-    "track",
-    "verify_loss",
 ]
 
 

@@ -448,7 +448,7 @@ def world_stats(world: World) -> dict:
             key = (min(x, w), max(x, w))
             pairs[key] = pairs.get(key, 0) + 1
     lengths = world.edge_features[:, 0]
-    components = _components(world)
+    components = world.num_components()
     return {
         "vertices": world.num_vertices,
         "edges": world.num_edges,
@@ -462,20 +462,6 @@ def world_stats(world: World) -> dict:
         "mean_length": float(lengths.mean()) if len(lengths) else 0.0,
         "mean_clearance": float(world.vertex_features[:, 0].mean()),
     }
-
-
-def _components(world: World) -> int:
-    parent = list(range(world.num_vertices))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for x, _, w, _ in world.edges():
-        parent[find(x)] = find(w)
-    return sum(1 for a in range(world.num_vertices) if find(a) == a)
 
 
 def _to_world(g: _Graph, grid_h, resolution, origin):

@@ -129,28 +129,16 @@ class MeasurementLog(Steps):
         """The log as a ``simulation.Walk``; needs the ground truth (``ValueError``
         otherwise). A log without steps and without ``d_e`` gets ``d_e = 1``."""
         tv, ts = self._truth()
-        return Walk(
-            initial_degree=self.initial_degree,
-            initial_vertex_measurement=self.initial_vertex_measurement,
-            us=self.us,
-            degrees=self.degrees,
-            edge_measurements=self.edge_measurements if self.edge_dim else np.zeros((0, 1)),
-            vertex_measurements=self.vertex_measurements,
-            true_vertices=tv,
-            true_slots=ts,
-            slips=self._slips(),
-        )
+        inputs = self.inputs()
+        if not self.edge_dim:
+            inputs["edge_measurements"] = np.zeros((0, 1))
+        return Walk(**inputs, true_vertices=tv, true_slots=ts, slips=self._slips())
 
 
 def from_walk(walk: Walk, meta: dict | None = None) -> MeasurementLog:
     """A log of a simulated walk, with its ground truth (wrong turns included)."""
     return MeasurementLog(
-        initial_degree=walk.initial_degree,
-        initial_vertex_measurement=walk.initial_vertex_measurement,
-        us=walk.us,
-        degrees=walk.degrees,
-        edge_measurements=walk.edge_measurements,
-        vertex_measurements=walk.vertex_measurements,
+        **walk.inputs(),
         meta={} if meta is None else meta,
         true_vertices=walk.true_vertices,
         true_slots=walk.true_slots,

@@ -73,15 +73,15 @@ def plot_world(
             label=kind,
         )
     if labels:
-        for x in range(world.num_vertices):
+
+        def label(i, source, features, digits):
             if labels == "source":
-                text = str(int(placed.vertex_source[x]))
-            elif labels == "id":
-                text = str(x)
-            else:
-                text = f"{world.vertex_features[x, 0]:.2g}"
+                return str(int(source[i]))
+            return str(i) if labels == "id" else f"{features[i, 0]:.{digits}g}"
+
+        for x in range(world.num_vertices):
             ax.annotate(
-                text,
+                label(x, placed.vertex_source, world.vertex_features, 2),
                 placed.positions[x],
                 xytext=(3, 3),
                 textcoords="offset points",
@@ -90,16 +90,9 @@ def plot_world(
                 zorder=4,
             )
         for e, pts in enumerate(placed.polylines):
-            mid = _polyline_midpoint(pts)
-            if labels == "source":
-                text = str(int(placed.edge_source[e]))
-            elif labels == "id":
-                text = str(e)
-            else:
-                text = f"{world.edge_features[e, 0]:.3g}"
             ax.annotate(
-                text,
-                mid,
+                label(e, placed.edge_source, world.edge_features, 3),
+                _polyline_midpoint(pts),
                 fontsize=5.5,
                 color=COLOURS["label"],
                 ha="center",
@@ -249,28 +242,36 @@ def _as_list(records):
     return list(records)
 
 
-def plot_hypotheses(records, ax=None, *, title: str | None = None):
-    """Fig. 6(a): hypotheses (leaves) per step on a log axis; one line per record, and
-    the median over records when there are several. Returns the axes."""
-    ax = new_axes(ax, (6, 4))
+def _curves(ax, records, column, floor=None):
+    """One line of ``column`` per record, and the median of the records when there are
+    several (``floor``: the least value drawn). Returns the records."""
     recs = _as_list(records)
     many = len(recs) > 1
     for r in recs:
-        c = r.columns
+        values = r.columns[column] if floor is None else np.maximum(r.columns[column], floor)
         ax.plot(
-            c["step"],
-            np.maximum(c["leaves"], 1),
+            r.columns["step"],
+            values,
             "-",
             lw=0.8 if many else 1.4,
             alpha=0.35 if many else 1.0,
             color=COLOURS["curve"],
         )
     if many:
-        steps, med = _median_curve(recs, "leaves")
-        ax.plot(steps, np.maximum(med, 1), "-", color=COLOURS["median"], lw=1.6, label="median")
+        steps, med = _median_curve(recs, column)
+        med = med if floor is None else np.maximum(med, floor)
+        ax.plot(steps, med, "-", color=COLOURS["median"], lw=1.6, label="median")
         ax.legend(fontsize=8)
-    ax.set_yscale("log")
     ax.set_xlabel("step (edge traversals)")
+    return recs
+
+
+def plot_hypotheses(records, ax=None, *, title: str | None = None):
+    """Fig. 6(a): hypotheses (leaves) per step on a log axis; one line per record, and
+    the median over records when there are several. Returns the axes."""
+    ax = new_axes(ax, (6, 4))
+    _curves(ax, records, "leaves", floor=1)
+    ax.set_yscale("log")
     ax.set_ylabel("number of hypotheses")
     ax.grid(True, which="both", alpha=0.3)
     ax.set_title(title or "(a) hypotheses per step", fontsize=9)
@@ -281,27 +282,11 @@ def plot_truth_posterior(records, ax=None, *, title: str | None = None):
     """Fig. 6(b): posterior of the true hypothesis per step (0 once it is gone); one line
     per record, plus the median when there are several. Loss steps are marked x."""
     ax = new_axes(ax, (6, 4))
-    recs = _as_list(records)
-    many = len(recs) > 1
-    for r in recs:
-        c = r.columns
-        ax.plot(
-            c["step"],
-            c["truth_posterior"],
-            "-",
-            lw=0.8 if many else 1.4,
-            alpha=0.35 if many else 1.0,
-            color=COLOURS["curve"],
-        )
+    for r in _curves(ax, records, "truth_posterior"):
         lost = r.meta.get("truth_lost_step")
         if lost:
             ax.plot([lost], [0.0], "x", color=COLOURS["loss"], ms=7, mew=2)
-    if many:
-        steps, med = _median_curve(recs, "truth_posterior")
-        ax.plot(steps, med, "-", color=COLOURS["median"], lw=1.6, label="median")
-        ax.legend(fontsize=8)
     ax.set_ylim(-0.03, 1.03)
-    ax.set_xlabel("step (edge traversals)")
     ax.set_ylabel("posterior of the true hypothesis")
     ax.grid(True, alpha=0.3)
     ax.set_title(title or "(b) posterior of the true hypothesis", fontsize=9)

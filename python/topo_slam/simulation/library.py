@@ -382,30 +382,12 @@ def make_walk(
     """
     rng = as_rng(rng)
     w = world.world if isinstance(world, PlacedWorld) else world
+    kwargs = dict(start=start, start_slot=start_slot, edge_sd=edge_sd, vertex_sd=vertex_sd)
     if policy == "explore":
         if slip_probability(p_slip) > 0.0:
             raise ValueError("policy 'explore' does not simulate wrong turns; use p_slip=0")
-        return explore_walk(
-            w,
-            steps,
-            rng,
-            start=start,
-            start_slot=start_slot,
-            edge_sd=edge_sd,
-            vertex_sd=vertex_sd,
-            library=library,
-        )
+        return explore_walk(w, steps, rng, library=library, **kwargs)
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; use one of {', '.join(POLICIES)}")
-    walk = random_walk(
-        w,
-        steps,
-        rng,
-        start=start,
-        start_slot=start_slot,
-        edge_sd=edge_sd,
-        vertex_sd=vertex_sd,
-        policy=policy,
-        p_slip=p_slip,
-    )
+    walk = random_walk(w, steps, rng, policy=policy, p_slip=p_slip, **kwargs)
     return library.replay(w, walk) if library is not None else walk

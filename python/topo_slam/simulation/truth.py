@@ -292,13 +292,11 @@ def _completion(log):
         np.zeros((num_edges, max(log.edge_dim, 1))),
         np.zeros((len(rows), log.vertex_dim)),
     )
+    inputs = log.inputs()
+    if not log.edge_dim:  # no steps: give the true hypothesis a d_e as to_walk does
+        inputs["edge_measurements"] = np.zeros((0, 1))
     walk = Walk(
-        initial_degree=log.initial_degree,
-        initial_vertex_measurement=log.initial_vertex_measurement,
-        us=log.us,
-        degrees=log.degrees,
-        edge_measurements=log.edge_measurements if log.edge_dim else np.zeros((0, 1)),
-        vertex_measurements=log.vertex_measurements,
+        **inputs,
         true_vertices=np.array([index[v] for v in tv], dtype=np.int64),
         true_slots=np.array(ts, dtype=np.int64),
         slips=slips,

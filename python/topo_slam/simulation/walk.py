@@ -83,6 +83,10 @@ class Steps:
             slips = None
         return true_vertices, true_slots, slips
 
+    def inputs(self) -> dict:
+        """The six tracker inputs by field name (to build another kind from them)."""
+        return {f.name: getattr(self, f.name) for f in fields(Steps)}
+
     def __len__(self) -> int:
         return len(self.us)
 

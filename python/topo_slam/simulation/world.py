@@ -196,7 +196,8 @@ class World:
 
     # --- topology ---------------------------------------------------------------------
 
-    def _num_components(self) -> int:
+    def num_components(self) -> int:
+        """How many connected components the world has."""
         parent = list(range(self.num_vertices))
 
         def find(a):
@@ -229,11 +230,11 @@ class World:
         return faces
 
     def is_connected(self) -> bool:
-        return self._num_components() == 1
+        return self.num_components() == 1
 
     def genus(self) -> int:
         """Genus of the rotation system: ``(2 C - V + E - F) / 2`` (C components)."""
-        twice = 2 * self._num_components() - self.num_vertices + self.num_edges - self._num_faces()
+        twice = 2 * self.num_components() - self.num_vertices + self.num_edges - self._num_faces()
         return twice // 2
 
     def is_planar(self) -> bool:
