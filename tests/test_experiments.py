@@ -325,6 +325,14 @@ def test_sweep_table():
     assert np.average(table["accuracy"], weights=table["runs"]) == pytest.approx(acc)
 
 
+@needs_pandas
+def test_sweep_table_keeps_runs_of_the_default_size():
+    specs = ex.sweep_specs(seeds=range(2), world="office", steps=10)
+    assert {s.size for s in specs} == {None}
+    table = ex.sweep_table([ex.run_spec(s) for s in specs])
+    assert table["runs"].tolist() == [2] and table["size"].tolist() == ["None"]
+
+
 def test_sweep_on_a_dask_cluster():
     distributed = pytest.importorskip(
         "distributed",

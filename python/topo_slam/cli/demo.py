@@ -67,6 +67,39 @@ def _fmt_slot(twin) -> str:
     return "-" if twin is None else f"{twin[0]}.{twin[1]}"
 
 
+def _print_map(best, leaves: int, out) -> None:
+    """The most probable map: sizes, then per vertex and per edge, then its posterior."""
+    print(
+        f"most probable map: {best.num_vertices} vertices, {best.num_edges} edges, robot at"
+        f" vertex {best.vertex} (arrived by slot {best.arrival_edge}); leaves: {leaves}",
+        file=out,
+    )
+    print(
+        "  vertices (rotation: twin vertex.slot per slot counter-clockwise, - = unexplored)",
+        file=out,
+    )
+    print(f"  {'v':>3} {'deg':>3} {'clearance':>9} {'n':>4}  rotation", file=out)
+    for x, row in enumerate(best.slots):
+        rotation = "  ".join(f"{s}:{_fmt_slot(twin)}" for s, twin in enumerate(row))
+        print(
+            f"  {x:>3} {best.degrees[x]:>3} {_fmt_vec(best.vertex_means[x]):>9}"
+            f" {best.vertex_counts[x]:>4}  {rotation}",
+            file=out,
+        )
+    print("  edges (x.s -- w.t: first departed by slot s of x)", file=out)
+    print(f"  {'e':>3}  {'ends':<12} {'length':>8} {'n':>4}", file=out)
+    for e, (x, s, w, t) in enumerate(best.edges):
+        ends = f"{x}.{s} -- {w}.{t}"
+        print(
+            f"  {e:>3}  {ends:<12} {_fmt_vec(best.edge_means[e]):>8} {best.edge_counts[e]:>4}",
+            file=out,
+        )
+    print(
+        f"posterior of the most probable map: {best.posterior:.6g} (log {best.log_posterior:.6g})",
+        file=out,
+    )
+
+
 def add_parser(subparsers) -> argparse.ArgumentParser:
     d = DEMO_DEFAULTS
     p = command_parser(
@@ -192,38 +225,9 @@ def run(args: argparse.Namespace) -> int:
         return 1
 
     best = slam.best()
-    true_key = true_hypothesis(world, walk).key()
     print(file=out)
-    print(
-        f"most probable map: {best.num_vertices} vertices, {best.num_edges} edges, robot at"
-        f" vertex {best.vertex} (arrived by slot {best.arrival_edge}); leaves: {len(slam)}",
-        file=out,
-    )
-    print(
-        "  vertices (rotation: twin vertex.slot per slot counter-clockwise, - = unexplored)",
-        file=out,
-    )
-    print(f"  {'v':>3} {'deg':>3} {'clearance':>9} {'n':>4}  rotation", file=out)
-    for x, row in enumerate(best.slots):
-        rotation = "  ".join(f"{s}:{_fmt_slot(twin)}" for s, twin in enumerate(row))
-        print(
-            f"  {x:>3} {best.degrees[x]:>3} {_fmt_vec(best.vertex_means[x]):>9}"
-            f" {best.vertex_counts[x]:>4}  {rotation}",
-            file=out,
-        )
-    print("  edges (x.s -- w.t: first departed by slot s of x)", file=out)
-    print(f"  {'e':>3}  {'ends':<12} {'length':>8} {'n':>4}", file=out)
-    for e, (x, s, w, t) in enumerate(best.edges):
-        ends = f"{x}.{s} -- {w}.{t}"
-        print(
-            f"  {e:>3}  {ends:<12} {_fmt_vec(best.edge_means[e]):>8} {best.edge_counts[e]:>4}",
-            file=out,
-        )
-    print(
-        f"posterior of the most probable map: {best.posterior:.6g} (log {best.log_posterior:.6g})",
-        file=out,
-    )
-    rank, _, _ = find_truth(slam, true_key)
+    _print_map(best, len(slam), out)
+    rank, _, _ = find_truth(slam, true_hypothesis(world, walk).key())
     if rank == 1:
         print(
             "verdict: the most probable map IS the true map (map and state match exactly)", file=out

@@ -173,6 +173,36 @@ def _truth_json(slam, truth: TrueHypothesis) -> dict:
     }
 
 
+def _step_row(report, u: int, degree: int, best) -> list:
+    """A row of steps.csv (``STEP_COLUMNS``); floats in round-trip form."""
+    return [
+        report.step,
+        u,
+        degree,
+        report.created,
+        report.pruned_degree,
+        report.pruned_gate,
+        report.pruned_planarity,
+        report.pruned_posterior,
+        report.pruned_limit,
+        report.leaves,
+        repr(float(best.posterior)),
+        repr(float(best.log_posterior)),
+        repr(float(best.log_likelihood)),
+        best.num_vertices,
+        best.num_edges,
+    ]
+
+
+def _why_stopped(tracked) -> str | None:
+    """Why tracking stopped before the end of the log, or None."""
+    if tracked.stopped is None:
+        return None
+    if isinstance(tracked.stopped, (topo_slam.TrackingLost, topo_slam.HypothesisLimitExceeded)):
+        return one_line(tracked.stopped)
+    return f"step {tracked.done + 1}: the tracker rejects it: {one_line(tracked.stopped)}"
+
+
 def _noise(args, meta: dict) -> tuple[dict, dict]:
     """The noise variances and where each came from: the option, the log or the default."""
     noise, source = {}, {}
@@ -233,27 +263,7 @@ def run(args: argparse.Namespace) -> int:
     rows: list[list] = []
 
     def observe(k, report, _dt, _write):
-        best = slam.best()
-        u, degree = int(log.us[k - 1]), int(log.degrees[k - 1])
-        rows.append(
-            [
-                report.step,
-                u,
-                degree,
-                report.created,
-                report.pruned_degree,
-                report.pruned_gate,
-                report.pruned_planarity,
-                report.pruned_posterior,
-                report.pruned_limit,
-                report.leaves,
-                repr(float(best.posterior)),
-                repr(float(best.log_posterior)),
-                repr(float(best.log_likelihood)),
-                best.num_vertices,
-                best.num_edges,
-            ]
-        )
+        rows.append(_step_row(report, int(log.us[k - 1]), int(log.degrees[k - 1]), slam.best()))
 
     tracked = track(
         slam,
@@ -270,11 +280,7 @@ def run(args: argparse.Namespace) -> int:
         quiet_limit=True,
         progress=not args.no_progress,
     )
-    stopped = None
-    if isinstance(tracked.stopped, (topo_slam.TrackingLost, topo_slam.HypothesisLimitExceeded)):
-        stopped = one_line(tracked.stopped)
-    elif tracked.stopped is not None:
-        stopped = f"step {tracked.done + 1}: the tracker rejects it: {one_line(tracked.stopped)}"
+    stopped = _why_stopped(tracked)
     cut = sum(row[STEP_COLUMNS.index("pruned_limit")] for row in rows)
 
     done = slam.k

@@ -152,6 +152,29 @@ def find_truth(slam, key):
         start, top = len(leaves), top * _TRUTH_GROWTH
 
 
+def _row(k, report, rank, th, best, truth: TruthTracker, dt: float) -> dict:
+    """The record's columns (``COLUMNS``) after step ``k``."""
+    return {
+        "step": k,
+        "leaves": report.leaves,
+        "created": report.created,
+        "pruned_degree": report.pruned_degree,
+        "pruned_gate": report.pruned_gate,
+        "pruned_planarity": report.pruned_planarity,
+        "pruned_posterior": report.pruned_posterior,
+        "truth_rank": rank,
+        "truth_posterior": th.posterior if th is not None else 0.0,
+        "truth_log_posterior": th.log_posterior if th is not None else math.nan,
+        "best_is_truth": rank == 1,
+        "best_posterior": best.posterior,
+        "best_vertices": best.num_vertices,
+        "truth_vertices": truth.num_vertices,
+        "truth_d2_edge": truth.d2_edge,
+        "truth_d2_vertex": truth.d2_vertex,
+        "time": dt,
+    }
+
+
 def run_tracker(
     world: World,
     walk: Walk,
@@ -220,25 +243,7 @@ def run_tracker(
             state["lost_by"] = _blame(truth, options, report, slam=slam, truth_ll=truth_ll[0], k=k)
         if th is not None:
             truth_ll[0] = th.log_likelihood
-        row = {
-            "step": k,
-            "leaves": report.leaves,
-            "created": report.created,
-            "pruned_degree": report.pruned_degree,
-            "pruned_gate": report.pruned_gate,
-            "pruned_planarity": report.pruned_planarity,
-            "pruned_posterior": report.pruned_posterior,
-            "truth_rank": rank,
-            "truth_posterior": th.posterior if th is not None else 0.0,
-            "truth_log_posterior": th.log_posterior if th is not None else math.nan,
-            "best_is_truth": rank == 1,
-            "best_posterior": best.posterior,
-            "best_vertices": best.num_vertices,
-            "truth_vertices": truth.num_vertices,
-            "truth_d2_edge": truth.d2_edge,
-            "truth_d2_vertex": truth.d2_vertex,
-            "time": dt,
-        }
+        row = _row(k, report, rank, th, best, truth, dt)
         for name, v in row.items():
             cols[name].append(v)
         if abort:

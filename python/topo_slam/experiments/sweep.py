@@ -310,7 +310,7 @@ def sweep_table(rows: Sequence[dict]):
     keys = [k for k in GROUP_KEYS if k in df.columns]
     df = df.copy()
     for k in keys:
-        df[k] = df[k].astype(str)
+        df[k] = df[k].map(str)  # "None" for an unset size (astype(str) may give NaN)
     lost_by = df["truth_lost_by"].fillna("")
     df["lost_gate"] = lost_by == "gate"
     df["lost_posterior"] = lost_by == "posterior"
