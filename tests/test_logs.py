@@ -27,7 +27,7 @@ from topo_slam.logs import MeasurementLog
 
 
 def parser() -> argparse.ArgumentParser:
-    """The two subcommands under a parser of their own (cli.py does the real wiring)."""
+    """The two subcommands under a parser of their own (topo_slam.cli does the real wiring)."""
     p = argparse.ArgumentParser(prog="topo-slam")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     logs.add_cli(sub)

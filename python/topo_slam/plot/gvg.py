@@ -11,11 +11,6 @@ from topo_slam.simulation.replay import hypothesis_correspondence
 __all__ = ["plot_gvg"]
 
 
-# --------------------------------------------------------------------------------------
-# plot_gvg: the map with its GVG (self-contained: needs only topo_slam.maps)
-# --------------------------------------------------------------------------------------
-
-
 def _gvg_image(gvg) -> np.ndarray | None:
     """(H, W, 3) RGB picture of the grid: free, cleaned-away free, unknown, occupied."""
     occ, free = gvg.occupancy, gvg.free

@@ -81,7 +81,7 @@ def hypothesis_slips(hypothesis, walk, steps: int | None = None) -> np.ndarray:
         raise ValueError("the hypothesis has no vertex")
     us = [int(u) for u in walk.us[:steps]]
     degrees = [int(x) for x in walk.degrees[:steps]]
-    true_slips = getattr(walk, "slips", None)
+    true_slips = walk.slips
     prefer = [0] * steps if true_slips is None else [int(d) for d in true_slips[:steps]]
     edge_index: dict[tuple[int, int], int] = {}
     for e, (x, s, w, t) in enumerate(edges):
@@ -251,7 +251,7 @@ def hypothesis_layout(hypothesis, world, walk, steps=None):
     visits[0].add(int(tv[0]))
     steps = len(walk) if steps is None else int(steps)
     offsets = hypothesis_slips(hypothesis, walk, steps)  # the map's departures
-    true_slips = getattr(walk, "slips", None)  # the world's departures
+    true_slips = walk.slips  # the world's departures
     if true_slips is None:
         true_slips = np.zeros(steps, dtype=np.int64)
     for i in range(steps):
