@@ -1,0 +1,1 @@
+"""Real robot logs -> grid, Voronoi graph, route and a measurement log with ground truth."""

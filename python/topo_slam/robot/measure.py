@@ -1,0 +1,207 @@
+"""Measurements from the sensors along the matched route, and their noise.
+
+- ``z_e``: the raw-odometry distance driven from the departure from a place (the closest
+  approach where the robot left it) to the arrival at the next (the closest approach
+  there). Excursions in between are part of the stay at a place, not of the corridor.
+- ``z_v``: the clearance at the place seen by the laser: the end points of the scans taken
+  within ``near`` metres of the place during the visit (in the map frame, by the corrected
+  poses), their distance from the place binned by bearing (``bins`` sectors); per sector
+  the minimum of each scan, then the median over the scans that see the sector (people
+  walking by are in few of them); ``z_v`` is the ``quantile`` of those sector distances (a
+  few sectors, not one stray return, make the nearest obstacle).
+
+The place's position and the slots come from the graph, the numbers from the odometry and
+the laser: the degrees, the offsets ``u`` and the ground truth are the route's.
+
+``estimate_noise`` measures the noise the way the tracker sees it: every revisit of an edge
+or a place gives an innovation ``z - mean of the earlier readings`` with variance
+``(1 + 1/M) R``; their robust spread (MAD) is the variance estimate, and the share beyond
+4 sd (the paper's gate) the outlier rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from topo_slam.logs import MeasurementLog
+from topo_slam.maps import GvgMap
+from topo_slam.robot.recording import Recording
+from topo_slam.robot.route import Route
+
+__all__ = ["MEASURE_DEFAULTS", "estimate_noise", "measurement_log", "place_clearance"]
+
+MEASURE_DEFAULTS = {
+    "near": 1.5,  # m: scans taken this close to the place measure its clearance
+    "bins": 72,  # bearing sectors around the place
+    "quantile": 0.05,  # of the sector distances
+}
+
+# Normal-consistent MAD factor.
+_MAD = 1.4826
+
+
+def place_clearance(recording: Recording, scans, point, *, bins: int = 72, quantile=0.05):
+    """The clearance at ``point`` (map frame) seen by ``scans`` (indices), as described in
+    the module docstring; ``nan`` if they have no return."""
+    scans = np.asarray(scans, dtype=np.int64)
+    valid = recording.valid()[scans]
+    poses = recording.poses[scans]
+    bearing = poses[:, 2:3] + recording.angles[None, :]
+    r = np.where(valid, recording.ranges[scans], 0.0)
+    dx = poses[:, 0:1] + r * np.cos(bearing) - point[0]
+    dy = poses[:, 1:2] + r * np.sin(bearing) - point[1]
+    d = np.hypot(dx, dy)[valid]
+    if d.size == 0:
+        return math.nan
+    sector = ((np.arctan2(dy, dx)[valid] + math.pi) / (2 * math.pi) * bins).astype(np.int64)
+    sector = np.minimum(sector, bins - 1)
+    row = np.broadcast_to(np.arange(len(scans))[:, None], valid.shape)[valid]
+    table = np.full((len(scans), bins), np.inf)
+    np.minimum.at(table, (row, sector), d)
+    table[np.isinf(table)] = np.nan
+    seen = ~np.all(np.isnan(table), axis=0)
+    profile = np.nanmedian(table[:, seen], axis=0)
+    return float(np.quantile(profile, quantile))
+
+
+def _check(params: dict) -> dict:
+    unknown = set(params) - set(MEASURE_DEFAULTS)
+    if unknown:
+        raise TypeError(f"measurement_log got unknown parameters {sorted(unknown)}")
+    p = {**MEASURE_DEFAULTS, **params}
+    if not (isinstance(p["bins"], int) and not isinstance(p["bins"], bool) and p["bins"] >= 1):
+        raise ValueError(f"bins must be an integer >= 1, got {p['bins']!r}")
+    if not (math.isfinite(p["near"]) and p["near"] > 0):
+        raise ValueError(f"near must be a finite number > 0, got {p['near']!r}")
+    if not 0 <= p["quantile"] <= 1:
+        raise ValueError(f"quantile must be in [0, 1], got {p['quantile']!r}")
+    return p
+
+
+def _visit_scans(recording: Recording, lo: int, hi: int, point, near: float) -> np.ndarray:
+    """Scans between readings ``lo`` and ``hi`` within ``near`` of ``point`` (else the
+    closest one in that span, else the closest in time)."""
+    a = int(np.searchsorted(recording.scan_odom, lo, side="left"))
+    b = int(np.searchsorted(recording.scan_odom, hi, side="right"))
+    if b <= a:
+        mid = (lo + hi) // 2
+        k = int(np.argmin(np.abs(recording.scan_odom - mid)))
+        return np.array([k])
+    idx = np.arange(a, b)
+    d = np.hypot(*(recording.poses[idx, :2] - point).T)
+    close = idx[d <= near]
+    return close if close.size else idx[[int(np.argmin(d))]]
+
+
+def measurement_log(
+    recording: Recording, gvg: GvgMap, route: Route, *, meta=None, **params
+) -> MeasurementLog:
+    """The measurement log of ``route`` (docs/log-format.md), with its ground truth: per
+    step ``u``, the arrival place's degree, ``z_e = [distance driven]`` and ``z_v =
+    [clearance]``; ``true_vertices``/``true_slots`` the route's places and arrival slots.
+    ``meta`` is stored as given plus ``measurements`` (how many ``z_v`` fell back to the
+    map's clearance, for places where no scan had a return)."""
+    p = _check(params)
+    world = gvg.world
+    visits = route.visits
+    reading = route.readings
+    driven = recording.odometry_distance()
+    k = len(route)
+    z_e = np.empty((k, 1))
+    us = np.empty(k, dtype=np.int64)
+    for i in range(k):
+        here, there = visits[i], visits[i + 1]
+        z_e[i, 0] = max(driven[reading[there.arrive]] - driven[reading[here.depart]], 0.0)
+        us[i] = (route.departures[i] - here.slot) % world.degree(here.vertex)
+    z_v = np.empty((k + 1, 1))
+    fallback = 0
+    last = len(recording.odometry) - 1
+    for i, v in enumerate(visits):
+        lo = reading[visits[i - 1].depart] if i else 0
+        hi = reading[visits[i + 1].arrive] if i < k else last
+        point = gvg.positions[v.vertex]
+        scans = _visit_scans(recording, lo, hi, point, p["near"])
+        z = place_clearance(recording, scans, point, bins=p["bins"], quantile=p["quantile"])
+        if not math.isfinite(z):
+            z, fallback = float(world.vertex_features[v.vertex, 0]), fallback + 1
+        z_v[i, 0] = z
+    meta = dict(meta or {})
+    meta["measurements"] = {
+        "z_e": "raw odometry distance between the places (m)",
+        "z_v": "laser clearance at the place (m)",
+        **{k: p[k] for k in MEASURE_DEFAULTS},
+        "z_v_from_map": fallback,
+    }
+    return MeasurementLog(
+        initial_degree=world.degree(visits[0].vertex),
+        initial_vertex_measurement=z_v[0],
+        us=us,
+        degrees=np.array([world.degree(v.vertex) for v in visits[1:]], dtype=np.int64),
+        edge_measurements=z_e,
+        vertex_measurements=z_v[1:],
+        meta=meta,
+        true_vertices=np.array([v.vertex for v in visits], dtype=np.int64),
+        true_slots=np.array([v.slot for v in visits], dtype=np.int64),
+    )
+
+
+def _innovations(groups: dict) -> np.ndarray:
+    """Per revisit: ``(z - mean of the earlier readings) / sqrt(1 + 1/M)``."""
+    out = []
+    for values in groups.values():
+        z = np.asarray(values, dtype=np.float64)
+        if len(z) < 2:
+            continue
+        m = np.arange(1, len(z))
+        mean = np.cumsum(z)[:-1] / m
+        out.append((z[1:] - mean) / np.sqrt(1.0 + 1.0 / m))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _spread(groups: dict, truth: dict) -> dict:
+    innov = _innovations(groups)
+    n = len(innov)
+    values = np.concatenate([np.asarray(v, dtype=np.float64) for v in groups.values()])
+    bias = np.concatenate([np.asarray(v) - truth[g] for g, v in groups.items()])
+    out = {
+        "elements": len(groups),
+        "readings": int(len(values)),
+        "revisits": n,
+        "sd": float(np.sqrt(np.mean(innov**2))) if n else None,
+        "robust_sd": float(_MAD * np.median(np.abs(innov))) if n else None,
+        "bias_vs_map": float(np.mean(bias)),
+        "sd_vs_map": float(np.std(bias)),
+    }
+    if n and out["robust_sd"] > 0:
+        big = np.abs(innov) > 4.0 * out["robust_sd"]
+        out["outlier_rate"] = float(np.mean(big))
+        out["max_abs_innovation"] = float(np.max(np.abs(innov)))
+    else:
+        out["outlier_rate"] = 0.0 if n else None
+        out["max_abs_innovation"] = float(np.max(np.abs(innov))) if n else None
+    return out
+
+
+def estimate_noise(log: MeasurementLog, world) -> dict:
+    """The noise of ``log``'s measurements against its own ground truth in ``world`` (the
+    world the route was matched on): per kind (``edge``, ``vertex``) the elements and
+    readings, the revisits, the innovation sd (root mean square) and its robust version
+    (MAD), the outlier rate (innovations beyond 4 robust sd), and the mean and sd of the
+    readings against the map's own features (length, clearance)."""
+    if not log.has_truth:
+        raise ValueError("estimate_noise needs a log with ground truth")
+    tv, ts = log.true_vertices, log.true_slots
+    edges: dict[int, list[float]] = {}
+    for i, (u, z) in enumerate(zip(log.us.tolist(), log.edge_measurements[:, 0].tolist())):
+        v = int(tv[i])
+        e = world.edge_id(v, (int(ts[i]) + u) % world.degree(v))
+        edges.setdefault(e, []).append(z)
+    places: dict[int, list[float]] = {int(tv[0]): [float(log.initial_vertex_measurement[0])]}
+    for v, z in zip(tv[1:].tolist(), log.vertex_measurements[:, 0].tolist()):
+        places.setdefault(int(v), []).append(z)
+    return {
+        "edge": _spread(edges, {e: world.edge_features[e, 0] for e in edges}),
+        "vertex": _spread(places, {v: world.vertex_features[v, 0] for v in places}),
+    }
