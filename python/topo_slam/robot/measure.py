@@ -33,7 +33,8 @@ from topo_slam.robot.route import Route
 __all__ = ["MEASURE_DEFAULTS", "estimate_noise", "measurement_log", "place_clearance"]
 
 MEASURE_DEFAULTS = {
-    "near": 1.5,  # m: scans taken this close to the place measure its clearance
+    "near": 2.0,  # m: scans taken this close to the place measure its clearance
+    "least": 5,  # ... or at least this many of the closest scans of the visit
     "bins": 72,  # bearing sectors around the place
     "quantile": 0.05,  # of the sector distances
 }
@@ -71,8 +72,9 @@ def _check(params: dict) -> dict:
     if unknown:
         raise TypeError(f"measurement_log got unknown parameters {sorted(unknown)}")
     p = {**MEASURE_DEFAULTS, **params}
-    if not (isinstance(p["bins"], int) and not isinstance(p["bins"], bool) and p["bins"] >= 1):
-        raise ValueError(f"bins must be an integer >= 1, got {p['bins']!r}")
+    for name in ("bins", "least"):
+        if not (isinstance(p[name], int) and not isinstance(p[name], bool) and p[name] >= 1):
+            raise ValueError(f"{name} must be an integer >= 1, got {p[name]!r}")
     if not (math.isfinite(p["near"]) and p["near"] > 0):
         raise ValueError(f"near must be a finite number > 0, got {p['near']!r}")
     if not 0 <= p["quantile"] <= 1:
@@ -80,19 +82,21 @@ def _check(params: dict) -> dict:
     return p
 
 
-def _visit_scans(recording: Recording, lo: int, hi: int, point, near: float) -> np.ndarray:
-    """Scans between readings ``lo`` and ``hi`` within ``near`` of ``point`` (else the
-    closest one in that span, else the closest in time)."""
+def _visit_scans(recording: Recording, lo: int, hi: int, point, near: float, least: int):
+    """Scans between readings ``lo`` and ``hi`` within ``near`` of ``point``, or the
+    ``least`` closest ones in that span if fewer are (the closest in time if none is in
+    the span)."""
     a = int(np.searchsorted(recording.scan_odom, lo, side="left"))
     b = int(np.searchsorted(recording.scan_odom, hi, side="right"))
     if b <= a:
         mid = (lo + hi) // 2
-        k = int(np.argmin(np.abs(recording.scan_odom - mid)))
-        return np.array([k])
+        return np.array([int(np.argmin(np.abs(recording.scan_odom - mid)))])
     idx = np.arange(a, b)
     d = np.hypot(*(recording.poses[idx, :2] - point).T)
     close = idx[d <= near]
-    return close if close.size else idx[[int(np.argmin(d))]]
+    if len(close) >= least:
+        return close
+    return np.sort(idx[np.argsort(d, kind="stable")[:least]])
 
 
 def measurement_log(
@@ -122,7 +126,7 @@ def measurement_log(
         lo = reading[visits[i - 1].depart] if i else 0
         hi = reading[visits[i + 1].arrive] if i < k else last
         point = gvg.positions[v.vertex]
-        scans = _visit_scans(recording, lo, hi, point, p["near"])
+        scans = _visit_scans(recording, lo, hi, point, p["near"], p["least"])
         z = place_clearance(recording, scans, point, bins=p["bins"], quantile=p["quantile"])
         if not math.isfinite(z):
             z, fallback = float(world.vertex_features[v.vertex, 0]), fallback + 1
