@@ -193,7 +193,8 @@ def estimate_noise(log: MeasurementLog, world) -> dict:
     world the route was matched on): per kind (``edge``, ``vertex``) the elements and
     readings, the revisits, the innovation sd (root mean square) and its robust version
     (MAD), the outlier rate (innovations beyond 4 robust sd), and the mean and sd of the
-    readings against the map's own features (length, clearance)."""
+    readings against the map's own features (length, clearance); for edges also
+    ``short_readings``, corridors driven in under half their length less 0.5 m."""
     if not log.has_truth:
         raise ValueError("estimate_noise needs a log with ground truth")
     tv, ts = log.true_vertices, log.true_slots
@@ -205,7 +206,14 @@ def estimate_noise(log: MeasurementLog, world) -> dict:
     places: dict[int, list[float]] = {int(tv[0]): [float(log.initial_vertex_measurement[0])]}
     for v, z in zip(tv[1:].tolist(), log.vertex_measurements[:, 0].tolist()):
         places.setdefault(int(v), []).append(z)
-    return {
-        "edge": _spread(edges, {e: world.edge_features[e, 0] for e in edges}),
+    lengths = {e: float(world.edge_features[e, 0]) for e in edges}
+    out = {
+        "edge": _spread(edges, lengths),
         "vertex": _spread(places, {v: world.vertex_features[v, 0] for v in places}),
     }
+    # Corridors driven in well under half their length: the route hopped over them (the
+    # robot crossed a hall off the graph), a source of outliers of its own.
+    out["edge"]["short_readings"] = sum(
+        int(z < 0.5 * lengths[e] - 0.5) for e, zs in edges.items() for z in zs
+    )
+    return out

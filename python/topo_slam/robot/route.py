@@ -37,6 +37,8 @@ ROUTE_DEFAULTS = {
     "reach": 1.0,  # m: an end is reached within this (or the place's clearance)
 }
 
+# m: samples this much farther than the closest approach to a place still count as at it.
+_TIE = 0.1
 # Samples per chunk of the sample-to-segment distance table.
 _CHUNK = 2048
 
@@ -126,18 +128,19 @@ def _edge_distances(points: np.ndarray, polylines) -> np.ndarray:
     return out
 
 
-def _viterbi(log_emit: np.ndarray, pred: np.ndarray, log_trans: np.ndarray) -> np.ndarray:
+def _viterbi(log_emit, pred, log_trans, via, near_cost) -> np.ndarray:
     """Most probable state path. ``pred[j]``: the states that may precede ``j`` (``-1``
-    pads), ``log_trans[j]`` their log-probabilities."""
+    pads), ``log_trans[j]`` their log-probabilities, ``via[j]`` the vertex the move passes
+    (``-1``: staying); ``near_cost(t)`` the cost of passing each vertex at time ``t``."""
     t_len, n = log_emit.shape
     back = np.empty((t_len, n), dtype=np.int32)
     delta = log_emit[0] - math.log(n)
-    pad = pred < 0
-    safe = np.where(pad, n, pred)
+    safe = np.where(pred < 0, n, pred)
+    via = np.where(via < 0, -1, via)  # -1 indexes the appended zero cost below
     cols = np.arange(n)
     for t in range(1, t_len):
-        ext = np.append(delta, -np.inf)
-        cand = ext[safe] + log_trans
+        cost = np.append(near_cost(t), 0.0)
+        cand = np.append(delta, -np.inf)[safe] + log_trans - cost[via]
         best = np.argmax(cand, axis=1)
         back[t] = safe[cols, best]
         delta = cand[cols, best] + log_emit[t]
@@ -150,23 +153,32 @@ def _viterbi(log_emit: np.ndarray, pred: np.ndarray, log_trans: np.ndarray) -> n
 
 
 def _transitions(world, switch: float):
-    """Predecessor table of the edge HMM: stay, or come from an edge sharing a vertex."""
+    """Predecessor table of the edge HMM: stay, or come from an edge sharing a vertex
+    (``via`` that vertex; an edge sharing both ends is a predecessor twice)."""
     edges = world.edges()
-    at: dict[int, set[int]] = {}
+    at: dict[int, list[int]] = {}
     for e, (x, _, w, _) in enumerate(edges):
-        at.setdefault(x, set()).add(e)
-        at.setdefault(w, set()).add(e)
-    neighbours = [sorted((at[x] | at[w]) - {e}) for e, (x, _, w, _) in enumerate(edges)]
-    width = 1 + max((len(nb) for nb in neighbours), default=0)
+        for v in {x, w}:
+            at.setdefault(v, []).append(e)
+    moves = [
+        [(i, v) for v in sorted({x, w}) for i in at[v] if i != e]
+        for e, (x, _, w, _) in enumerate(edges)
+    ]
+    width = 1 + max((len(m) for m in moves), default=0)
     pred = np.full((len(edges), width), -1, dtype=np.int64)
+    via = np.full((len(edges), width), -1, dtype=np.int64)
     log_trans = np.full((len(edges), width), -np.inf)
-    for j, nb in enumerate(neighbours):
+    out = [0] * len(edges)  # moves leaving each edge
+    for m in moves:
+        for i, _ in m:
+            out[i] += 1
+    for j, m in enumerate(moves):
         pred[j, 0] = j
-        log_trans[j, 0] = math.log1p(-switch) if nb else 0.0
-        for k, i in enumerate(nb, start=1):
-            pred[j, k] = i
-            log_trans[j, k] = math.log(switch / len(neighbours[i]))
-    return pred, log_trans
+        log_trans[j, 0] = math.log1p(-switch) if out[j] else 0.0
+        for k, (i, v) in enumerate(m, start=1):
+            pred[j, k], via[j, k] = i, v
+            log_trans[j, k] = math.log(switch / out[i])
+    return pred, log_trans, via
 
 
 def _samples(trajectory: np.ndarray, spacing: float) -> np.ndarray:
@@ -206,8 +218,15 @@ def match_route(gvg: GvgMap, trajectory, **params) -> Route:
     readings = _samples(trajectory, p["spacing"])
     points = trajectory[readings, :2]
     dist = _edge_distances(points, gvg.polylines)
-    pred, log_trans = _transitions(world, p["switch"])
-    path = _viterbi(-0.5 * (dist / p["sigma"]) ** 2, pred, log_trans)
+    pred, log_trans, via = _transitions(world, p["switch"])
+    # Moving to the next edge passes the vertex they share: the robot must be near it (on
+    # the scale of half the place's clearance), so the route rarely hops over a corridor.
+    scale = np.maximum(p["sigma"], 0.5 * world.vertex_features[:, 0])
+
+    def near_cost(t: int) -> np.ndarray:
+        return 0.5 * (np.hypot(*(gvg.positions - points[t]).T) / scale) ** 2
+
+    path = _viterbi(-0.5 * (dist / p["sigma"]) ** 2, pred, log_trans, via, near_cost)
     visits, departures, traversed = _walk(gvg, points, path, p["reach"])
     if not visits:
         raise ValueError("the robot never reaches a place of the graph")
@@ -239,11 +258,14 @@ class _Walker:
         self.departures: list[int] = []
         self.traversed: list[int] = []
 
-    def closest(self, vertex: int, idx) -> int:
-        """The sample of ``idx`` closest to the place ``vertex``."""
+    def closest(self, vertex: int, idx) -> tuple[int, int]:
+        """The first and the last sample of ``idx`` within ``_TIE`` of the closest approach
+        to the place ``vertex``: where the robot arrived and where it left (a robot that
+        drives past a dead end's vertex and turns comes back by it)."""
         idx = np.asarray(idx, dtype=np.int64)
         d = np.hypot(*(self.points[idx] - self.positions[vertex]).T)
-        return int(idx[int(np.argmin(d))])
+        close = idx[d <= d.min() + _TIE]
+        return int(close.min()), int(close.max())
 
     def end(self, e: int, end: int) -> tuple[int, int]:
         """(vertex, world slot) of edge ``e`` at its end 0 (polyline start) or 1."""
@@ -257,20 +279,20 @@ class _Walker:
         if self.visits:
             self.departures.append(self.end(e, 1 - end)[1])
             self.traversed.append(e)
-        at = self.closest(vertex, window)
-        self.visits.append(Visit(vertex, at, at, slot))
+        first, last = self.closest(vertex, window)
+        self.visits.append(Visit(vertex, first, last, slot))
 
     def stay(self, window, excursion: bool) -> None:
         """The robot is back at (or still at) the current place, closest within ``window``."""
         v = self.visits[-1]
-        at = max(self.closest(v.vertex, window), v.depart)
+        at = max(self.closest(v.vertex, window)[1], v.depart)
         self.visits[-1] = Visit(v.vertex, v.arrive, at, v.slot, v.excursions + excursion)
 
 
 @dataclass
 class _Run:
     """Samples ``a .. b-1`` matched to edge ``e``: their arc length ``s`` along it, and
-    whether they are near its end 0 / end 1."""
+    whether they are near its end 0 / end 1, and away from it."""
 
     a: int
     b: int
@@ -278,6 +300,7 @@ class _Run:
     s: np.ndarray
     length: float
     near: tuple[np.ndarray, np.ndarray]
+    away: tuple[np.ndarray, np.ndarray]
 
 
 def _runs(gvg: GvgMap, points: np.ndarray, path: np.ndarray, reach: float) -> list[_Run]:
@@ -292,7 +315,12 @@ def _runs(gvg: GvgMap, points: np.ndarray, path: np.ndarray, reach: float) -> li
         s, _ = project(points[a:b], poly)
         length = float(np.hypot(*np.diff(poly, axis=0).T).sum())
         tol0, tol1 = (min(max(reach, float(clearance[v])), 0.45 * length) for v in (x, w))
-        runs.append(_Run(a, b, e, s, length, (s <= tol0, s >= length - tol1)))
+        # Away from an end: a reach beyond its tolerance (at most half-way), so that a robot
+        # lingering at the tolerance's border makes no excursions.
+        far0, far1 = min(tol0 + reach, length / 2), min(tol1 + reach, length / 2)
+        near = (s <= tol0, s >= length - tol1)
+        away = (s > far0, s < length - far1)
+        runs.append(_Run(a, b, e, s, length, near, away))
     return runs
 
 
@@ -312,11 +340,15 @@ def _walk(gvg: GvgMap, points: np.ndarray, path: np.ndarray, reach: float):
                     walker.arrive(run.e, end, _block(run.near[end], i) + run.a)
                 continue
             far = 1 - end
-            left |= not run.near[end][i]
+            left |= bool(run.away[end][i])
             passed |= run.s[i] > run.length / 2 if end == 0 else run.s[i] < run.length / 2
             if run.near[far][i] and left and passed:
                 walker.arrive(run.e, far, _block(run.near[far], i) + run.a)
                 end, left, passed = far, False, False
+            elif run.near[end][i] and left:
+                # Back where it entered without reaching the other end: an excursion.
+                walker.stay(_block(run.near[end], i) + run.a, True)
+                left = passed = False
         if r + 1 == len(runs):
             break  # the drive ends on this corridor: no place reached after the last
         nxt = runs[r + 1]

@@ -1,0 +1,222 @@
+"""One call from a robot log to a tracked-map input: ``process_log(LOG, OUT_DIR)``.
+
+Writes, for a log named ``NAME`` (the file name without ``.gz`` and ``.log``/``.bag``):
+
+- ``NAME.yaml`` + ``NAME.pgm``: the occupancy grid (``grid.build_grid``), a ROS map;
+- ``NAME.world.json``: its Voronoi graph (``topo_slam.maps.build_gvg`` on that YAML),
+  docs/world-format.md;
+- ``NAME.jsonl``: the measurement log with its ground truth (docs/log-format.md), the
+  meta recording the source, the route's figures, the estimated noise and the
+  recommended tracker options (docs/robot-logs.md);
+- ``NAME.route.png``: the route over the map;
+- ``NAME.summary.json``: what ``process_log`` returns.
+
+``topo-slam carmen LOG --out DIR`` is this function behind a command line.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from topo_slam import logs, maps
+from topo_slam.robot.grid import GRID_DEFAULTS, build_grid, write_map
+from topo_slam.robot.measure import MEASURE_DEFAULTS, estimate_noise, measurement_log
+from topo_slam.robot.recording import Recording
+from topo_slam.robot.route import ROUTE_DEFAULTS, match_route
+
+__all__ = ["BAG_SUFFIXES", "log_name", "process_log", "read_recording", "recommend"]
+
+BAG_SUFFIXES = (".bag", ".db3", ".mcap")
+
+CREDIT = (
+    "Radish (the Robotics Data Set Repository): the Intel Research Lab log by Dirk Haehnel,"
+    " the Freiburg logs by the University of Freiburg's autonomous intelligent systems lab"
+)
+
+
+def read_recording(path, **options) -> Recording:
+    """A ROS bag (a folder, or ``.bag``/``.db3``/``.mcap``) by ``rosbag.read_bag``, anything
+    else as a CARMEN log by ``carmen.read_carmen``; ``options`` go to the reader."""
+    path = Path(path)
+    if path.is_dir() or path.suffix.lower() in BAG_SUFFIXES:
+        from topo_slam.robot.rosbag import read_bag
+
+        return read_bag(path, **options)
+    from topo_slam.robot.carmen import read_carmen
+
+    return read_carmen(path, **options)
+
+
+def log_name(path) -> str:
+    """``intel-corrected.log.gz`` -> ``intel-corrected``."""
+    name = Path(path).name
+    for suffix in (".gz", ".log", ".txt", *BAG_SUFFIXES):
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            name = name[: -len(suffix)]
+    return name
+
+
+def recommend(noise: dict, self_loops: bool) -> dict:
+    """The tracker options recommended for a log with the estimated ``noise``: the
+    variances of the innovations (root mean square, outliers included, so the Gaussian
+    likelihood is not overconfident), a 5-sigma gate, a low posterior threshold with a
+    cap on the leaves, and loop closures onto the current place when the route drove a
+    self-loop (without them its true map cannot be represented)."""
+
+    def variance(kind: str) -> float:
+        sd = noise[kind]["sd"]
+        return float(sd) ** 2 if sd else 0.01
+
+    return {
+        "edge_noise": variance("edge"),
+        "vertex_noise": variance("vertex"),
+        "gate": 25.0,
+        "posterior_threshold": 1e-9,
+        "max_hypotheses": 20000,
+        "on_limit": "keep_best",
+        "allow_self_loops": bool(self_loops),
+    }
+
+
+def _params(given: dict | None, defaults: dict, what: str) -> dict:
+    given = dict(given or {})
+    unknown = set(given) - set(defaults)
+    if unknown:
+        raise TypeError(f"{what} got unknown parameters {sorted(unknown)}")
+    return {**defaults, **given}
+
+
+def process_log(
+    path,
+    out_dir,
+    progress: bool = True,
+    *,
+    name: str | None = None,
+    reader: dict | None = None,
+    grid: dict | None = None,
+    gvg: dict | None = None,
+    route: dict | None = None,
+    measure: dict | None = None,
+    figure: bool = True,
+) -> dict:
+    """Process the robot log ``path`` into ``out_dir`` (created) as the module docstring
+    says; return the summary (also written as ``NAME.summary.json``).
+
+    ``reader`` (options of the reader), ``grid`` (``GRID_DEFAULTS``), ``gvg``
+    (``topo_slam.maps.DEFAULTS``), ``route`` (``ROUTE_DEFAULTS``) and ``measure``
+    (``MEASURE_DEFAULTS``) override the defaults of each stage; ``progress`` shows tqdm
+    bars on the slow stages. Raises ``ValueError`` for an unreadable log or one whose
+    drive yields no graph or no place, ``OSError`` if ``out_dir`` cannot be written.
+    """
+    t0 = time.perf_counter()
+    seconds = {}
+    grid_p = _params(grid, GRID_DEFAULTS, "grid")
+    gvg_p = _params(gvg, maps.DEFAULTS, "gvg")
+    route_p = _params(route, ROUTE_DEFAULTS, "route")
+    measure_p = _params(measure, MEASURE_DEFAULTS, "measure")
+    path = Path(path)
+    name = log_name(path) if name is None else name
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    from tqdm import tqdm
+
+    stages = tqdm(total=5, desc=name, unit="stage", disable=not progress, leave=False)
+
+    def lap(stage: str, start: float) -> float:
+        now = time.perf_counter()
+        seconds[stage] = round(now - start, 3)
+        stages.update()
+        stages.set_postfix_str(f"{stage} done")
+        return now
+
+    t = time.perf_counter()
+    recording = read_recording(path, **(reader or {}))
+    t = lap("read", t)
+    log_odds = build_grid(recording, progress=progress, **grid_p)
+    yaml_path = write_map(out / f"{name}.yaml", log_odds)
+    t = lap("grid", t)
+    graph = maps.build_gvg(yaml_path, **gvg_p)
+    world_path = maps.save_world(out / f"{name}.world.json", graph)
+    t = lap("gvg", t)
+    trajectory = recording.trajectory()
+    matched = match_route(graph, trajectory, **route_p)
+    t = lap("route", t)
+    log = measurement_log(recording, graph, matched, **measure_p)
+    noise = estimate_noise(log, graph.world)
+    edges = graph.world.edges()
+    self_loops = any(edges[e][0] == edges[e][2] for e in matched.traversed)
+    tracker = recommend(noise, self_loops)
+    meta = {
+        **log.meta,
+        "source": "topo_slam.robot.process_log",
+        "log": str(path),
+        "recording": recording.source,
+        "map": yaml_path.name,
+        "world": world_path.name,
+        "route": {**matched.stats(), **matched.params},
+        "edge_noise": tracker["edge_noise"],
+        "vertex_noise": tracker["vertex_noise"],
+        "noise": noise,
+        "tracker": tracker,
+        "credit": CREDIT if recording.source.get("format") == "carmen" else None,
+    }
+    log = logs.MeasurementLog(
+        initial_degree=log.initial_degree,
+        initial_vertex_measurement=log.initial_vertex_measurement,
+        us=log.us,
+        degrees=log.degrees,
+        edge_measurements=log.edge_measurements,
+        vertex_measurements=log.vertex_measurements,
+        meta=meta,
+        true_vertices=log.true_vertices,
+        true_slots=log.true_slots,
+    )
+    log_path = out / f"{name}.jsonl"
+    logs.write_log(log_path, log)
+    t = lap("measurements", t)
+    figure_path = None
+    if figure:
+        from topo_slam.robot.figure import plot_route
+
+        st = matched.stats()
+        ax = plot_route(
+            graph,
+            matched,
+            trajectory,
+            title=f"{name}: {st['places']} places, {st['steps']} steps,"
+            f" {st['excursions']} excursions folded",
+        )
+        figure_path = out / f"{name}.route.png"
+        ax.figure.savefig(figure_path, dpi=150, bbox_inches="tight")
+        lap("figure", t)
+    stages.close()
+    summary = {
+        "log": str(path),
+        "name": name,
+        "scans": len(recording),
+        "odometry_readings": int(len(recording.odometry)),
+        "distance_m": round(float(recording.odometry_distance()[-1]), 3),
+        "grid": {
+            "width": int(log_odds.log_odds.shape[1]),
+            "height": int(log_odds.log_odds.shape[0]),
+            **grid_p,
+        },
+        "gvg": graph.stats(),
+        "route": matched.stats(),
+        "noise": noise,
+        "tracker": tracker,
+        "files": {
+            "map": str(yaml_path),
+            "world": str(world_path),
+            "log": str(log_path),
+            "figure": None if figure_path is None else str(figure_path),
+        },
+        "seconds": {**seconds, "total": round(time.perf_counter() - t0, 3)},
+    }
+    summary["gvg"]["degrees"] = {str(k): v for k, v in summary["gvg"]["degrees"].items()}
+    text = json.dumps(summary, indent=1, allow_nan=False)
+    (out / f"{name}.summary.json").write_text(text + "\n", encoding="utf-8")
+    return summary
