@@ -2,7 +2,9 @@
 
 - ``z_e``: the raw-odometry distance driven from the departure from a place (the closest
   approach where the robot left it) to the arrival at the next (the closest approach
-  there). Excursions in between are part of the stay at a place, not of the corridor.
+  there). Excursions in between are part of the stay at a place, not of the corridor;
+  detours off the corridor (farther from it than the smaller clearance of its ends plus
+  ``detour``) are not counted either.
 - ``z_v``: the clearance at the place seen by the laser: the end points of the scans taken
   within ``near`` metres of the place during the visit (in the map frame, by the corrected
   poses), their distance from the place binned by bearing (``bins`` sectors); per sector
@@ -28,7 +30,7 @@ import numpy as np
 from topo_slam.logs import MeasurementLog
 from topo_slam.maps import GvgMap
 from topo_slam.robot.recording import Recording
-from topo_slam.robot.route import Route
+from topo_slam.robot.route import Route, project
 
 __all__ = ["MEASURE_DEFAULTS", "estimate_noise", "measurement_log", "place_clearance"]
 
@@ -37,6 +39,7 @@ MEASURE_DEFAULTS = {
     "least": 5,  # ... or at least this many of the closest scans of the visit
     "bins": 72,  # bearing sectors around the place
     "quantile": 0.05,  # of the sector distances
+    "detour": 0.5,  # m beyond a corridor's clearance: motion there is a detour, not counted
 }
 
 # Normal-consistent MAD factor.
@@ -77,6 +80,8 @@ def _check(params: dict) -> dict:
             raise ValueError(f"{name} must be an integer >= 1, got {p[name]!r}")
     if not (math.isfinite(p["near"]) and p["near"] > 0):
         raise ValueError(f"near must be a finite number > 0, got {p['near']!r}")
+    if not (math.isfinite(p["detour"]) and p["detour"] >= 0):
+        raise ValueError(f"detour must be a finite number >= 0, got {p['detour']!r}")
     if not 0 <= p["quantile"] <= 1:
         raise ValueError(f"quantile must be in [0, 1], got {p['quantile']!r}")
     return p
@@ -99,6 +104,25 @@ def _visit_scans(recording: Recording, lo: int, hi: int, point, near: float, lea
     return np.sort(idx[np.argsort(d, kind="stable")[:least]])
 
 
+def _corridor_length(route: Route, gvg: GvgMap, step: np.ndarray, k: int, detour: float):
+    """The raw-odometry distance of step ``k`` (``step``: per reading), without the motion
+    while the robot is farther from the corridor driven than its clearance (the smaller
+    of its ends') plus ``detour``: a detour off the graph (into an alcove, round a person)
+    that a robot following the corridor would not drive."""
+    a, b = route.visits[k].depart, route.visits[k + 1].arrive
+    if b <= a:
+        return 0.0
+    e = route.traversed[k]
+    x, _, w, _ = gvg.world.edges()[e]
+    clearance = gvg.world.vertex_features[:, 0]
+    _, d = project(route.points[a : b + 1], gvg.polylines[e])
+    # Sample i stands for the readings from its own to the next sample's.
+    on = d[:-1] <= min(clearance[x], clearance[w]) + detour
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    reading = route.readings[a : b + 1]
+    return float(np.sum((cum[reading[1:]] - cum[reading[:-1]])[on]))
+
+
 def measurement_log(
     recording: Recording, gvg: GvgMap, route: Route, *, meta=None, **params
 ) -> MeasurementLog:
@@ -111,13 +135,13 @@ def measurement_log(
     world = gvg.world
     visits = route.visits
     reading = route.readings
-    driven = recording.odometry_distance()
+    step = np.hypot(*np.diff(recording.odometry[:, :2], axis=0).T)
     k = len(route)
     z_e = np.empty((k, 1))
     us = np.empty(k, dtype=np.int64)
     for i in range(k):
-        here, there = visits[i], visits[i + 1]
-        z_e[i, 0] = max(driven[reading[there.arrive]] - driven[reading[here.depart]], 0.0)
+        here = visits[i]
+        z_e[i, 0] = _corridor_length(route, gvg, step, i, p["detour"])
         us[i] = (route.departures[i] - here.slot) % world.degree(here.vertex)
     z_v = np.empty((k + 1, 1))
     fallback = 0

@@ -1,0 +1,91 @@
+"""The real robot logs (issue 14): log -> grid -> GVG -> route -> measurement log -> tracker.
+
+For each CARMEN log in LOGS (default ../shared/logs): ``topo_slam.robot.process_log`` into
+OUT/NAME, then the tracker over the measurement log with the paper's settings, with loose
+options, and with the options the log's meta recommends, following the true map step by
+step (``topo_slam.robot.track.track_truth``). Prints two markdown tables (the route and
+noise figures; the tracking) as docs/robot-logs.md shows them.
+
+    python studies/robot_logs.py [--logs DIR] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from topo_slam import logs
+from topo_slam.robot import process_log
+from topo_slam.robot.track import PAPER_OPTIONS, track_truth
+
+NAMES = ("intel", "freiburg-079", "freiburg-101")
+
+
+def configs(meta: dict) -> dict:
+    loops = {"allow_self_loops": meta["tracker"]["allow_self_loops"]}
+    return {
+        "paper": {**PAPER_OPTIONS, **loops},
+        "loose": {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 20000, **loops},
+        "loose + revival": {
+            "gate": 25.0,
+            "posterior_threshold": 1e-9,
+            "max_hypotheses": 20000,
+            "revival": 256,
+            **loops,
+        },
+    }
+
+
+def main(argv=None) -> int:
+    here = Path(__file__).resolve().parents[1]
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--logs", type=Path, default=here.parent / "shared" / "logs")
+    ap.add_argument("--out", type=Path, default=Path("robot-logs-out"))
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+
+    routes, tracks = [], []
+    for name in NAMES:
+        path = args.logs / f"{name}-corrected.log.gz"
+        summary = process_log(path, args.out / name, progress=not args.no_progress)
+        log = logs.read_log(summary["files"]["log"])
+        st, ne, nv = summary["route"], summary["noise"]["edge"], summary["noise"]["vertex"]
+        routes.append(
+            f"| {name} | {summary['scans']} | {summary['distance_m']:.0f} |"
+            f" {summary['gvg']['vertices']} | {st['places']} | {st['steps']} |"
+            f" {st['revisits']} | {st['excursions']} |"
+            f" {ne['sd']:.2f} / {ne['robust_sd']:.2f} | {ne['outlier_rate']:.0%} |"
+            f" {ne['short_readings']} | {nv['sd']:.3f} / {nv['robust_sd']:.3f} |"
+            f" {nv['outlier_rate']:.0%} | {nv['bias_vs_map']:+.2f} |"
+            f" {summary['seconds']['total']:.0f} s |"
+        )
+        for label, opts in configs(log.meta).items():
+            res = track_truth(log, progress=not args.no_progress, **opts)
+            lost = "-" if res["lost_at"] is None else str(res["lost_at"])
+            rank = "-" if res["rank"] is None else str(res["rank"])
+            tracks.append(
+                f"| {name} | {label} | {res['steps']} of {len(log)} |"
+                f" {'yes' if res['survived'] else 'no'} | {lost} | {rank} |"
+                f" {res['peak_leaves']} | {res['seconds']:.1f} s |"
+            )
+            print(f"{name} {label}: {res}", file=sys.stderr)
+    print(
+        "| log | scans | driven (m) | GVG places | places visited | steps | revisits |"
+        " excursions | z_e sd / robust (m) | z_e outliers | z_e short | z_v sd / robust (m) |"
+        " z_v outliers | z_v bias (m) | time |"
+    )
+    print("|---" * 15 + "|")
+    print("\n".join(routes))
+    print()
+    print(
+        "| log | options | steps tracked | truth a leaf at the end | truth lost at step |"
+        " final rank | peak leaves | time |"
+    )
+    print("|---" * 8 + "|")
+    print("\n".join(tracks))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
