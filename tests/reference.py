@@ -127,6 +127,7 @@ class RefHypothesis:
         edge_counts,
         log_likelihood=0.0,
         log_posterior=0.0,
+        log_arrival=0.0,
     ):
         self.slots = [list(row) for row in slots]
         self.vertex = vertex
@@ -138,6 +139,9 @@ class RefHypothesis:
         self.edge_counts = list(edge_counts)
         self.log_likelihood = float(log_likelihood)
         self.log_posterior = float(log_posterior)
+        # MODEL "Arrival prior": the sum of log P(decision) over this map's arrivals
+        # through unexplored slots (0 unless prior="arrival").
+        self.log_arrival = float(log_arrival)
         # The log-likelihood of the leaf this one was expanded from (set by a pass; not
         # copied): the collapse test reads it (BEYOND, "Revival when the fit collapses").
         self.parent_log_likelihood = None
@@ -171,6 +175,7 @@ class RefHypothesis:
             self.edge_counts,
             self.log_likelihood,
             self.log_posterior,
+            self.log_arrival,
         )
 
     def edge_of_slot(self, x, s):
@@ -269,7 +274,23 @@ class Reference:
         vertex_prior=None,
         revival=None,
         collapse=None,
+        prior="bic",
+        new_place=(1.0, 1.0),
+        prune_mass=0.0,
     ):
+        if prior not in ("bic", "none", "arrival"):
+            raise ValueError(f"prior must be 'bic', 'none' or 'arrival', got {prior!r}")
+        if isinstance(new_place, (int, float)):
+            if not 0.0 < new_place < 1.0:
+                raise ValueError(f"new_place must be in (0, 1), got {new_place!r}")
+            new_place = float(new_place)
+        else:
+            a, b = new_place
+            if not (a > 0 and b > 0 and math.isfinite(a) and math.isfinite(b)):
+                raise ValueError(f"new_place pseudo-counts must be finite and > 0: {new_place!r}")
+            new_place = (float(a), float(b))
+        if not 0.0 <= prune_mass < 1.0:
+            raise ValueError(f"prune_mass must be in [0, 1), got {prune_mass!r}")
         if not 0.0 <= p_slip < 1.0:
             raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
         if likelihood not in ("paper", "predictive"):
@@ -304,6 +325,9 @@ class Reference:
         self.vertex_prior = vertex_prior
         self.revival = revival
         self.collapse = collapse
+        self.prior = prior
+        self.new_place = new_place
+        self.prune_mass = float(prune_mass)
         self.k = 0
         self.initial_vertex_measurement = as_vector(initial_vertex_measurement)
         # The inputs (u, degree, z_e, z_v) of steps 1..k: the fitted priors and replays
@@ -365,6 +389,34 @@ class Reference:
             for child, old_edge, old_vertex in self._expand_departure(parent, slot, degree):
                 yield child, old_edge, old_vertex, log_prob
 
+    def _arrival_log_probs(self, parent, beta, degree):
+        """MODEL "Arrival prior": ``(log P(new place), log P(one closure))`` for a leaf
+        leaving by its unexplored slot ``beta``. The compatible closures are the ones
+        Algorithm 1 enumerates that the degree test (when on) keeps; with none, the new
+        place is certain. ``p`` is given, or the Beta-Bernoulli predictive
+        ``(a + n_new) / (a + b + n_new + n_closed)`` with ``n_new = N - 1`` places found
+        and ``n_closed = E - N + 1`` loops closed in the leaf's map."""
+        v = parent.vertex
+        compatible = 0
+        for x in range(parent.num_vertices):
+            if x == v and not self.allow_self_loops:
+                continue
+            if self.degree_test and len(parent.slots[x]) != degree:
+                continue
+            for a in range(len(parent.slots[x])):
+                if parent.slots[x][a] is None and not (x == v and a == beta):
+                    compatible += 1
+        if compatible == 0:
+            return 0.0, -math.inf
+        if isinstance(self.new_place, float):
+            p = self.new_place
+        else:
+            a, b = self.new_place
+            n_new = parent.num_vertices - 1
+            n_closed = len(parent.edges) - n_new
+            p = (a + n_new) / (a + b + n_new + n_closed)
+        return math.log(p), math.log(1.0 - p) - math.log(compatible)
+
     def _expand_departure(self, parent, beta, degree):
         """Algorithm 1 for one leaf leaving its vertex by slot ``beta``."""
         v = parent.vertex
@@ -378,6 +430,10 @@ class Reference:
             return
 
         n = parent.num_vertices
+        if self.prior == "arrival":
+            ln_new, ln_close = self._arrival_log_probs(parent, beta, degree)
+        else:
+            ln_new = ln_close = 0.0
 
         # (1) New vertex N with `degree` slots, slot 0 twinned with (v, beta).
         child = parent.copy()
@@ -386,6 +442,7 @@ class Reference:
         child.slots[v][beta] = (n, 0)
         child.edges.append((v, beta, n, 0))
         child.vertex, child.arrival_edge = n, 0
+        child.log_arrival += ln_new
         yield child, None, None
 
         # (2) Loop closures onto every unexplored slot (x, a) of another vertex
@@ -403,7 +460,19 @@ class Reference:
                 child.slots[x][a] = (v, beta)
                 child.edges.append((v, beta, x, a))
                 child.vertex, child.arrival_edge = x, a
+                child.log_arrival += ln_close
                 yield child, None, x
+
+    # --- Prior (MODEL §5 and "Arrival prior") -------------------------------------------
+
+    def log_prior(self, h, k):
+        """log p(map) at step ``k``: BIC ``-N log k`` (the paper), 0 (``"none"``), or the
+        arrival prior's sum over the map's decisions (``"arrival"``)."""
+        if self.prior == "bic":
+            return -h.num_vertices * math.log(k)
+        if self.prior == "none":
+            return 0.0
+        return h.log_arrival
 
     # --- Likelihood (MODEL §5, BEYOND "Likelihood") ------------------------------------
 
@@ -565,8 +634,7 @@ class Reference:
         replayed = replayed + [b.hypothesis.copy() for b in revived if b.step == big_k]
 
         final = list(leaves) + replayed
-        log_k = math.log(big_k)
-        log_post = _log_normalise([h.log_likelihood - h.num_vertices * log_k for h in final])
+        log_post = _log_normalise([h.log_likelihood + self.log_prior(h, big_k) for h in final])
         cut = 0
         if self.max_hypotheses is not None and len(final) > self.max_hypotheses:
             ranked = sorted(range(len(final)), key=lambda i: -log_post[i])
@@ -605,6 +673,7 @@ class Reference:
             "pruned_gate": 0,
             "pruned_planarity": 0,
             "pruned_posterior": 0,
+            "pruned_mass": 0,
             "pruned_limit": 0,
             "leaves": 0,
         }
@@ -683,12 +752,11 @@ class Reference:
         # Test 4, posterior (MODEL §4.4, §5): BIC prior -N log K, log-sum-exp over the
         # children that passed tests 1-3. This normaliser also scores every revival
         # candidate of the step (BEYOND).
-        log_k = math.log(m)
-        unnormalised = [h.log_likelihood - h.num_vertices * log_k for h in survivors]
+        unnormalised = [h.log_likelihood + self.log_prior(h, m) for h in survivors]
         lse = _log_sum_exp(unnormalised)
         log_post = [v - lse for v in unnormalised]
         dropped = [
-            (index, h.log_likelihood - h.num_vertices * log_k - lse, h) for index, h in gated
+            (index, h.log_likelihood + self.log_prior(h, m) - lse, h) for index, h in gated
         ]
         first_log_post = list(log_post)  # the scores of survivors cut later
         if self.posterior_threshold > 0:
@@ -706,6 +774,26 @@ class Reference:
                 raise _NoLeaf("posterior test removed every leaf")
             survivors, survivor_index, first_log_post = kept, kept_index, kept_log_post
             log_post = _log_normalise(kept_log_post)
+        # Bounded-mass pruning (MODEL "prune_mass"): drop the least probable leaves, ties
+        # the later in Algorithm-1 order first, while the mass dropped stays <= epsilon;
+        # the dropped are revival candidates scored with the first normaliser.
+        if self.prune_mass > 0:
+            order = sorted(range(len(survivors)), key=lambda i: (log_post[i], -i))
+            mass, drop = 0.0, set()
+            for i in order:
+                if mass + math.exp(log_post[i]) > self.prune_mass:
+                    break
+                mass += math.exp(log_post[i])
+                drop.add(i)
+            if drop:
+                counts["pruned_mass"] = len(drop)
+                for i in sorted(drop):
+                    dropped.append((survivor_index[i], first_log_post[i], survivors[i]))
+                keep = [i for i in range(len(survivors)) if i not in drop]
+                survivors = [survivors[i] for i in keep]
+                survivor_index = [survivor_index[i] for i in keep]
+                first_log_post = [first_log_post[i] for i in keep]
+                log_post = _log_normalise([log_post[i] for i in keep])
         # Limit (beyond MODEL.md, the engine's max_hypotheses): keep the most probable,
         # ties in Algorithm-1 order, in Algorithm-1 order; renormalise. The cut children
         # are revival candidates, scored with the first normaliser.
