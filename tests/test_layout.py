@@ -101,6 +101,7 @@ def test_the_options_table_is_the_engines_signature():
     for p in keywords[len(opts.NOISE_KEYWORDS) :]:
         assert p.default == opts.DEFAULTS[p.name], p.name
     assert all(p.default is inspect.Parameter.empty for p in keywords[:2])
+    assert topo_slam.TopoSlam.default_options() == opts.DEFAULTS
 
 
 def test_a_default_tracker_has_the_tables_defaults():

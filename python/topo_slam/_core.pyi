@@ -37,6 +37,9 @@ class _DefaultOptions(TypedDict):
     vertex_prior: tuple[NDArray[np.float64], _Noise] | None
     revival: int | None
     collapse: float | None
+    prior: Literal["bic", "none", "arrival"]
+    new_place: float | tuple[float, float]
+    prune_mass: float
     threads: int | None
 
 class _Options(_DefaultOptions):
@@ -78,6 +81,9 @@ class StepReport:
     def pruned_posterior(self) -> int:
         """Children dropped by the posterior threshold."""
     @property
+    def pruned_mass(self) -> int:
+        """Leaves dropped by bounded-mass pruning (``prune_mass``)."""
+    @property
     def pruned_limit(self) -> int:
         """Leaves cut by ``max_hypotheses`` (the least probable)."""
     @property
@@ -108,6 +114,13 @@ class Hypothesis:
     @property
     def log_likelihood(self) -> float:
         """Log-likelihood of the measurements under this map (docs/model.md section 5)."""
+    @property
+    def log_prior(self) -> float:
+        """Log-prior of this map (docs/model.md sections 5.4 and 8.7).
+
+        ``-N log k`` under BIC, 0 under ``prior="none"``, the sum over the map's decisions
+        under ``prior="arrival"``.
+        """
     @property
     def log_posterior(self) -> float:
         """Normalised log-posterior among the current leaves."""
@@ -182,6 +195,9 @@ class TopoSlam:
         vertex_prior: tuple[ArrayLike, ArrayLike] | None = None,
         revival: int | None = None,
         collapse: float | None = None,
+        prior: Literal["bic", "none", "arrival"] = "bic",
+        new_place: float | tuple[float, float] = (1.0, 1.0),
+        prune_mass: float = 0.0,
         threads: int | None = None,
     ) -> TopoSlam:
         """Start at a place with ``initial_degree`` corridors and its measurement."""
@@ -287,6 +303,12 @@ class TopoSlam:
     @property
     def p_slip(self) -> float:
         """Probability of a wrong turn (leaving by a neighbouring slot)."""
+    @property
+    def prior(self) -> Literal["bic", "none", "arrival"]:
+        """The map prior: ``"bic"``, ``"none"`` or ``"arrival"``."""
+    @property
+    def prune_mass(self) -> float:
+        """Leaves dropped per step while their posterior mass stays at most this (0: off)."""
     @property
     def likelihood(self) -> Literal["paper", "predictive"]:
         """The likelihood model."""

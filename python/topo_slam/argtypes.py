@@ -9,6 +9,7 @@ import math
 __all__ = [
     "gate",
     "int_at_least",
+    "new_place",
     "nonnegative_float",
     "positive_float",
     "probability",
@@ -85,3 +86,19 @@ def threshold(text: str) -> float:
 def probability(text: str) -> float:
     """A probability in ``[0, 1)`` (of a wrong turn: 1 would leave no intended departure)."""
     return _unit(text)
+
+
+def new_place(text: str) -> float | tuple[float, float]:
+    """The arrival prior's chance of a new place: ``P`` in (0, 1), fixed, or ``A,B``, the
+    pseudo-counts of a Beta prior from which it is learned online."""
+    parts = text.split(",")
+    if len(parts) == 1:
+        value = real(text)
+        if not 0 < value < 1:
+            raise argparse.ArgumentTypeError(f"must be in (0, 1) or A,B, got {text!r}")
+        return value
+    if len(parts) == 2:
+        a, b = (real(x) for x in parts)
+        if a > 0 and b > 0:
+            return (a, b)
+    raise argparse.ArgumentTypeError(f"expected P in (0, 1) or A,B with A, B > 0, got {text!r}")

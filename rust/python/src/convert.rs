@@ -332,6 +332,35 @@ pub fn likelihood(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
     }
 }
 
+/// The map prior's name: `"bic"`, `"none"` or `"arrival"`.
+pub fn prior_name(obj: &Bound<'_, PyAny>) -> PyResult<&'static str> {
+    let name: String = obj
+        .extract()
+        .map_err(|_| type_error("prior", "\"bic\", \"none\" or \"arrival\"", obj))?;
+    match name.as_str() {
+        "bic" => Ok("bic"),
+        "none" => Ok("none"),
+        "arrival" => Ok("arrival"),
+        _ => Err(PyValueError::new_err(format!(
+            "prior must be \"bic\", \"none\" or \"arrival\", got {name:?}"
+        ))),
+    }
+}
+
+/// The arrival prior's chance of a new place: a probability, or `(a, b)` Beta
+/// pseudo-counts (the core checks the ranges).
+pub fn new_place(obj: &Bound<'_, PyAny>) -> PyResult<core::NewPlace> {
+    if let Ok((a, b)) = obj.extract::<(Bound<'_, PyAny>, Bound<'_, PyAny>)>() {
+        return Ok(core::NewPlace::Learned {
+            a: real(&a, "new_place")?,
+            b: real(&b, "new_place")?,
+        });
+    }
+    real(obj, "new_place")
+        .map(core::NewPlace::Fixed)
+        .map_err(|_| type_error("new_place", "a probability or an (a, b) pair", obj))
+}
+
 /// A prior `(mean, covariance)`: a mean vector and a covariance given like a noise.
 pub fn prior(obj: &Bound<'_, PyAny>, name: &'static str) -> PyResult<core::Gaussian> {
     let pair = obj

@@ -39,6 +39,14 @@ impl Hypothesis {
     fn log_likelihood(&self) -> f64 {
         self.h.log_likelihood
     }
+    /// Log-prior of this map (docs/model.md sections 5.4 and 8.7).
+    ///
+    /// ``-N log k`` under BIC, 0 under ``prior="none"``, the sum over the map's decisions
+    /// under ``prior="arrival"``.
+    #[getter]
+    fn log_prior(&self) -> f64 {
+        self.h.log_prior
+    }
     /// Normalised log-posterior among the current leaves.
     #[getter]
     fn log_posterior(&self) -> f64 {

@@ -28,6 +28,9 @@ pub struct Keywords<'py> {
     pub vertex_prior: Given<'py>,
     pub revival: Given<'py>,
     pub collapse: Given<'py>,
+    pub prior: Given<'py>,
+    pub new_place: Given<'py>,
+    pub prune_mass: Given<'py>,
     pub threads: Given<'py>,
 }
 
@@ -81,6 +84,13 @@ impl Keywords<'_> {
             convert::count(v, "revival", message)
         })?;
         let collapse = self.collapse.optional(|v| convert::real(v, "collapse"))?;
+        let prior = prior_model(
+            self.prior.or(prior_name(&paper.prior), convert::prior_name)?,
+            self.new_place.optional(convert::new_place)?,
+        )?;
+        let prune_mass = self
+            .prune_mass
+            .or(paper.prune_mass, |v| convert::real(v, "prune_mass"))?;
         let threads = self
             .threads
             .or(paper.threads, |v| convert::threads(Some(v)))?;
@@ -98,8 +108,25 @@ impl Keywords<'_> {
             likelihood,
             revival,
             collapse,
+            prior,
+            prune_mass,
             threads,
         })
+    }
+}
+
+/// The map prior: `new_place` only makes sense for the arrival prior.
+fn prior_model(name: &str, new_place: Option<core::NewPlace>) -> PyResult<core::Prior> {
+    match (name, new_place) {
+        ("arrival", new_place) => Ok(core::Prior::Arrival {
+            new_place: new_place.unwrap_or_default(),
+        }),
+        ("bic", None) => Ok(core::Prior::Bic),
+        ("none", None) => Ok(core::Prior::None),
+        (_, Some(_)) => Err(PyValueError::new_err(
+            "new_place is used only with prior=\"arrival\"; pass it too, or drop new_place",
+        )),
+        _ => unreachable!("convert::prior_name returns one of the three names"),
     }
 }
 
@@ -142,6 +169,8 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
         likelihood,
         revival,
         collapse,
+        prior,
+        prune_mass,
         threads,
     } = options;
     let (edge_prior, vertex_prior) = match likelihood {
@@ -170,6 +199,16 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     )?;
     d.set_item("revival", revival)?;
     d.set_item("collapse", collapse)?;
+    d.set_item("prior", prior_name(prior))?;
+    let new_place = match prior {
+        core::Prior::Arrival { new_place } => *new_place,
+        _ => core::NewPlace::default(),
+    };
+    match new_place {
+        core::NewPlace::Fixed(p) => d.set_item("new_place", p)?,
+        core::NewPlace::Learned { a, b } => d.set_item("new_place", (a, b))?,
+    }
+    d.set_item("prune_mass", prune_mass)?;
     d.set_item("threads", threads_value(*threads))?;
     Ok(d)
 }
@@ -210,6 +249,14 @@ pub fn on_limit_name(on_limit: core::OnLimit) -> &'static str {
     match on_limit {
         core::OnLimit::KeepBest => "keep_best",
         core::OnLimit::Raise => "raise",
+    }
+}
+
+pub fn prior_name(prior: &core::Prior) -> &'static str {
+    match prior {
+        core::Prior::Bic => "bic",
+        core::Prior::None => "none",
+        core::Prior::Arrival { .. } => "arrival",
     }
 }
 

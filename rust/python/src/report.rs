@@ -19,6 +19,8 @@ pub struct StepReport {
     pruned_planarity: u64,
     /// Children dropped by the posterior threshold.
     pruned_posterior: u64,
+    /// Leaves dropped by bounded-mass pruning (``prune_mass``).
+    pruned_mass: u64,
     /// Leaves cut by ``max_hypotheses`` (the least probable).
     pruned_limit: u64,
     /// Leaves after the step.
@@ -38,6 +40,7 @@ impl From<core::StepReport> for StepReport {
             pruned_gate: r.pruned_gate,
             pruned_planarity: r.pruned_planarity,
             pruned_posterior: r.pruned_posterior,
+            pruned_mass: r.pruned_mass,
             pruned_limit: r.pruned_limit,
             leaves: r.leaves,
             revivals: r.revivals,
@@ -56,13 +59,14 @@ impl StepReport {
             pruned_gate,
             pruned_planarity,
             pruned_posterior,
+            pruned_mass,
             pruned_limit,
             leaves,
             revivals,
             replayed,
         } = self;
         format!(
-            "StepReport(step={step}, created={created}, pruned_degree={pruned_degree}, pruned_gate={pruned_gate}, pruned_planarity={pruned_planarity}, pruned_posterior={pruned_posterior}, pruned_limit={pruned_limit}, leaves={leaves}, revivals={revivals}, replayed={replayed})"
+            "StepReport(step={step}, created={created}, pruned_degree={pruned_degree}, pruned_gate={pruned_gate}, pruned_planarity={pruned_planarity}, pruned_posterior={pruned_posterior}, pruned_mass={pruned_mass}, pruned_limit={pruned_limit}, leaves={leaves}, revivals={revivals}, replayed={replayed})"
         )
     }
 }

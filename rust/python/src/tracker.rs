@@ -54,8 +54,10 @@ impl TopoSlam {
                         on_limit = Given::Default, p_slip = Given::Default,
                         likelihood = Given::Default, edge_prior = Given::Default,
                         vertex_prior = Given::Default, revival = Given::Default,
-                        collapse = Given::Default, threads = Given::Default),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, threads=None)")]
+                        collapse = Given::Default, prior = Given::Default,
+                        new_place = Given::Default, prune_mass = Given::Default,
+                        threads = Given::Default),
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, threads=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
         initial_degree: &Bound<'py, PyAny>,
@@ -75,6 +77,9 @@ impl TopoSlam {
         vertex_prior: Given<'py>,
         revival: Given<'py>,
         collapse: Given<'py>,
+        prior: Given<'py>,
+        new_place: Given<'py>,
+        prune_mass: Given<'py>,
         threads: Given<'py>,
     ) -> PyResult<Self> {
         let initial_degree = convert::int(initial_degree, "initial_degree")?;
@@ -95,6 +100,9 @@ impl TopoSlam {
             vertex_prior,
             revival,
             collapse,
+            prior,
+            new_place,
+            prune_mass,
             threads,
         }
         .options()?;
@@ -314,6 +322,16 @@ impl TopoSlam {
     #[getter]
     fn p_slip(&self) -> f64 {
         self.tracker.options().p_slip
+    }
+    /// The map prior: ``"bic"``, ``"none"`` or ``"arrival"``.
+    #[getter]
+    fn prior(&self) -> &'static str {
+        options::prior_name(&self.tracker.options().prior)
+    }
+    /// Leaves dropped per step while their posterior mass stays at most this (0: off).
+    #[getter]
+    fn prune_mass(&self) -> f64 {
+        self.tracker.options().prune_mass
     }
     /// The likelihood model.
     #[getter]

@@ -1,0 +1,160 @@
+"""The score of the true hypothesis, computed from the world and the walk alone.
+
+A run that ends with a wrong map fails either by a *search error* (the truth was pruned,
+yet the model scores it above the best map found) or by a *model error* (a map found
+scores at least as high as the truth). Telling them apart needs the truth's score even
+after the tracker dropped it: :func:`truth_score` follows the path actually driven and
+adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3 and 8.7) for the one
+hypothesis that is true (section 7.4), without any tracker.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from topo_slam.options import DEFAULTS
+from topo_slam.simulation.walk import Walk
+from topo_slam.simulation.world import World
+
+__all__ = ["truth_score"]
+
+
+def _matrix(noise: Any, dim: int) -> np.ndarray:
+    a = np.asarray(noise, dtype=np.float64)
+    if a.ndim == 0:
+        return float(a) * np.eye(dim)
+    if a.ndim == 1:
+        return np.diag(a)
+    return a
+
+
+def _log_pdf(z: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> float:
+    r = z - mean
+    logdet = np.linalg.slogdet(2.0 * math.pi * cov)[1]
+    return -0.5 * float(r @ np.linalg.solve(cov, r)) - 0.5 * logdet
+
+
+class _Kind:
+    """The statistics of one kind of element (edges or vertices) along the true path."""
+
+    def __init__(self, noise: np.ndarray, prior: Any, predictive: bool):
+        self.noise, self.predictive = noise, predictive
+        self.prior = None
+        if prior is not None:
+            self.prior = (np.asarray(prior[0], float), _matrix(prior[1], noise.shape[0]))
+        self.mean: dict[int, np.ndarray] = {}
+        self.count: dict[int, int] = {}
+        self.seen: list[np.ndarray] = []  # every measurement so far, for a fitted prior
+
+    def observe(self, element: int, z: np.ndarray) -> float:
+        """Add ``z`` of ``element``; its log-likelihood increment."""
+        self.seen.append(z)
+        if element in self.count:
+            m, mu = self.count[element], self.mean[element]
+            cov = (1.0 + 1.0 / m) * self.noise
+            r = z - mu
+            d2 = float(r @ np.linalg.solve(cov, r))
+            inc = -0.5 * d2
+            if self.predictive:
+                inc -= 0.5 * np.linalg.slogdet(2.0 * math.pi * cov)[1]
+            self.mean[element] = mu + (z - mu) / (m + 1)
+            self.count[element] = m + 1
+            return inc
+        self.mean[element], self.count[element] = z.copy(), 1
+        if not self.predictive:
+            return 0.0
+        if self.prior is not None:
+            return _log_pdf(z, *self.prior)
+        pooled = np.array(self.seen)
+        mu0 = pooled.mean(axis=0)
+        dev = pooled - mu0
+        return _log_pdf(z, mu0, dev.T @ dev / len(pooled) + self.noise)
+
+
+def _slip_log_prob(p: float, degree: int, slip: int) -> float:
+    if p == 0.0 or degree == 1:
+        return 0.0
+    if slip == 0:
+        return math.log(1.0 - p)
+    return math.log(p) if degree == 2 else math.log(p / 2.0)
+
+
+def truth_score(
+    world: World,
+    walk: Walk,
+    options: Mapping[str, Any],
+    *,
+    edge_noise: Any,
+    vertex_noise: Any,
+    steps: int | None = None,
+) -> tuple[float, float]:
+    """``(log_likelihood, log_prior)`` of the true hypothesis after ``steps`` steps of
+    ``walk`` (default: all) under the tracker ``options`` (``TopoSlam`` keywords; missing
+    ones take their defaults): what the tracker's leaf for the truth would report as
+    ``log_likelihood`` and ``log_prior``, whether or not the tracker kept it."""
+    opt = dict(DEFAULTS)
+    opt.update(options)
+    n = len(walk) if steps is None else int(steps)
+    if not 0 <= n <= len(walk):
+        raise ValueError(f"steps must be in 0..{len(walk)}, got {steps}")
+    predictive = opt["likelihood"] == "predictive"
+    z0 = np.asarray(walk.initial_vertex_measurement, float)
+    edges = _Kind(_matrix(edge_noise, walk.edge_measurements.shape[1]), opt["edge_prior"], predictive)
+    vertices = _Kind(_matrix(vertex_noise, z0.shape[0]), opt["vertex_prior"], predictive)
+    v0 = int(walk.true_vertices[0])
+    vertices.mean[v0], vertices.count[v0] = z0.copy(), 1
+    vertices.seen.append(z0)
+    explored: set[tuple[int, int]] = set()  # world slots the truth's map has explored
+    visited = [v0]
+    log_lik = arrival = 0.0
+    slips = np.zeros(len(walk), np.int64) if walk.slips is None else walk.slips
+    for i in range(n):
+        v, a = int(walk.true_vertices[i]), int(walk.true_slots[i])
+        w = int(walk.true_vertices[i + 1])
+        deg = world.degree(v)
+        beta = (a + int(walk.us[i]) + int(slips[i])) % deg
+        if (v, beta) not in explored and opt["prior"] == "arrival":
+            arrival += _arrival_term(world, opt, visited, explored, v, beta, int(walk.degrees[i]), w)
+        explored.add((v, beta))
+        explored.add(tuple(world.rotation[v][beta]))
+        if w not in vertices.count:
+            visited.append(w)
+        z_e = np.asarray(walk.edge_measurements[i], float)
+        log_lik += edges.observe(world.edge_id(v, beta), z_e)
+        log_lik += vertices.observe(w, np.asarray(walk.vertex_measurements[i], float))
+        if opt["p_slip"] > 0.0:
+            log_lik += _slip_log_prob(opt["p_slip"], deg, int(slips[i]))
+    if opt["prior"] == "bic":
+        return log_lik, -len(visited) * math.log(n) if n > 0 else 0.0
+    return log_lik, arrival
+
+
+def _arrival_term(world, opt, visited, explored, v, beta, degree, w) -> float:
+    """log P(decision) of the truth leaving ``v`` by its unexplored world slot ``beta``
+    (``docs/model.md`` section 8.7), its map being the ``visited`` places and the
+    ``explored`` world slots."""
+    compatible = 0
+    for x in visited:
+        if x == v and not opt["allow_self_loops"]:
+            continue
+        if opt["degree_test"] and world.degree(x) != degree:
+            continue
+        compatible += sum(
+            1 for s in range(world.degree(x)) if (x, s) not in explored and (x, s) != (v, beta)
+        )
+    new = w not in visited
+    if compatible == 0:
+        return 0.0 if new else -math.inf
+    n_vertices = len(visited)
+    n_edges = len(explored) // 2
+    place = opt["new_place"]
+    if isinstance(place, (int, float)):
+        p = float(place)
+    else:
+        a, b = place
+        p = (a + n_vertices - 1) / (a + b + n_edges)
+    return math.log(p) if new else math.log(1.0 - p) - math.log(compatible)
