@@ -14,7 +14,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, OnceLock};
 use std::time::Duration;
 
-use crate::checkpoint::{self, Decoder, Encoder};
 use crate::error::{Error, Result};
 use crate::map::{Extent, Snapshot, UNEXPLORED};
 use crate::noise::Noise;
@@ -92,7 +91,7 @@ impl Options {
         }
     }
 
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         if let Some(g) = self.gate {
             if g.is_nan() || g < 0.0 {
                 return Err(Error::invalid(
@@ -146,22 +145,58 @@ impl Options {
         Ok(())
     }
 
-    fn edge_prior(&self) -> Option<&Gaussian> {
+    pub(crate) fn edge_prior(&self) -> Option<&Gaussian> {
         match &self.likelihood {
             Likelihood::Predictive { edge_prior, .. } => edge_prior.as_ref(),
             Likelihood::Paper => None,
         }
     }
 
-    fn vertex_prior(&self) -> Option<&Gaussian> {
+    pub(crate) fn vertex_prior(&self) -> Option<&Gaussian> {
         match &self.likelihood {
             Likelihood::Predictive { vertex_prior, .. } => vertex_prior.as_ref(),
             Likelihood::Paper => None,
         }
     }
 
+    /// Whether the vertex noise and prior fit measurements of `d` components (those of
+    /// `initial_vertex_measurement`).
+    pub(crate) fn vertex_dim_fits(&self, d: usize) -> Result<()> {
+        if let Some(n) = self.vertex_noise.dim() {
+            if n != d {
+                return Err(Error::invalid(
+                    "vertex_noise",
+                    format!("is {n}x{n} but initial_vertex_measurement has {d} components"),
+                ));
+            }
+        }
+        if let Some(g) = self.vertex_prior() {
+            if g.mean.len() != d {
+                return Err(Error::invalid(
+                    "vertex_prior",
+                    format!(
+                        "has {} components but initial_vertex_measurement has {d}",
+                        g.mean.len()
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The edge dimension the edge noise and prior fix (`None`: the first step fixes it),
+    /// or an error when they disagree.
+    pub(crate) fn edge_dim(&self) -> Result<Option<usize>> {
+        joint_dim(
+            &self.edge_noise,
+            self.edge_prior(),
+            "edge_prior",
+            "edge_noise",
+        )
+    }
+
     /// Whether some prior is fitted to the measurements, which then need their moments.
-    fn fits_priors(&self) -> bool {
+    pub(crate) fn fits_priors(&self) -> bool {
         matches!(self.likelihood, Likelihood::Predictive { ref edge_prior, ref vertex_prior }
             if edge_prior.is_none() || vertex_prior.is_none())
     }
@@ -219,13 +254,13 @@ struct Inputs<'a> {
 
 /// Every step's measurements, for replays after a revival and for fitted priors.
 #[derive(Debug, Clone, Default)]
-struct History {
-    z_v0: Vec<f64>,
-    us: Vec<i64>,
-    degrees: Vec<u32>,
+pub(crate) struct History {
+    pub(crate) z_v0: Vec<f64>,
+    pub(crate) us: Vec<i64>,
+    pub(crate) degrees: Vec<u32>,
     /// Row-major, one row per step.
-    z_e: Vec<f64>,
-    z_v: Vec<f64>,
+    pub(crate) z_e: Vec<f64>,
+    pub(crate) z_v: Vec<f64>,
     /// `edge_moments[k]`: of `z_e` of steps `1..=k`; `vertex_moments[k]`: of `z_v0` and
     /// `z_v` of steps `1..=k`. Kept only when a prior is fitted.
     edge_moments: Vec<Moments>,
@@ -233,8 +268,31 @@ struct History {
 }
 
 impl History {
-    fn len(&self) -> usize {
+    /// The history before the first step.
+    pub(crate) fn new(z_v0: &[f64], fit: bool) -> Self {
+        let mut history = History {
+            z_v0: z_v0.to_vec(),
+            ..History::default()
+        };
+        if fit {
+            history
+                .vertex_moments
+                .push(Moments::new(z_v0.len()).with(z_v0));
+        }
+        history
+    }
+
+    pub(crate) fn len(&self) -> usize {
         self.us.len()
+    }
+
+    /// Rebuild the moments of fitted priors from the rows (checkpoints do not hold them).
+    pub(crate) fn refit(&mut self, d_e: usize, d_v: usize) {
+        let fresh = History::new(&self.z_v0, true);
+        let rows = std::mem::replace(self, fresh);
+        for i in 1..=rows.len() {
+            self.push(&rows.inputs(i, d_e, d_v), true);
+        }
     }
 
     /// Inputs of step `k` (1-based).
@@ -287,44 +345,44 @@ impl History {
 
 /// A branch a risky test dropped, kept for revival.
 #[derive(Debug, Clone, Copy)]
-struct Dormant {
-    node: NodeId,
+pub(crate) struct Dormant {
+    pub(crate) node: NodeId,
     /// The step it was dropped at (the node is a child of that step).
-    step: usize,
+    pub(crate) step: usize,
     /// Its log-posterior, normalised with its step's normaliser.
-    score: f64,
+    pub(crate) score: f64,
 }
 
+/// The filter's state is crate-visible for the checkpoint codec (crate::checkpoint), which
+/// writes and reads all of it.
+#[derive(Clone)]
 pub struct Tracker {
-    options: Options,
+    pub(crate) options: Options,
     /// Fixed by the edge noise or prior, or by the first step.
-    d_e: Option<usize>,
-    d_v: usize,
-    k: usize,
-    tree: Tree,
+    pub(crate) d_e: Option<usize>,
+    pub(crate) d_v: usize,
+    pub(crate) k: usize,
+    pub(crate) tree: Tree,
     /// Leaves in tree (Algorithm 1) order, with their normalised log-posteriors.
-    leaves: Vec<NodeId>,
-    log_post: Vec<f64>,
+    pub(crate) leaves: Vec<NodeId>,
+    pub(crate) log_post: Vec<f64>,
     /// Best first (score, then the order they were dropped in).
-    dormant: Vec<Dormant>,
-    history: History,
+    pub(crate) dormant: Vec<Dormant>,
+    pub(crate) history: History,
+    pub(crate) workers: Workers,
+}
+
+/// What a tracker runs with but is not its state: the thread pool and the buffers of the
+/// expansion's runs. A clone shares the pool and starts with fresh buffers.
+#[derive(Default)]
+pub(crate) struct Workers {
     pool: OnceLock<Arc<rayon::ThreadPool>>,
-    /// Buffers of the expansion's runs (never part of the tracker's state).
     runs: Vec<Run>,
 }
 
-impl Clone for Tracker {
+impl Clone for Workers {
     fn clone(&self) -> Self {
-        Tracker {
-            options: self.options.clone(),
-            d_e: self.d_e,
-            d_v: self.d_v,
-            k: self.k,
-            tree: self.tree.clone(),
-            leaves: self.leaves.clone(),
-            log_post: self.log_post.clone(),
-            dormant: self.dormant.clone(),
-            history: self.history.clone(),
+        Workers {
             pool: self.pool.clone(),
             runs: Vec::new(),
         }
@@ -400,57 +458,22 @@ impl Tracker {
         let degree = check_degree("initial_degree", initial_degree)?;
         let z_v0 = initial_vertex_measurement;
         check_vector("initial_vertex_measurement", z_v0, None)?;
-        if let Some(d) = options.vertex_noise.dim() {
-            if d != z_v0.len() {
-                return Err(Error::invalid(
-                    "vertex_noise",
-                    format!(
-                        "is {d}x{d} but initial_vertex_measurement has {} components",
-                        z_v0.len()
-                    ),
-                ));
-            }
-        }
-        if let Some(g) = options.vertex_prior() {
-            if g.mean.len() != z_v0.len() {
-                return Err(Error::invalid(
-                    "vertex_prior",
-                    format!(
-                        "has {} components but initial_vertex_measurement has {}",
-                        g.mean.len(),
-                        z_v0.len()
-                    ),
-                ));
-            }
-        }
+        options.vertex_dim_fits(z_v0.len())?;
         options.validate()?;
-        let d_e = joint_dim(
-            &options.edge_noise,
-            options.edge_prior(),
-            "edge_prior",
-            "edge_noise",
-        )?;
-        let d_v = z_v0.len();
+        let d_e = options.edge_dim()?;
         let tree = Tree::new(degree, z_v0, d_e.unwrap_or(0));
-        let mut history = History {
-            z_v0: z_v0.to_vec(),
-            ..History::default()
-        };
-        if options.fits_priors() {
-            history.vertex_moments.push(Moments::new(d_v).with(z_v0));
-        }
+        let history = History::new(z_v0, options.fits_priors());
         Ok(Tracker {
             leaves: vec![tree.root()],
             log_post: vec![0.0],
             tree,
             options,
             d_e,
-            d_v,
+            d_v: z_v0.len(),
             k: 0,
             dormant: Vec::new(),
             history,
-            pool: OnceLock::new(),
-            runs: Vec::new(),
+            workers: Workers::default(),
         })
     }
 
@@ -530,7 +553,7 @@ impl Tracker {
         if result.is_err() {
             self.history.pop(z_e.len(), self.d_v);
             if fixing_dim {
-                self.runs.clear();
+                self.workers.runs.clear();
                 self.d_e = None;
                 self.tree.set_edge_dim(0);
             }
@@ -766,7 +789,7 @@ impl Tracker {
         let d_e = self.d_e.expect("fixed before the first pass");
         let inputs = self.history.inputs(k, d_e, self.d_v);
         let model = self.step_model(k, &inputs);
-        let mut runs = std::mem::take(&mut self.runs);
+        let mut runs = std::mem::take(&mut self.workers.runs);
         let result = self
             .expand_all(&mut runs, &model, &inputs, interrupted)
             .map_err(Failure::Error)
@@ -774,7 +797,7 @@ impl Tracker {
                 let broods: Vec<&Brood> = runs.iter().map(|r| &r.brood).collect();
                 self.settle(k, &model, &broods)
             });
-        self.runs = runs;
+        self.workers.runs = runs;
         result
     }
 
@@ -815,7 +838,7 @@ impl Tracker {
                 .ok_or(Error::Interrupted { step: k });
         }
         let stop = AtomicBool::new(false);
-        let pool = self.pool.get_or_init(|| {
+        let pool = self.workers.pool.get_or_init(|| {
             Arc::new(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
@@ -1050,7 +1073,12 @@ impl Tracker {
             .collect()
     }
 
-    fn materialise(&self, cursor: &mut Cursor, tip: NodeId, log_posterior: f64) -> Hypothesis {
+    pub(crate) fn materialise(
+        &self,
+        cursor: &mut Cursor,
+        tip: NodeId,
+        log_posterior: f64,
+    ) -> Hypothesis {
         cursor.goto_parent(&self.tree, tip);
         cursor.apply_leaf(&self.tree, tip);
         let node = self.tree.node(tip);
@@ -1728,382 +1756,5 @@ fn at_row(e: Error, row: usize) -> Error {
             message: format!("row {row} {message}"),
         },
         other => other,
-    }
-}
-
-// Checkpoints (crate::checkpoint, docs/checkpoint-format.md): options, dimensions, step
-// count, tree, leaves, dormant branches, history.
-fn encode_noise(out: &mut Encoder, noise: &Noise) {
-    match noise {
-        Noise::Isotropic { variance } => {
-            out.u8(0);
-            out.f64(*variance);
-        }
-        Noise::Full {
-            dim, covariance, ..
-        } => {
-            out.u8(1);
-            out.u32(*dim as u32);
-            out.f64s(covariance);
-        }
-    }
-}
-
-fn decode_noise(input: &mut Decoder<'_>, name: &'static str) -> Result<Noise> {
-    match input.u8()? {
-        0 => Noise::isotropic(name, input.f64()?),
-        1 => {
-            let dim = input.count(0)?;
-            let m = input.f64s(dim.saturating_mul(dim))?;
-            Noise::matrix(name, dim, &m)
-        }
-        _ => return Err(input.fail("unknown noise kind")),
-    }
-    .map_err(|e| input.fail(&e.to_string()))
-}
-
-fn encode_prior(out: &mut Encoder, prior: Option<&Gaussian>) {
-    out.u8(u8::from(prior.is_some()));
-    if let Some(g) = prior {
-        out.u32(g.mean.len() as u32);
-        out.f64s(&g.mean);
-        encode_noise(out, &g.covariance);
-    }
-}
-
-fn decode_prior(input: &mut Decoder<'_>, name: &'static str) -> Result<Option<Gaussian>> {
-    if input.u8()? == 0 {
-        return Ok(None);
-    }
-    let d = input.count(8)?;
-    let mean = input.f64s(d)?;
-    let covariance = decode_noise(input, name)?;
-    if d == 0 || covariance.dim().is_some_and(|c| c != d) || mean.iter().any(|m| !m.is_finite()) {
-        return Err(input.fail("a prior's mean and covariance disagree"));
-    }
-    Ok(Some(Gaussian { mean, covariance }))
-}
-
-impl Tracker {
-    /// The whole tracker as bytes; [`Tracker::from_bytes`] gives it back.
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Encoder::default();
-        let o = &self.options;
-        encode_noise(&mut out, &o.edge_noise);
-        encode_noise(&mut out, &o.vertex_noise);
-        out.u8(u8::from(o.gate.is_some()));
-        out.f64(o.gate.unwrap_or(0.0));
-        out.f64(o.posterior_threshold);
-        out.u8(u8::from(o.degree_test)
-            | u8::from(o.allow_self_loops) << 1
-            | u8::from(o.planarity) << 2);
-        out.u8(u8::from(o.max_hypotheses.is_some()));
-        out.u64(o.max_hypotheses.unwrap_or(0) as u64);
-        out.u8(match o.on_limit {
-            OnLimit::KeepBest => 0,
-            OnLimit::Raise => 1,
-        });
-        out.f64(o.p_slip);
-        out.u8(match o.likelihood {
-            Likelihood::Paper => 0,
-            Likelihood::Predictive { .. } => 1,
-        });
-        encode_prior(&mut out, o.edge_prior());
-        encode_prior(&mut out, o.vertex_prior());
-        out.u8(u8::from(o.revival.is_some()));
-        out.u64(o.revival.unwrap_or(0) as u64);
-        out.u8(u8::from(o.collapse.is_some()));
-        out.f64(o.collapse.unwrap_or(0.0));
-        out.u32(self.d_e.map_or(u32::MAX, |d| d as u32));
-        out.u32(self.d_v as u32);
-        out.u64(self.k as u64);
-        let order = self.tree.encode(&mut out);
-        out.u32(self.leaves.len() as u32);
-        for (leaf, &p) in self.leaves.iter().zip(&self.log_post) {
-            out.u32(order[&leaf.index()]);
-            out.f64(p);
-        }
-        out.u32(self.dormant.len() as u32);
-        for d in &self.dormant {
-            out.u32(order[&d.node.index()]);
-            out.u64(d.step as u64);
-            out.f64(d.score);
-        }
-        let h = &self.history;
-        out.f64s(&h.z_v0);
-        out.u32(h.len() as u32);
-        for (&u, &deg) in h.us.iter().zip(&h.degrees) {
-            out.u64(u as u64);
-            out.u32(deg);
-        }
-        out.f64s(&h.z_e);
-        out.f64s(&h.z_v);
-        checkpoint::seal(out.bytes)
-    }
-
-    /// A tracker from [`Tracker::to_bytes`]. A truncated, damaged or newer-version input
-    /// is refused with an error naming `checkpoint`. Threads are not recorded: the
-    /// tracker uses `threads` (0: one per core).
-    pub fn from_bytes(bytes: &[u8], threads: usize) -> Result<Tracker> {
-        let payload = checkpoint::open(bytes)?;
-        let mut input = Decoder::new(payload);
-        let edge_noise = decode_noise(&mut input, "edge_noise")?;
-        let vertex_noise = decode_noise(&mut input, "vertex_noise")?;
-        let has_gate = input.u8()? != 0;
-        let gate = input.f64()?;
-        let gate = has_gate.then_some(gate);
-        let posterior_threshold = input.f64()?;
-        let flags = input.u8()?;
-        let has_max = input.u8()? != 0;
-        let max = input.u64()?;
-        let on_limit = match input.u8()? {
-            0 => OnLimit::KeepBest,
-            1 => OnLimit::Raise,
-            _ => return Err(input.fail("unknown on_limit")),
-        };
-        let p_slip = input.f64()?;
-        let predictive = match input.u8()? {
-            0 => false,
-            1 => true,
-            _ => return Err(input.fail("unknown likelihood")),
-        };
-        let edge_prior = decode_prior(&mut input, "edge_prior")?;
-        let vertex_prior = decode_prior(&mut input, "vertex_prior")?;
-        let likelihood = if predictive {
-            Likelihood::Predictive {
-                edge_prior,
-                vertex_prior,
-            }
-        } else if edge_prior.is_some() || vertex_prior.is_some() {
-            return Err(input.fail("it has priors without the predictive likelihood"));
-        } else {
-            Likelihood::Paper
-        };
-        let has_revival = input.u8()? != 0;
-        let revival = input.u64()?;
-        let has_collapse = input.u8()? != 0;
-        let collapse = input.f64()?;
-        let options = Options {
-            edge_noise,
-            vertex_noise,
-            gate,
-            posterior_threshold,
-            degree_test: flags & 1 != 0,
-            allow_self_loops: flags & 2 != 0,
-            planarity: flags & 4 != 0,
-            max_hypotheses: has_max.then_some(max as usize),
-            on_limit,
-            p_slip,
-            likelihood,
-            revival: has_revival.then_some(revival as usize),
-            collapse: has_collapse.then_some(collapse),
-            threads,
-        };
-        options.validate().map_err(|e| input.fail(&e.to_string()))?;
-        let d_e = match input.u32()? {
-            u32::MAX => None,
-            d => Some(d as usize),
-        };
-        let d_v = input.u32()? as usize;
-        let k = input.u64()? as usize;
-        let dims_ok = d_v >= 1
-            && d_e != Some(0)
-            && options.vertex_noise.dim().is_none_or(|d| d == d_v)
-            && options.vertex_prior().is_none_or(|g| g.mean.len() == d_v)
-            && joint_dim(
-                &options.edge_noise,
-                options.edge_prior(),
-                "edge_prior",
-                "edge_noise",
-            )
-            .is_ok_and(|d| d.is_none_or(|d| Some(d) == d_e))
-            && (k == 0 || d_e.is_some());
-        if !dims_ok {
-            return Err(input.fail("its measurement dimensions disagree with its noise"));
-        }
-        let (tree, ids) = Tree::decode(&mut input, d_v)?;
-        if tree.d_e() != d_e.unwrap_or(0) {
-            return Err(input.fail("its tree's edge dimension disagrees"));
-        }
-        let node_at = |input: &mut Decoder<'_>| -> Result<NodeId> {
-            let i = input.u32()? as usize;
-            ids.get(i)
-                .copied()
-                .ok_or_else(|| input.fail("a leaf is not a node"))
-        };
-        let n = input.count(12)?;
-        let mut leaves = Vec::with_capacity(n);
-        let mut log_post = Vec::with_capacity(n);
-        for _ in 0..n {
-            leaves.push(node_at(&mut input)?);
-            log_post.push(input.f64()?);
-        }
-        let n = input.count(20)?;
-        let mut dormant = Vec::with_capacity(n);
-        for _ in 0..n {
-            let node = node_at(&mut input)?;
-            let step = input.u64()? as usize;
-            let score = input.f64()?;
-            if step == 0 || step > k || score.is_nan() {
-                return Err(input.fail("a dormant branch is not from an earlier step"));
-            }
-            dormant.push(Dormant { node, step, score });
-        }
-        if dormant.windows(2).any(|w| w[0].score < w[1].score) {
-            return Err(input.fail("its dormant branches are not best first"));
-        }
-        if dormant.len() > options.revival.unwrap_or(0) {
-            return Err(input.fail("it keeps more dormant branches than its revival budget"));
-        }
-        let mut history = History {
-            z_v0: input.f64s(d_v)?,
-            ..History::default()
-        };
-        let steps = input.count(12)?;
-        if steps != k {
-            return Err(input.fail("its history does not cover its steps"));
-        }
-        for _ in 0..steps {
-            history.us.push(input.u64()? as i64);
-            history.degrees.push(input.u32()?);
-        }
-        let d = d_e.unwrap_or(0);
-        history.z_e = input.f64s(steps * d)?;
-        history.z_v = input.f64s(steps * d_v)?;
-        input.finish()?;
-        let history_ok = history
-            .degrees
-            .iter()
-            .all(|&g| 1 <= g && i64::from(g) <= MAX_DEGREE)
-            && history
-                .z_v0
-                .iter()
-                .chain(&history.z_e)
-                .chain(&history.z_v)
-                .all(|x| x.is_finite());
-        if !history_ok {
-            return Err(input.fail("its history holds impossible measurements"));
-        }
-        let childless = ids
-            .iter()
-            .filter(|&&id| tree.node(id).live_children() == 0)
-            .count();
-        let mut seen = std::collections::HashSet::new();
-        let tips_ok = !leaves.is_empty()
-            && childless == leaves.len() + dormant.len()
-            && leaves
-                .iter()
-                .chain(dormant.iter().map(|d| &d.node))
-                .all(|&l| tree.node(l).live_children() == 0 && seen.insert(l.index()))
-            && log_post
-                .iter()
-                .all(|p| p.is_finite() || *p == f64::NEG_INFINITY);
-        if !tips_ok {
-            return Err(input.fail("its leaves are not the tree's leaves"));
-        }
-        if options.fits_priors() {
-            history
-                .vertex_moments
-                .push(Moments::new(d_v).with(&history.z_v0));
-            let rows = history.clone();
-            history.us.clear();
-            history.degrees.clear();
-            history.z_e.clear();
-            history.z_v.clear();
-            for i in 1..=steps {
-                let inp = rows.inputs(i, d, d_v);
-                history.push(&inp, true);
-            }
-        }
-        let tracker = Tracker {
-            options,
-            d_e,
-            d_v,
-            k,
-            tree,
-            leaves,
-            log_post,
-            dormant,
-            history,
-            pool: OnceLock::new(),
-            runs: Vec::new(),
-        };
-        tracker.check_maps().map_err(|what| input.fail(what))?;
-        Ok(tracker)
-    }
-
-    /// Materialise every leaf and check that it is a map: twins in range and mutual, the
-    /// state on the map, statistics sane. A file that passed its checksum but was not
-    /// written by `to_bytes` could otherwise make later steps index outside the map.
-    fn check_maps(&self) -> std::result::Result<(), &'static str> {
-        let k = self.k;
-        let all = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            let mut all = self.hypotheses(None);
-            let mut cursor = Cursor::new(&self.tree);
-            for d in &self.dormant {
-                all.push(self.materialise(&mut cursor, d.node, d.score));
-            }
-            all
-        }))
-        .map_err(|_| "its hypotheses do not form maps")?;
-        for h in &all {
-            let slots = &h.map.slots;
-            let twins_ok = slots.iter().enumerate().all(|(x, row)| {
-                !row.is_empty()
-                    && row.iter().enumerate().all(|(s, t)| match *t {
-                        None => true,
-                        Some((w, b)) => slots
-                            .get(w as usize)
-                            .and_then(|r| r.get(b as usize))
-                            .is_some_and(|back| {
-                                *back == Some((x as u32, s as u32))
-                                    && (w, b) != (x as u32, s as u32)
-                            }),
-                    })
-            });
-            let explored: usize = slots.iter().flatten().filter(|t| t.is_some()).count();
-            let state_ok = slots.get(h.vertex as usize).is_some_and(|row| {
-                (h.arrival_edge as usize) < row.len()
-                    && (k == 0 || row[h.arrival_edge as usize].is_some())
-            });
-            let stats_ok = h
-                .map
-                .vertex_counts
-                .iter()
-                .chain(&h.map.edge_counts)
-                .all(|&c| c >= 1)
-                && h.map
-                    .vertex_means
-                    .iter()
-                    .chain(&h.map.edge_means)
-                    .all(|m| m.is_finite())
-                && !h.log_likelihood.is_nan()
-                && h.log_likelihood < f64::INFINITY;
-            if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {
-                return Err("its hypotheses do not form maps");
-            }
-        }
-        Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A checkpoint whose checksum is right but whose leaf records a larger map than its
-    /// changes build (found in review: the next step indexed past the map) is refused.
-    #[test]
-    fn a_node_that_misstates_its_size_is_refused() {
-        let noise = || Noise::isotropic("n", 1.0).unwrap();
-        let mut t = Tracker::new(3, &[0.0], Options::new(noise(), noise())).unwrap();
-        t.step(0, 3, &[0.0], &[0.0]).unwrap();
-        assert!(Tracker::from_bytes(&t.to_bytes(), 1).is_ok());
-        let leaf = t.leaves[0];
-        t.tree.node_mut(leaf).extent.vertices += 1;
-        let err = Tracker::from_bytes(&t.to_bytes(), 1)
-            .err()
-            .expect("refused");
-        assert!(err.to_string().contains("checkpoint"), "{err}");
     }
 }

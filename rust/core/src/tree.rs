@@ -16,8 +16,6 @@
 use std::collections::HashMap;
 
 use crate::arena::{Arena, Id};
-use crate::checkpoint::{Decoder, Encoder};
-use crate::error::Result;
 use crate::map::{copy_short, Extent, Map, Mark, UNEXPLORED};
 
 pub type NodeId = Id<Node>;
@@ -51,36 +49,40 @@ pub(crate) enum Change {
 /// element that exists below the node carries only statistics: a vertex's `degree` is 0
 /// and an edge's `from_slot` is `UNEXPLORED`, since those never change once created.
 #[derive(Debug, Default, Clone)]
+///
+/// The entries are crate-visible for the checkpoint codec, which writes and reads them.
 pub(crate) struct Delta {
-    vertices: Vec<VertexEntry>,
-    vertex_means: Vec<f64>,
-    slots: Vec<SlotEntry>,
-    edges: Vec<EdgeEntry>,
-    edge_means: Vec<f64>,
+    pub(crate) vertices: Vec<VertexEntry>,
+    /// `d_v` values per vertex entry.
+    pub(crate) vertex_means: Vec<f64>,
+    pub(crate) slots: Vec<SlotEntry>,
+    pub(crate) edges: Vec<EdgeEntry>,
+    /// `d_e` values per edge entry.
+    pub(crate) edge_means: Vec<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
-struct VertexEntry {
-    x: u32,
+pub(crate) struct VertexEntry {
+    pub(crate) x: u32,
     /// 0 when the entry only updates the statistics of an existing vertex.
-    degree: u32,
-    offset: u32,
-    count: u32,
+    pub(crate) degree: u32,
+    pub(crate) offset: u32,
+    pub(crate) count: u32,
 }
 
 #[derive(Debug, Clone, Copy)]
-struct SlotEntry {
-    s: u32,
-    twin: u32,
-    edge: u32,
+pub(crate) struct SlotEntry {
+    pub(crate) s: u32,
+    pub(crate) twin: u32,
+    pub(crate) edge: u32,
 }
 
 #[derive(Debug, Clone, Copy)]
-struct EdgeEntry {
-    e: u32,
-    count: u32,
+pub(crate) struct EdgeEntry {
+    pub(crate) e: u32,
+    pub(crate) count: u32,
     /// `UNEXPLORED` when the entry only updates the statistics of an existing edge.
-    from_slot: u32,
+    pub(crate) from_slot: u32,
 }
 
 /// Folding a delta with more entries than this into another indexes the target first.
@@ -432,8 +434,36 @@ pub struct Node {
 }
 
 impl Node {
+    /// A node without live children yet.
+    pub(crate) fn new(
+        parent: Option<NodeId>,
+        vertex: u32,
+        arrival: u32,
+        extent: Extent,
+        log_lik: f64,
+        change: Change,
+    ) -> Self {
+        Node {
+            parent,
+            live_children: 0,
+            vertex,
+            arrival,
+            extent,
+            log_lik,
+            change,
+        }
+    }
+
     pub fn live_children(&self) -> u32 {
         self.live_children
+    }
+
+    pub(crate) fn parent(&self) -> Option<NodeId> {
+        self.parent
+    }
+
+    pub(crate) fn change(&self) -> &Change {
+        &self.change
     }
 }
 
@@ -487,28 +517,47 @@ impl Tree {
             vertex_means: z_v0.to_vec(),
             ..Delta::default()
         };
-        let mut nodes = Arena::default();
-        let root = nodes.alloc(Node {
-            parent: None,
-            live_children: 0,
-            vertex: 0,
-            arrival: 0,
-            extent: Extent {
-                vertices: 1,
-                edges: 0,
-                slots: degree,
-            },
-            log_lik: 0.0,
-            change: Change::Merged(Box::new(delta)),
-        });
+        let extent = Extent {
+            vertices: 1,
+            edges: 0,
+            slots: degree,
+        };
+        let mut tree = Tree::empty(d_e, d_v);
+        let root = Node::new(None, 0, 0, extent, 0.0, Change::Merged(Box::new(delta)));
+        tree.insert(root, None);
+        tree
+    }
+
+    /// A tree without nodes, for [`Tree::insert`] to fill; the first node is the root.
+    pub(crate) fn empty(d_e: usize, d_v: usize) -> Self {
         Tree {
-            nodes,
+            nodes: Arena::default(),
             means: Vec::new(),
             d_e,
             d_v,
-            root,
+            root: Id::new(0),
             scratch: Delta::default(),
         }
+    }
+
+    /// Add a node whose parent (if any) is in the tree, with a fresh node's new means
+    /// `[edge | vertex]`; a node without parent becomes the root.
+    pub(crate) fn insert(&mut self, node: Node, fresh_means: Option<&[f64]>) -> NodeId {
+        let parent = node.parent;
+        let id = self.nodes.alloc(node);
+        match parent {
+            Some(p) => self.nodes[p].live_children += 1,
+            None => self.root = id,
+        }
+        if let Some(means) = fresh_means {
+            let stride = self.stride();
+            let end = (id.index() + 1) * stride;
+            if self.means.len() < end {
+                self.means.resize(end, 0.0);
+            }
+            copy_short(&mut self.means[id.index() * stride..end], means);
+        }
+        id
     }
 
     /// The edge dimension; fixed by the first step when the edge noise did not fix it.
@@ -532,6 +581,17 @@ impl Tree {
 
     pub fn num_nodes(&self) -> usize {
         self.nodes.len()
+    }
+
+    /// The live nodes' ids, in arena order.
+    pub(crate) fn ids(&self) -> impl Iterator<Item = NodeId> + '_ {
+        self.nodes.ids()
+    }
+
+    /// A fresh node's new means `[edge | vertex]`.
+    pub(crate) fn fresh_means(&self, id: NodeId) -> &[f64] {
+        let stride = self.stride();
+        &self.means[id.index() * stride..(id.index() + 1) * stride]
     }
 
     fn stride(&self) -> usize {
@@ -562,23 +622,15 @@ impl Tree {
 
     /// Add a child (a fresh node) with its new means `[edge | vertex]`.
     pub(crate) fn add_child(&mut self, spec: ChildSpec, means: &[f64]) -> NodeId {
-        let id = self.nodes.alloc(Node {
-            parent: Some(spec.parent),
-            live_children: 0,
-            vertex: spec.vertex,
-            arrival: spec.arrival,
-            extent: spec.extent,
-            log_lik: spec.log_lik,
-            change: spec.change,
-        });
-        self.nodes[spec.parent].live_children += 1;
-        let stride = self.stride();
-        let end = (id.index() + 1) * stride;
-        if self.means.len() < end {
-            self.means.resize(end, 0.0);
-        }
-        copy_short(&mut self.means[id.index() * stride..end], means);
-        id
+        let node = Node::new(
+            Some(spec.parent),
+            spec.vertex,
+            spec.arrival,
+            spec.extent,
+            spec.log_lik,
+            spec.change,
+        );
+        self.insert(node, Some(means))
     }
 
     /// Release a node that has no live children. With `cascade`, also release every
@@ -620,9 +672,7 @@ impl Tree {
 
     /// A fresh node's changes as absolute entries in `out`.
     fn fresh_entries(&self, id: NodeId, out: &mut Delta) {
-        let stride = self.stride();
-        let m = &self.means[id.index() * stride..(id.index() + 1) * stride];
-        let (em, vm) = m.split_at(self.d_e);
+        let (em, vm) = self.fresh_means(id).split_at(self.d_e);
         out.clear();
         entries_of(&self.nodes[id], em, vm, out);
     }
@@ -791,283 +841,4 @@ impl Cursor {
             "a node's map has another size than it records"
         );
     }
-}
-
-// Checkpoints (format in docs/checkpoint-format.md): nodes in an order where every parent
-// comes before its children, renumbered from 0 (the root).
-impl Tree {
-    /// Write the tree; returns each live node's position in the written order, by arena
-    /// index, so that the leaves can be written as positions.
-    pub(crate) fn encode(&self, out: &mut Encoder) -> HashMap<usize, u32> {
-        let mut order: HashMap<usize, u32> = HashMap::with_capacity(self.nodes.len());
-        let mut listed = Vec::with_capacity(self.nodes.len());
-        let mut chain = Vec::new();
-        for id in self.nodes.ids() {
-            let mut n = Some(id);
-            while let Some(x) = n.filter(|x| !order.contains_key(&x.index())) {
-                chain.push(x);
-                n = self.nodes[x].parent;
-            }
-            while let Some(x) = chain.pop() {
-                order.insert(x.index(), listed.len() as u32);
-                listed.push(x);
-            }
-        }
-        out.u32(self.d_e as u32);
-        out.u32(listed.len() as u32);
-        let stride = self.stride();
-        for &id in &listed {
-            let n = &self.nodes[id];
-            out.u32(n.parent.map_or(u32::MAX, |p| order[&p.index()]));
-            for v in [
-                n.vertex,
-                n.arrival,
-                n.extent.vertices,
-                n.extent.edges,
-                n.extent.slots,
-            ] {
-                out.u32(v);
-            }
-            out.f64(n.log_lik);
-            let means = || &self.means[id.index() * stride..(id.index() + 1) * stride];
-            match &n.change {
-                Change::Move {
-                    edge,
-                    edge_count,
-                    vertex_count,
-                } => {
-                    out.u8(0);
-                    [*edge, *edge_count, *vertex_count]
-                        .into_iter()
-                        .for_each(|x| out.u32(x));
-                    out.f64s(means());
-                }
-                Change::NewVertex { slot, degree } => {
-                    out.u8(1);
-                    out.u32(*slot);
-                    out.u32(*degree);
-                    out.f64s(means());
-                }
-                Change::Closure {
-                    slot,
-                    twin,
-                    vertex_count,
-                } => {
-                    out.u8(2);
-                    [*slot, *twin, *vertex_count]
-                        .into_iter()
-                        .for_each(|x| out.u32(x));
-                    out.f64s(means());
-                }
-                Change::Merged(d) => {
-                    out.u8(3);
-                    out.u32(d.vertices.len() as u32);
-                    for v in &d.vertices {
-                        [v.x, v.degree, v.offset, v.count]
-                            .into_iter()
-                            .for_each(|x| out.u32(x));
-                    }
-                    out.f64s(&d.vertex_means);
-                    out.u32(d.slots.len() as u32);
-                    for e in &d.slots {
-                        [e.s, e.twin, e.edge].into_iter().for_each(|x| out.u32(x));
-                    }
-                    out.u32(d.edges.len() as u32);
-                    for e in &d.edges {
-                        [e.e, e.count, e.from_slot]
-                            .into_iter()
-                            .for_each(|x| out.u32(x));
-                    }
-                    out.f64s(&d.edge_means);
-                }
-            }
-        }
-        order
-    }
-
-    /// Read a tree written by [`Tree::encode`]; returns it with the ids in written order.
-    /// Checks what can be checked locally (parents first, sizes, ids in range); the
-    /// tracker then materialises every leaf to check the maps themselves.
-    pub(crate) fn decode(input: &mut Decoder<'_>, d_v: usize) -> Result<(Tree, Vec<NodeId>)> {
-        let d_e = input.u32()? as usize;
-        let stride = d_e + d_v;
-        let n = input.count(29)?;
-        if n == 0 {
-            return Err(input.fail("it holds no hypothesis"));
-        }
-        let mut tree = Tree {
-            nodes: Arena::default(),
-            means: Vec::new(),
-            d_e,
-            d_v,
-            root: Id::new(0),
-            scratch: Delta::default(),
-        };
-        let mut ids: Vec<NodeId> = Vec::with_capacity(n);
-        for i in 0..n {
-            let parent = input.u32()?;
-            let parent = match (i, parent) {
-                (0, u32::MAX) => None,
-                (0, _) => return Err(input.fail("its first node is not the root")),
-                (_, p) if (p as usize) < i => Some(ids[p as usize]),
-                _ => return Err(input.fail("a node comes before its parent")),
-            };
-            let mut f = [0u32; 5];
-            for x in &mut f {
-                *x = input.u32()?;
-            }
-            let extent = Extent {
-                vertices: f[2],
-                edges: f[3],
-                slots: f[4],
-            };
-            let log_lik = input.f64()?;
-            let mut fresh_means = None;
-            let change = match input.u8()? {
-                0 => Change::Move {
-                    edge: input.u32()?,
-                    edge_count: input.u32()?,
-                    vertex_count: input.u32()?,
-                },
-                1 => Change::NewVertex {
-                    slot: input.u32()?,
-                    degree: input.u32()?,
-                },
-                2 => Change::Closure {
-                    slot: input.u32()?,
-                    twin: input.u32()?,
-                    vertex_count: input.u32()?,
-                },
-                3 => {
-                    let mut d = Delta::default();
-                    for _ in 0..input.count(16)? {
-                        let mut v = [0u32; 4];
-                        for x in &mut v {
-                            *x = input.u32()?;
-                        }
-                        d.vertices.push(VertexEntry {
-                            x: v[0],
-                            degree: v[1],
-                            offset: v[2],
-                            count: v[3],
-                        });
-                    }
-                    d.vertex_means = input.f64s(d.vertices.len() * d_v)?;
-                    for _ in 0..input.count(12)? {
-                        let (a, b, c) = (input.u32()?, input.u32()?, input.u32()?);
-                        d.slots.push(SlotEntry {
-                            s: a,
-                            twin: b,
-                            edge: c,
-                        });
-                    }
-                    for _ in 0..input.count(12)? {
-                        let (a, b, c) = (input.u32()?, input.u32()?, input.u32()?);
-                        d.edges.push(EdgeEntry {
-                            e: a,
-                            count: b,
-                            from_slot: c,
-                        });
-                    }
-                    d.edge_means = input.f64s(d.edges.len() * d_e)?;
-                    check_delta(&d, extent).map_err(|what| input.fail(what))?;
-                    Change::Merged(Box::new(d))
-                }
-                _ => return Err(input.fail("a node has an unknown kind of change")),
-            };
-            if !matches!(change, Change::Merged(_)) {
-                fresh_means = Some(input.f64s(stride)?);
-                let Some(p) = parent else {
-                    return Err(input.fail("the root is not a merged node"));
-                };
-                check_fresh(&change, extent, tree.nodes[p].extent)
-                    .map_err(|what| input.fail(what))?;
-            }
-            if f[0] >= extent.vertices {
-                return Err(input.fail("a node's vertex is outside its map"));
-            }
-            let id = tree.nodes.alloc(Node {
-                parent,
-                live_children: 0,
-                vertex: f[0],
-                arrival: f[1],
-                extent,
-                log_lik,
-                change,
-            });
-            if let Some(p) = parent {
-                tree.nodes[p].live_children += 1;
-            }
-            if let Some(m) = fresh_means {
-                let end = (id.index() + 1) * stride;
-                if tree.means.len() < end {
-                    tree.means.resize(end, 0.0);
-                }
-                tree.means[id.index() * stride..end].copy_from_slice(&m);
-            }
-            ids.push(id);
-        }
-        tree.root = ids[0];
-        Ok((tree, ids))
-    }
-}
-
-/// A fresh node's change must fit its parent's map and its own size.
-fn check_fresh(
-    change: &Change,
-    ext: Extent,
-    parent: Extent,
-) -> std::result::Result<(), &'static str> {
-    let ok = match *change {
-        Change::Move {
-            edge,
-            edge_count,
-            vertex_count,
-        } => edge < parent.edges && edge_count >= 2 && vertex_count >= 2 && ext == parent,
-        Change::NewVertex { slot, degree } => {
-            slot < parent.slots
-                && degree >= 1
-                && ext.vertices == parent.vertices + 1
-                && ext.edges == parent.edges + 1
-                && Some(ext.slots) == parent.slots.checked_add(degree)
-        }
-        Change::Closure {
-            slot,
-            twin,
-            vertex_count,
-        } => {
-            vertex_count >= 2
-                && slot < parent.slots
-                && twin < parent.slots
-                && slot != twin
-                && ext.vertices == parent.vertices
-                && ext.edges == parent.edges + 1
-                && ext.slots == parent.slots
-        }
-        Change::Merged(_) => true,
-    };
-    ok.then_some(())
-        .ok_or("a node's change does not fit its parent's map")
-}
-
-/// A merged delta's ids must lie in its node's map.
-fn check_delta(d: &Delta, ext: Extent) -> std::result::Result<(), &'static str> {
-    let vertices_ok = d.vertices.iter().all(|v| {
-        v.x < ext.vertices
-            && v.count >= 1
-            && ((v.degree == 0 && v.offset == 0)
-                || v.offset
-                    .checked_add(v.degree)
-                    .is_some_and(|end| end <= ext.slots))
-    });
-    let slots_ok = d
-        .slots
-        .iter()
-        .all(|s| s.s < ext.slots && s.twin < ext.slots && s.edge < ext.edges);
-    let edges_ok = d.edges.iter().all(|e| {
-        e.e < ext.edges && e.count >= 1 && (e.from_slot < ext.slots || e.from_slot == UNEXPLORED)
-    });
-    (vertices_ok && slots_ok && edges_ok)
-        .then_some(())
-        .ok_or("a node's changes lie outside its map")
 }

@@ -1,106 +1,12 @@
-//! The checkpoint format: a whole tracker (options, step count, the hypothesis tree and its
-//! leaves) as bytes, so that loading and stepping on gives exactly what never stopping
-//! would have. Documented in `docs/checkpoint-format.md`.
-//!
-//! Layout: the magic `TOPOSLAM`, a `u32` format version, a `u32` reserved for flags, the
-//! payload's length as `u64`, the payload, and a 64-bit FNV-1a checksum of the payload.
-//! Everything is little-endian.
+//! A checkpoint's frame: the magic `TOPOSLAM`, a `u32` format version, a `u32` reserved
+//! for flags, the payload's length as `u64`, the payload, and a 64-bit FNV-1a checksum of
+//! the payload. Everything is little-endian.
 
+use super::codec::corrupt;
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
 pub const VERSION: u32 = 2;
-
-/// Appends values to a payload.
-#[derive(Default)]
-pub(crate) struct Encoder {
-    pub bytes: Vec<u8>,
-}
-
-impl Encoder {
-    pub fn u8(&mut self, v: u8) {
-        self.bytes.push(v);
-    }
-    pub fn u32(&mut self, v: u32) {
-        self.bytes.extend_from_slice(&v.to_le_bytes());
-    }
-    pub fn u64(&mut self, v: u64) {
-        self.bytes.extend_from_slice(&v.to_le_bytes());
-    }
-    pub fn f64(&mut self, v: f64) {
-        self.bytes.extend_from_slice(&v.to_bits().to_le_bytes());
-    }
-    pub fn f64s(&mut self, vs: &[f64]) {
-        vs.iter().for_each(|&v| self.f64(v));
-    }
-}
-
-/// Reads values back, failing (never panicking) on a short payload.
-pub(crate) struct Decoder<'a> {
-    bytes: &'a [u8],
-}
-
-fn corrupt(what: impl Into<String>) -> Error {
-    Error::invalid(
-        "checkpoint",
-        format!("is not a valid topo_slam checkpoint: {}", what.into()),
-    )
-}
-
-impl<'a> Decoder<'a> {
-    pub fn new(bytes: &'a [u8]) -> Self {
-        Decoder { bytes }
-    }
-    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        if self.bytes.len() < n {
-            return Err(corrupt("it ends early"));
-        }
-        let (head, tail) = self.bytes.split_at(n);
-        self.bytes = tail;
-        Ok(head)
-    }
-    pub fn u8(&mut self) -> Result<u8> {
-        Ok(self.take(1)?[0])
-    }
-    pub fn u32(&mut self) -> Result<u32> {
-        Ok(u32::from_le_bytes(
-            self.take(4)?.try_into().expect("4 bytes"),
-        ))
-    }
-    pub fn u64(&mut self) -> Result<u64> {
-        Ok(u64::from_le_bytes(
-            self.take(8)?.try_into().expect("8 bytes"),
-        ))
-    }
-    pub fn f64(&mut self) -> Result<f64> {
-        Ok(f64::from_bits(self.u64()?))
-    }
-    /// `n` floats, refusing a count the payload cannot hold before allocating.
-    pub fn f64s(&mut self, n: usize) -> Result<Vec<f64>> {
-        if n > self.bytes.len() / 8 {
-            return Err(corrupt("a length is larger than the file"));
-        }
-        (0..n).map(|_| self.f64()).collect()
-    }
-    /// A count of items of at least `item_bytes` each, checked against what is left.
-    pub fn count(&mut self, item_bytes: usize) -> Result<usize> {
-        let n = self.u32()? as usize;
-        if n.saturating_mul(item_bytes) > self.bytes.len() {
-            return Err(corrupt("a length is larger than the file"));
-        }
-        Ok(n)
-    }
-    pub fn finish(&self) -> Result<()> {
-        if self.bytes.is_empty() {
-            Ok(())
-        } else {
-            Err(corrupt("it has trailing bytes"))
-        }
-    }
-    pub fn fail(&self, what: &str) -> Error {
-        corrupt(what)
-    }
-}
 
 fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
@@ -123,7 +29,7 @@ pub fn seal(payload: Vec<u8>) -> Vec<u8> {
 }
 
 /// Check the frame and return the payload.
-pub(crate) fn open(bytes: &[u8]) -> Result<&[u8]> {
+pub(super) fn open(bytes: &[u8]) -> Result<&[u8]> {
     if bytes.len() < 24 || &bytes[..8] != MAGIC {
         return Err(corrupt("it does not start with the topo_slam magic bytes"));
     }

@@ -1,0 +1,300 @@
+//! The tracker in a checkpoint: options, dimensions, step count, tree, leaves, dormant
+//! branches and measurement history, in that order.
+
+use super::codec::{Decoder, Encoder};
+use super::frame;
+use super::nodes::{decode_tree, encode_tree};
+use super::validate::{check_history, check_tips};
+use crate::error::Result;
+use crate::noise::Noise;
+use crate::scoring::{Gaussian, Likelihood};
+use crate::tracker::{Dormant, History, OnLimit, Options, Tracker, Workers};
+use crate::tree::NodeId;
+
+impl Tracker {
+    /// The whole tracker as bytes; [`Tracker::from_bytes`] gives it back.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Encoder::default();
+        encode_options(&mut out, &self.options);
+        out.u32(self.d_e.map_or(u32::MAX, |d| d as u32));
+        out.u32(self.d_v as u32);
+        out.u64(self.k as u64);
+        let order = encode_tree(&self.tree, &mut out);
+        out.u32(self.leaves.len() as u32);
+        for (leaf, &p) in self.leaves.iter().zip(&self.log_post) {
+            out.u32(order[&leaf.index()]);
+            out.f64(p);
+        }
+        out.u32(self.dormant.len() as u32);
+        for d in &self.dormant {
+            out.u32(order[&d.node.index()]);
+            out.u64(d.step as u64);
+            out.f64(d.score);
+        }
+        encode_history(&mut out, &self.history);
+        frame::seal(out.bytes)
+    }
+
+    /// A tracker from [`Tracker::to_bytes`]. A truncated, damaged or newer-version input
+    /// is refused with an error naming `checkpoint`. Threads are not recorded: the
+    /// tracker uses `threads` (0: one per core).
+    pub fn from_bytes(bytes: &[u8], threads: usize) -> Result<Tracker> {
+        let payload = frame::open(bytes)?;
+        let mut input = Decoder::new(payload);
+        let options = decode_options(&mut input, threads)?;
+        let d_e = match input.u32()? {
+            u32::MAX => None,
+            d => Some(d as usize),
+        };
+        let d_v = input.u32()? as usize;
+        let k = input.u64()? as usize;
+        let dims_ok = d_v >= 1
+            && d_e != Some(0)
+            && options.vertex_dim_fits(d_v).is_ok()
+            && options
+                .edge_dim()
+                .is_ok_and(|d| d.is_none_or(|d| Some(d) == d_e))
+            && (k == 0 || d_e.is_some());
+        if !dims_ok {
+            return Err(input.fail("its measurement dimensions disagree with its noise"));
+        }
+        let (tree, ids) = decode_tree(&mut input, d_v)?;
+        if tree.d_e() != d_e.unwrap_or(0) {
+            return Err(input.fail("its tree's edge dimension disagrees"));
+        }
+        let (leaves, log_post) = decode_leaves(&mut input, &ids)?;
+        let dormant = decode_dormant(&mut input, &ids, k, options.revival)?;
+        let d = d_e.unwrap_or(0);
+        let mut history = decode_history(&mut input, k, d, d_v)?;
+        input.finish()?;
+        check_history(&history).map_err(|what| input.fail(what))?;
+        check_tips(&tree, &ids, &leaves, &log_post, &dormant).map_err(|what| input.fail(what))?;
+        if options.fits_priors() {
+            history.refit(d, d_v);
+        }
+        let tracker = Tracker {
+            options,
+            d_e,
+            d_v,
+            k,
+            tree,
+            leaves,
+            log_post,
+            dormant,
+            history,
+            workers: Workers::default(),
+        };
+        tracker.check_maps().map_err(|what| input.fail(what))?;
+        Ok(tracker)
+    }
+}
+
+fn encode_options(out: &mut Encoder, o: &Options) {
+    encode_noise(out, &o.edge_noise);
+    encode_noise(out, &o.vertex_noise);
+    out.u8(u8::from(o.gate.is_some()));
+    out.f64(o.gate.unwrap_or(0.0));
+    out.f64(o.posterior_threshold);
+    out.u8(u8::from(o.degree_test)
+        | u8::from(o.allow_self_loops) << 1
+        | u8::from(o.planarity) << 2);
+    out.u8(u8::from(o.max_hypotheses.is_some()));
+    out.u64(o.max_hypotheses.unwrap_or(0) as u64);
+    out.u8(match o.on_limit {
+        OnLimit::KeepBest => 0,
+        OnLimit::Raise => 1,
+    });
+    out.f64(o.p_slip);
+    out.u8(match o.likelihood {
+        Likelihood::Paper => 0,
+        Likelihood::Predictive { .. } => 1,
+    });
+    encode_prior(out, o.edge_prior());
+    encode_prior(out, o.vertex_prior());
+    out.u8(u8::from(o.revival.is_some()));
+    out.u64(o.revival.unwrap_or(0) as u64);
+    out.u8(u8::from(o.collapse.is_some()));
+    out.f64(o.collapse.unwrap_or(0.0));
+}
+
+/// Options from [`encode_options`], validated as [`crate::Tracker::new`] validates them.
+fn decode_options(input: &mut Decoder<'_>, threads: usize) -> Result<Options> {
+    let edge_noise = decode_noise(input, "edge_noise")?;
+    let vertex_noise = decode_noise(input, "vertex_noise")?;
+    let has_gate = input.u8()? != 0;
+    let gate = input.f64()?;
+    let gate = has_gate.then_some(gate);
+    let posterior_threshold = input.f64()?;
+    let flags = input.u8()?;
+    let has_max = input.u8()? != 0;
+    let max = input.u64()?;
+    let on_limit = match input.u8()? {
+        0 => OnLimit::KeepBest,
+        1 => OnLimit::Raise,
+        _ => return Err(input.fail("unknown on_limit")),
+    };
+    let p_slip = input.f64()?;
+    let predictive = match input.u8()? {
+        0 => false,
+        1 => true,
+        _ => return Err(input.fail("unknown likelihood")),
+    };
+    let edge_prior = decode_prior(input, "edge_prior")?;
+    let vertex_prior = decode_prior(input, "vertex_prior")?;
+    let likelihood = if predictive {
+        Likelihood::Predictive {
+            edge_prior,
+            vertex_prior,
+        }
+    } else if edge_prior.is_some() || vertex_prior.is_some() {
+        return Err(input.fail("it has priors without the predictive likelihood"));
+    } else {
+        Likelihood::Paper
+    };
+    let has_revival = input.u8()? != 0;
+    let revival = input.u64()?;
+    let has_collapse = input.u8()? != 0;
+    let collapse = input.f64()?;
+    let options = Options {
+        edge_noise,
+        vertex_noise,
+        gate,
+        posterior_threshold,
+        degree_test: flags & 1 != 0,
+        allow_self_loops: flags & 2 != 0,
+        planarity: flags & 4 != 0,
+        max_hypotheses: has_max.then_some(max as usize),
+        on_limit,
+        p_slip,
+        likelihood,
+        revival: has_revival.then_some(revival as usize),
+        collapse: has_collapse.then_some(collapse),
+        threads,
+    };
+    options.validate().map_err(|e| input.fail(&e.to_string()))?;
+    Ok(options)
+}
+
+fn encode_noise(out: &mut Encoder, noise: &Noise) {
+    match noise {
+        Noise::Isotropic { variance } => {
+            out.u8(0);
+            out.f64(*variance);
+        }
+        Noise::Full {
+            dim, covariance, ..
+        } => {
+            out.u8(1);
+            out.u32(*dim as u32);
+            out.f64s(covariance);
+        }
+    }
+}
+
+fn decode_noise(input: &mut Decoder<'_>, name: &'static str) -> Result<Noise> {
+    match input.u8()? {
+        0 => Noise::isotropic(name, input.f64()?),
+        1 => {
+            let dim = input.count(0)?;
+            let m = input.f64s(dim.saturating_mul(dim))?;
+            Noise::matrix(name, dim, &m)
+        }
+        _ => return Err(input.fail("unknown noise kind")),
+    }
+    .map_err(|e| input.fail(&e.to_string()))
+}
+
+fn encode_prior(out: &mut Encoder, prior: Option<&Gaussian>) {
+    out.u8(u8::from(prior.is_some()));
+    if let Some(g) = prior {
+        out.u32(g.mean.len() as u32);
+        out.f64s(&g.mean);
+        encode_noise(out, &g.covariance);
+    }
+}
+
+fn decode_prior(input: &mut Decoder<'_>, name: &'static str) -> Result<Option<Gaussian>> {
+    if input.u8()? == 0 {
+        return Ok(None);
+    }
+    let d = input.count(8)?;
+    let mean = input.f64s(d)?;
+    let covariance = decode_noise(input, name)?;
+    if d == 0 || covariance.dim().is_some_and(|c| c != d) || mean.iter().any(|m| !m.is_finite()) {
+        return Err(input.fail("a prior's mean and covariance disagree"));
+    }
+    Ok(Some(Gaussian { mean, covariance }))
+}
+
+/// The node at the position a checkpoint gives.
+fn node_at(input: &mut Decoder<'_>, ids: &[NodeId]) -> Result<NodeId> {
+    let i = input.u32()? as usize;
+    ids.get(i)
+        .copied()
+        .ok_or_else(|| input.fail("a leaf is not a node"))
+}
+
+fn decode_leaves(input: &mut Decoder<'_>, ids: &[NodeId]) -> Result<(Vec<NodeId>, Vec<f64>)> {
+    let n = input.count(12)?;
+    let mut leaves = Vec::with_capacity(n);
+    let mut log_post = Vec::with_capacity(n);
+    for _ in 0..n {
+        leaves.push(node_at(input, ids)?);
+        log_post.push(input.f64()?);
+    }
+    Ok((leaves, log_post))
+}
+
+fn decode_dormant(
+    input: &mut Decoder<'_>,
+    ids: &[NodeId],
+    k: usize,
+    budget: Option<usize>,
+) -> Result<Vec<Dormant>> {
+    let n = input.count(20)?;
+    let mut dormant = Vec::with_capacity(n);
+    for _ in 0..n {
+        let node = node_at(input, ids)?;
+        let step = input.u64()? as usize;
+        let score = input.f64()?;
+        if step == 0 || step > k || score.is_nan() {
+            return Err(input.fail("a dormant branch is not from an earlier step"));
+        }
+        dormant.push(Dormant { node, step, score });
+    }
+    if dormant.windows(2).any(|w| w[0].score < w[1].score) {
+        return Err(input.fail("its dormant branches are not best first"));
+    }
+    if dormant.len() > budget.unwrap_or(0) {
+        return Err(input.fail("it keeps more dormant branches than its revival budget"));
+    }
+    Ok(dormant)
+}
+
+fn encode_history(out: &mut Encoder, h: &History) {
+    out.f64s(&h.z_v0);
+    out.u32(h.len() as u32);
+    for (&u, &deg) in h.us.iter().zip(&h.degrees) {
+        out.u64(u as u64);
+        out.u32(deg);
+    }
+    out.f64s(&h.z_e);
+    out.f64s(&h.z_v);
+}
+
+/// The measurement rows of `k` steps (without the moments of fitted priors, which
+/// [`History::refit`] rebuilds).
+fn decode_history(input: &mut Decoder<'_>, k: usize, d_e: usize, d_v: usize) -> Result<History> {
+    let mut history = History::new(&input.f64s(d_v)?, false);
+    let steps = input.count(12)?;
+    if steps != k {
+        return Err(input.fail("its history does not cover its steps"));
+    }
+    for _ in 0..steps {
+        history.us.push(input.u64()? as i64);
+        history.degrees.push(input.u32()?);
+    }
+    history.z_e = input.f64s(steps * d_e)?;
+    history.z_v = input.f64s(steps * d_v)?;
+    Ok(history)
+}

@@ -1,0 +1,187 @@
+//! What a checkpoint that parsed must also satisfy to be a tracker. A file that passed its
+//! checksum but was not written by `to_bytes` could otherwise make later steps index
+//! outside a map: every node's change must fit its parent's map, the leaves and dormant
+//! branches must be the tree's childless nodes, the history must hold measurements the
+//! tracker accepts, and every leaf must materialise as a map.
+
+use crate::map::{Extent, UNEXPLORED};
+use crate::tracker::{Dormant, History, Tracker, MAX_DEGREE};
+use crate::tree::{Change, Cursor, Delta, NodeId, Tree};
+
+type Check = std::result::Result<(), &'static str>;
+
+/// A fresh node's change must fit its parent's map and its own size.
+pub(super) fn check_fresh(change: &Change, ext: Extent, parent: Extent) -> Check {
+    let ok = match *change {
+        Change::Move {
+            edge,
+            edge_count,
+            vertex_count,
+        } => edge < parent.edges && edge_count >= 2 && vertex_count >= 2 && ext == parent,
+        Change::NewVertex { slot, degree } => {
+            slot < parent.slots
+                && degree >= 1
+                && ext.vertices == parent.vertices + 1
+                && ext.edges == parent.edges + 1
+                && Some(ext.slots) == parent.slots.checked_add(degree)
+        }
+        Change::Closure {
+            slot,
+            twin,
+            vertex_count,
+        } => {
+            vertex_count >= 2
+                && slot < parent.slots
+                && twin < parent.slots
+                && slot != twin
+                && ext.vertices == parent.vertices
+                && ext.edges == parent.edges + 1
+                && ext.slots == parent.slots
+        }
+        Change::Merged(_) => true,
+    };
+    ok.then_some(())
+        .ok_or("a node's change does not fit its parent's map")
+}
+
+/// A merged delta's ids must lie in its node's map.
+pub(super) fn check_delta(d: &Delta, ext: Extent) -> Check {
+    let vertices_ok = d.vertices.iter().all(|v| {
+        v.x < ext.vertices
+            && v.count >= 1
+            && ((v.degree == 0 && v.offset == 0)
+                || v.offset
+                    .checked_add(v.degree)
+                    .is_some_and(|end| end <= ext.slots))
+    });
+    let slots_ok = d
+        .slots
+        .iter()
+        .all(|s| s.s < ext.slots && s.twin < ext.slots && s.edge < ext.edges);
+    let edges_ok = d.edges.iter().all(|e| {
+        e.e < ext.edges && e.count >= 1 && (e.from_slot < ext.slots || e.from_slot == UNEXPLORED)
+    });
+    (vertices_ok && slots_ok && edges_ok)
+        .then_some(())
+        .ok_or("a node's changes lie outside its map")
+}
+
+/// The history's degrees and measurements must be ones a step accepts.
+pub(super) fn check_history(history: &History) -> Check {
+    let ok = history
+        .degrees
+        .iter()
+        .all(|&g| 1 <= g && i64::from(g) <= MAX_DEGREE)
+        && history
+            .z_v0
+            .iter()
+            .chain(&history.z_e)
+            .chain(&history.z_v)
+            .all(|x| x.is_finite());
+    ok.then_some(())
+        .ok_or("its history holds impossible measurements")
+}
+
+/// The leaves and dormant branches must be the tree's childless nodes, each once, and the
+/// leaves' log-posteriors must be logs of probabilities.
+pub(super) fn check_tips(
+    tree: &Tree,
+    ids: &[NodeId],
+    leaves: &[NodeId],
+    log_post: &[f64],
+    dormant: &[Dormant],
+) -> Check {
+    let childless = ids
+        .iter()
+        .filter(|&&id| tree.node(id).live_children() == 0)
+        .count();
+    let mut seen = std::collections::HashSet::new();
+    let ok = !leaves.is_empty()
+        && childless == leaves.len() + dormant.len()
+        && leaves
+            .iter()
+            .chain(dormant.iter().map(|d| &d.node))
+            .all(|&l| tree.node(l).live_children() == 0 && seen.insert(l.index()))
+        && log_post
+            .iter()
+            .all(|p| p.is_finite() || *p == f64::NEG_INFINITY);
+    ok.then_some(())
+        .ok_or("its leaves are not the tree's leaves")
+}
+
+impl Tracker {
+    /// Materialise every leaf and dormant branch and check that it is a map: twins in
+    /// range and mutual, the state on the map, statistics sane. A damaged change panics
+    /// while it is applied (the tree's own checks), which is caught here.
+    pub(super) fn check_maps(&self) -> Check {
+        let k = self.k;
+        let all = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let mut all = self.hypotheses(None);
+            let mut cursor = Cursor::new(&self.tree);
+            for d in &self.dormant {
+                all.push(self.materialise(&mut cursor, d.node, d.score));
+            }
+            all
+        }))
+        .map_err(|_| "its hypotheses do not form maps")?;
+        for h in &all {
+            let slots = &h.map.slots;
+            let twins_ok = slots.iter().enumerate().all(|(x, row)| {
+                !row.is_empty()
+                    && row.iter().enumerate().all(|(s, t)| match *t {
+                        None => true,
+                        Some((w, b)) => slots
+                            .get(w as usize)
+                            .and_then(|r| r.get(b as usize))
+                            .is_some_and(|back| {
+                                *back == Some((x as u32, s as u32))
+                                    && (w, b) != (x as u32, s as u32)
+                            }),
+                    })
+            });
+            let explored: usize = slots.iter().flatten().filter(|t| t.is_some()).count();
+            let state_ok = slots.get(h.vertex as usize).is_some_and(|row| {
+                (h.arrival_edge as usize) < row.len()
+                    && (k == 0 || row[h.arrival_edge as usize].is_some())
+            });
+            let stats_ok = h
+                .map
+                .vertex_counts
+                .iter()
+                .chain(&h.map.edge_counts)
+                .all(|&c| c >= 1)
+                && h.map
+                    .vertex_means
+                    .iter()
+                    .chain(&h.map.edge_means)
+                    .all(|m| m.is_finite())
+                && !h.log_likelihood.is_nan()
+                && h.log_likelihood < f64::INFINITY;
+            if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {
+                return Err("its hypotheses do not form maps");
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{Noise, Options, Tracker};
+
+    /// A checkpoint whose checksum is right but whose leaf records a larger map than its
+    /// changes build (found in review: the next step indexed past the map) is refused.
+    #[test]
+    fn a_node_that_misstates_its_size_is_refused() {
+        let noise = || Noise::isotropic("n", 1.0).unwrap();
+        let mut t = Tracker::new(3, &[0.0], Options::new(noise(), noise())).unwrap();
+        t.step(0, 3, &[0.0], &[0.0]).unwrap();
+        assert!(Tracker::from_bytes(&t.to_bytes(), 1).is_ok());
+        let leaf = t.leaves[0];
+        t.tree.node_mut(leaf).extent.vertices += 1;
+        let err = Tracker::from_bytes(&t.to_bytes(), 1)
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("checkpoint"), "{err}");
+    }
+}
