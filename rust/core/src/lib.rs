@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod error;
 mod map;
 pub mod noise;
+mod options;
 pub mod planarity;
 mod scoring;
 pub mod tracker;

@@ -1,8 +1,134 @@
-//! Scoring (MODEL.md section 5): the likelihood's increments, the priors of the predictive
-//! likelihood, and log-space normalisation. The BIC prior `-N log k` is added where
-//! children are scored.
+//! Scoring (MODEL.md section 5), the one place a score is formed: the likelihood's
+//! increments ([`StepModel`]), the BIC prior ([`score`]), the priors of the predictive
+//! likelihood, and log-space normalisation ([`Normaliser`]).
 
+use crate::map::Extent;
 use crate::noise::Noise;
+use crate::options::Options;
+
+/// `log(2 pi)`.
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// The score of a hypothesis (MODEL.md 5): its log-likelihood with the BIC prior,
+/// `log L - N log k` for `N` vertices after step `k`, given `ln_k = log k`.
+#[inline]
+pub(crate) fn score(log_lik: f64, vertices: u32, ln_k: f64) -> f64 {
+    log_lik - f64::from(vertices) * ln_k
+}
+
+/// What scoring the children of one step needs beyond their own statistics.
+pub(crate) struct StepModel {
+    pub ln_k: f64,
+    pub ln_tau: f64,
+    /// The predictive likelihood's terms; `None` for the paper's.
+    edge: Option<Terms>,
+    vertex: Option<Terms>,
+    /// The departures and their log-probabilities, as offsets from the intended slot
+    /// (docs/beyond-the-paper.md): `[(0, ln(1-p)), (+1, ln(p/2)), (-1, ln(p/2))]`, folded
+    /// by degree when expanding.
+    pub departures: [(i64, f64); 3],
+}
+
+/// The predictive likelihood's terms of one kind of element (edges or vertices) at a step.
+struct Terms {
+    /// `log N(z; mu_0, Sigma_0)` of this step's measurement: the same for every new element.
+    new: f64,
+    /// `d log 2 pi + log det R`.
+    norm: f64,
+    d: f64,
+}
+
+impl StepModel {
+    /// The model of step `k`, measured `z_e` and `z_v`; `moments` are the history's
+    /// (edges, vertices), read when a prior is fitted.
+    pub fn new(
+        options: &Options,
+        k: usize,
+        z_e: &[f64],
+        z_v: &[f64],
+        moments: (&[Moments], &[Moments]),
+    ) -> Self {
+        let tau = options.posterior_threshold;
+        let p = options.p_slip;
+        let mut model = StepModel {
+            ln_k: (k as f64).ln(),
+            ln_tau: if tau > 0.0 {
+                tau.ln()
+            } else {
+                f64::NEG_INFINITY
+            },
+            edge: None,
+            vertex: None,
+            departures: [
+                (0, (1.0 - p).ln()),
+                (1, (0.5 * p).ln()),
+                (-1, (0.5 * p).ln()),
+            ],
+        };
+        if let Likelihood::Predictive {
+            edge_prior,
+            vertex_prior,
+        } = &options.likelihood
+        {
+            let terms = |given: &Option<Gaussian>, moments: &[Moments], r: &Noise, z: &[f64]| {
+                let prior = given
+                    .clone()
+                    .unwrap_or_else(|| Gaussian::fitted(&moments[k], r));
+                Terms {
+                    new: prior.log_pdf(z),
+                    norm: log_norm(r, z.len()),
+                    d: z.len() as f64,
+                }
+            };
+            model.edge = Some(terms(edge_prior, moments.0, &options.edge_noise, z_e));
+            model.vertex = Some(terms(vertex_prior, moments.1, &options.vertex_noise, z_v));
+        }
+        model
+    }
+
+    /// A child's [`score`] at this step.
+    #[inline]
+    pub fn score(&self, log_lik: f64, extent: Extent) -> f64 {
+        score(log_lik, extent.vertices, self.ln_k)
+    }
+
+    /// The increment of a revisited edge with `count` earlier measurements at `d2`.
+    #[inline]
+    pub fn revisit_edge(&self, d2: f64, count: u32) -> f64 {
+        revisit(self.edge.as_ref(), d2, count)
+    }
+
+    /// The increment of a revisited vertex with `count` earlier measurements at `d2`.
+    #[inline]
+    pub fn revisit_vertex(&self, d2: f64, count: u32) -> f64 {
+        revisit(self.vertex.as_ref(), d2, count)
+    }
+
+    /// The increment of a new edge.
+    pub fn new_edge(&self) -> f64 {
+        self.edge.as_ref().map_or(0.0, |t| t.new)
+    }
+
+    /// The increment of a new vertex.
+    pub fn new_vertex(&self) -> f64 {
+        self.vertex.as_ref().map_or(0.0, |t| t.new)
+    }
+}
+
+/// A revisit's increment: `-1/2 d^2`, and with the predictive likelihood the density's
+/// normalisation with the covariance `(1 + 1/M) R` of `M` earlier measurements.
+#[inline]
+fn revisit(terms: Option<&Terms>, d2: f64, count: u32) -> f64 {
+    match terms {
+        None => -0.5 * d2,
+        Some(t) => -0.5 * d2 - 0.5 * (t.norm + t.d * (1.0 / f64::from(count)).ln_1p()),
+    }
+}
+
+/// `d log 2 pi + log det R`: the log-normalisation of a `d`-dimensional Gaussian density.
+fn log_norm(covariance: &Noise, d: usize) -> f64 {
+    d as f64 * LN_2PI + covariance.log_det(d)
+}
 
 /// `log(x_i / sum_j x_j)` for each `x_i` given as logs, or `None` when every term is
 /// `-inf` (or there is none). Computed as `(x_i - max) - log sum exp(x_j - max)`, so that
@@ -52,8 +178,6 @@ pub enum Likelihood {
     },
 }
 
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
-
 /// A Gaussian density `N(mean, covariance)`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gaussian {
@@ -66,7 +190,7 @@ impl Gaussian {
     pub fn log_pdf(&self, z: &[f64]) -> f64 {
         let d = self.mean.len();
         let q = self.covariance.quadratic(z, &self.mean);
-        let ln = -0.5 * q - 0.5 * (d as f64 * LN_2PI + self.covariance.log_det(d));
+        let ln = -0.5 * q - 0.5 * log_norm(&self.covariance, d);
         if ln.is_nan() {
             f64::NEG_INFINITY
         } else {

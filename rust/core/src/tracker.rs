@@ -16,9 +16,10 @@ use std::time::Duration;
 
 use crate::error::{Error, Result};
 use crate::map::{Extent, Snapshot, UNEXPLORED};
-use crate::noise::Noise;
+use crate::options::{check_degree, check_vector};
+pub use crate::options::{OnLimit, Options, MAX_DEGREE};
 use crate::planarity::Faces;
-use crate::scoring::{Gaussian, Likelihood, Moments, Normaliser};
+use crate::scoring::{score, Moments, Normaliser, StepModel};
 use crate::tree::{Change, ChildSpec, Cursor, Memory, NodeId, Tree, View};
 
 /// How many leaves an expansion handles between two looks at its interrupt flag.
@@ -26,181 +27,6 @@ const INTERRUPT_EVERY: usize = 512;
 
 /// Steps with fewer leaves than this are expanded on the calling thread.
 const PARALLEL_MIN_LEAVES: usize = 8192;
-
-/// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
-/// request.
-pub const MAX_DEGREE: i64 = 1 << 16;
-
-/// Everything that configures a tracker; the defaults reproduce the paper.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Options {
-    pub edge_noise: Noise,
-    pub vertex_noise: Noise,
-    /// `None` disables the gate (MODEL.md 4.2).
-    pub gate: Option<f64>,
-    /// `0` disables the posterior test (4.4).
-    pub posterior_threshold: f64,
-    pub degree_test: bool,
-    pub allow_self_loops: bool,
-    /// Edge-ordered planarity (4.3).
-    pub planarity: bool,
-    /// At most this many leaves after a step; `None` for no limit.
-    pub max_hypotheses: Option<usize>,
-    /// What a step that would exceed `max_hypotheses` does.
-    pub on_limit: OnLimit,
-    /// Probability of leaving by a neighbouring slot (wrong turns); 0 as in the paper.
-    pub p_slip: f64,
-    pub likelihood: Likelihood,
-    /// Dropped branches kept for revival; `None` disables revival.
-    pub revival: Option<usize>,
-    /// Also revive when the best leaf's log-likelihood gain in a step is below `-collapse`.
-    pub collapse: Option<f64>,
-    /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
-    /// on it, so checkpoints do not record it.
-    pub threads: usize,
-}
-
-/// What a step does when it would leave more than `max_hypotheses` leaves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OnLimit {
-    /// Keep the most probable (ties in tree order), count the rest in
-    /// `StepReport::pruned_limit` and renormalise.
-    KeepBest,
-    /// Fail with [`Error::LimitExceeded`], leaving the tracker as it was.
-    Raise,
-}
-
-impl Options {
-    /// The paper's tests with the given noise.
-    pub fn new(edge_noise: Noise, vertex_noise: Noise) -> Self {
-        Options {
-            edge_noise,
-            vertex_noise,
-            gate: Some(16.0),
-            posterior_threshold: 1e-6,
-            degree_test: true,
-            allow_self_loops: false,
-            planarity: true,
-            max_hypotheses: None,
-            on_limit: OnLimit::KeepBest,
-            p_slip: 0.0,
-            likelihood: Likelihood::Paper,
-            revival: None,
-            collapse: None,
-            threads: 0,
-        }
-    }
-
-    pub(crate) fn validate(&self) -> Result<()> {
-        if let Some(g) = self.gate {
-            if g.is_nan() || g < 0.0 {
-                return Err(Error::invalid(
-                    "gate",
-                    format!("must be a squared Mahalanobis distance >= 0 (16 is the paper's 4 sigma), or None to disable; got {g}"),
-                ));
-            }
-        }
-        if self.max_hypotheses == Some(0) {
-            return Err(Error::invalid(
-                "max_hypotheses",
-                "must be >= 1 (or None for no limit)",
-            ));
-        }
-        if self.revival == Some(0) {
-            return Err(Error::invalid(
-                "revival",
-                "is the number of dropped branches kept and must be >= 1 (or None to disable revival)",
-            ));
-        }
-        let t = self.posterior_threshold;
-        if !(0.0..1.0).contains(&t) {
-            return Err(Error::invalid(
-                "posterior_threshold",
-                format!("must be in [0, 1) (0 disables the test); got {t}"),
-            ));
-        }
-        for (name, prior) in [
-            ("edge_prior", self.edge_prior()),
-            ("vertex_prior", self.vertex_prior()),
-        ] {
-            if let Some(g) = prior {
-                check_vector(name, &g.mean, g.covariance.dim())?;
-            }
-        }
-        if let Some(c) = self.collapse {
-            if self.revival.is_none() || !c.is_finite() || c <= 0.0 {
-                return Err(Error::invalid(
-                    "collapse",
-                    format!("is a log-likelihood drop, finite and > 0, and needs revival (the dormant branches it revives); got {c}{}", if self.revival.is_none() { " without revival" } else { "" }),
-                ));
-            }
-        }
-        let p = self.p_slip;
-        if !(0.0..1.0).contains(&p) {
-            return Err(Error::invalid(
-                "p_slip",
-                format!("is a probability of a wrong turn and must be in [0, 1); got {p}"),
-            ));
-        }
-        Ok(())
-    }
-
-    pub(crate) fn edge_prior(&self) -> Option<&Gaussian> {
-        match &self.likelihood {
-            Likelihood::Predictive { edge_prior, .. } => edge_prior.as_ref(),
-            Likelihood::Paper => None,
-        }
-    }
-
-    pub(crate) fn vertex_prior(&self) -> Option<&Gaussian> {
-        match &self.likelihood {
-            Likelihood::Predictive { vertex_prior, .. } => vertex_prior.as_ref(),
-            Likelihood::Paper => None,
-        }
-    }
-
-    /// Whether the vertex noise and prior fit measurements of `d` components (those of
-    /// `initial_vertex_measurement`).
-    pub(crate) fn vertex_dim_fits(&self, d: usize) -> Result<()> {
-        if let Some(n) = self.vertex_noise.dim() {
-            if n != d {
-                return Err(Error::invalid(
-                    "vertex_noise",
-                    format!("is {n}x{n} but initial_vertex_measurement has {d} components"),
-                ));
-            }
-        }
-        if let Some(g) = self.vertex_prior() {
-            if g.mean.len() != d {
-                return Err(Error::invalid(
-                    "vertex_prior",
-                    format!(
-                        "has {} components but initial_vertex_measurement has {d}",
-                        g.mean.len()
-                    ),
-                ));
-            }
-        }
-        Ok(())
-    }
-
-    /// The edge dimension the edge noise and prior fix (`None`: the first step fixes it),
-    /// or an error when they disagree.
-    pub(crate) fn edge_dim(&self) -> Result<Option<usize>> {
-        joint_dim(
-            &self.edge_noise,
-            self.edge_prior(),
-            "edge_prior",
-            "edge_noise",
-        )
-    }
-
-    /// Whether some prior is fitted to the measurements, which then need their moments.
-    pub(crate) fn fits_priors(&self) -> bool {
-        matches!(self.likelihood, Likelihood::Predictive { ref edge_prior, ref vertex_prior }
-            if edge_prior.is_none() || vertex_prior.is_none())
-    }
-}
 
 /// What one step did: every count is of children, before and after each test.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -263,8 +89,8 @@ pub(crate) struct History {
     pub(crate) z_v: Vec<f64>,
     /// `edge_moments[k]`: of `z_e` of steps `1..=k`; `vertex_moments[k]`: of `z_v0` and
     /// `z_v` of steps `1..=k`. Kept only when a prior is fitted.
-    edge_moments: Vec<Moments>,
-    vertex_moments: Vec<Moments>,
+    pub(crate) edge_moments: Vec<Moments>,
+    pub(crate) vertex_moments: Vec<Moments>,
 }
 
 impl History {
@@ -389,63 +215,12 @@ impl Clone for Workers {
     }
 }
 
-fn check_vector(name: &'static str, z: &[f64], dim: Option<usize>) -> Result<()> {
-    if z.is_empty() {
-        return Err(Error::invalid(
-            name,
-            "a measurement needs at least one component",
-        ));
-    }
-    if let Some(d) = dim {
-        if z.len() != d {
-            return Err(Error::invalid(
-                name,
-                format!(
-                    "has {} components but the tracker's measurements have {d}",
-                    z.len()
-                ),
-            ));
-        }
-    }
-    if let Some(bad) = z.iter().find(|x| !x.is_finite()) {
-        return Err(Error::invalid(name, format!("must be finite, got {bad}")));
-    }
-    Ok(())
-}
-
-fn check_degree(name: &'static str, degree: i64) -> Result<u32> {
-    if !(1..=MAX_DEGREE).contains(&degree) {
-        return Err(Error::invalid(
-            name,
-            format!("a degree counts the corridors leaving a place and must be in 1..={MAX_DEGREE}; got {degree}"),
-        ));
-    }
-    Ok(degree as u32)
-}
-
 /// `mu + (z - mu) / count`, the running mean after the `count`-th measurement.
 #[inline]
 fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
     let c = f64::from(count);
     for ((o, m), x) in out.iter_mut().zip(mu).zip(z) {
         *o = m + (x - m) / c;
-    }
-}
-
-/// The dimension both a noise and a prior fix, or an error naming the prior.
-fn joint_dim(
-    noise: &Noise,
-    prior: Option<&Gaussian>,
-    prior_name: &'static str,
-    noise_name: &str,
-) -> Result<Option<usize>> {
-    let from_prior = prior.map(|g| g.mean.len());
-    match (noise.dim(), from_prior) {
-        (Some(a), Some(b)) if a != b => Err(Error::invalid(
-            prior_name,
-            format!("has {b} components but {noise_name} is {a}x{a}"),
-        )),
-        (a, b) => Ok(a.or(b)),
     }
 }
 
@@ -647,7 +422,7 @@ impl Tracker {
             .iter()
             .map(|&l| {
                 let n = self.tree.node(l);
-                n.log_lik - f64::from(n.extent.vertices) * ln_k
+                score(n.log_lik, n.extent.vertices, ln_k)
             })
             .collect();
         let mut posts = log_normalise_posts(&scores);
@@ -733,52 +508,6 @@ impl Tracker {
         self.log_post.clear();
     }
 
-    /// The model of step `k`: what every child's score needs beyond its own statistics.
-    fn step_model(&self, k: usize, inp: &Inputs<'_>) -> StepModel {
-        let tau = self.options.posterior_threshold;
-        let d_e = inp.z_e.len();
-        let mut model = StepModel {
-            ln_k: (k as f64).ln(),
-            ln_tau: if tau > 0.0 {
-                tau.ln()
-            } else {
-                f64::NEG_INFINITY
-            },
-            predictive: None,
-            departures: departures(self.options.p_slip),
-        };
-        if let Likelihood::Predictive {
-            edge_prior,
-            vertex_prior,
-        } = &self.options.likelihood
-        {
-            let fitted = |given: &Option<Gaussian>, moments: &[Moments], r: &Noise| {
-                given
-                    .clone()
-                    .unwrap_or_else(|| Gaussian::fitted(&moments[k], r))
-            };
-            let pe = fitted(
-                edge_prior,
-                &self.history.edge_moments,
-                &self.options.edge_noise,
-            );
-            let pv = fitted(
-                vertex_prior,
-                &self.history.vertex_moments,
-                &self.options.vertex_noise,
-            );
-            model.predictive = Some(Predictive {
-                new_edge: pe.log_pdf(inp.z_e),
-                new_vertex: pv.log_pdf(inp.z_v),
-                norm_edge: d_e as f64 * LN_2PI + self.options.edge_noise.log_det(d_e),
-                norm_vertex: self.d_v as f64 * LN_2PI + self.options.vertex_noise.log_det(self.d_v),
-                d_e: d_e as f64,
-                d_v: self.d_v as f64,
-            });
-        }
-        model
-    }
-
     /// One pass of step `k + 1` (inputs from the history): expand, score, prune, commit.
     /// On failure nothing in the tree changed.
     fn pass(
@@ -788,7 +517,11 @@ impl Tracker {
         let k = self.k + 1;
         let d_e = self.d_e.expect("fixed before the first pass");
         let inputs = self.history.inputs(k, d_e, self.d_v);
-        let model = self.step_model(k, &inputs);
+        let moments = (
+            &self.history.edge_moments[..],
+            &self.history.vertex_moments[..],
+        );
+        let model = StepModel::new(&self.options, k, inputs.z_e, inputs.z_v, moments);
         let mut runs = std::mem::take(&mut self.workers.runs);
         let result = self
             .expand_all(&mut runs, &model, &inputs, interrupted)
@@ -1092,8 +825,6 @@ impl Tracker {
     }
 }
 
-const LN_2PI: f64 = 1.837_877_066_409_345_3;
-
 /// A completed pass: its report, and its best leaf's log-likelihood gain (for `collapse`).
 struct Passed {
     report: StepReport,
@@ -1144,64 +875,6 @@ fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
         keep[i] = true;
     }
     keep
-}
-
-/// The departures of a step and their log-probabilities, as offsets from the intended slot
-/// (docs/beyond-the-paper.md): `[(0, ln(1-p)), (+1, ln(p/2)), (-1, ln(p/2))]`, folded by
-/// degree when expanding.
-fn departures(p: f64) -> [(i64, f64); 3] {
-    [
-        (0, (1.0 - p).ln()),
-        (1, (0.5 * p).ln()),
-        (-1, (0.5 * p).ln()),
-    ]
-}
-
-/// What scoring the children of one step needs beyond their own statistics.
-struct StepModel {
-    ln_k: f64,
-    ln_tau: f64,
-    predictive: Option<Predictive>,
-    departures: [(i64, f64); 3],
-}
-
-/// The predictive likelihood's terms of one step.
-struct Predictive {
-    /// `log N(z; mu_0, Sigma_0)` of this step's measurements: the same for every new element.
-    new_edge: f64,
-    new_vertex: f64,
-    /// `d log 2 pi + log det R`.
-    norm_edge: f64,
-    norm_vertex: f64,
-    d_e: f64,
-    d_v: f64,
-}
-
-impl StepModel {
-    /// Increments of a revisited edge / vertex with `count` earlier measurements at `d2`.
-    #[inline]
-    fn revisit_edge(&self, d2: f64, count: u32) -> f64 {
-        match &self.predictive {
-            None => -0.5 * d2,
-            Some(p) => -0.5 * d2 - 0.5 * (p.norm_edge + p.d_e * (1.0 / f64::from(count)).ln_1p()),
-        }
-    }
-
-    #[inline]
-    fn revisit_vertex(&self, d2: f64, count: u32) -> f64 {
-        match &self.predictive {
-            None => -0.5 * d2,
-            Some(p) => -0.5 * d2 - 0.5 * (p.norm_vertex + p.d_v * (1.0 / f64::from(count)).ln_1p()),
-        }
-    }
-
-    fn new_edge(&self) -> f64 {
-        self.predictive.as_ref().map_or(0.0, |p| p.new_edge)
-    }
-
-    fn new_vertex(&self) -> f64 {
-        self.predictive.as_ref().map_or(0.0, |p| p.new_vertex)
-    }
 }
 
 /// A child that passed tests 1-3 (or, for revival, a dropped one), not yet in the tree.
@@ -1315,7 +988,7 @@ struct Offer<'b, 'a> {
 
 impl Offer<'_, '_> {
     fn score(&self, log_lik: f64, extent: Extent) -> f64 {
-        log_lik - f64::from(extent.vertices) * self.job.model.ln_k
+        self.job.model.score(log_lik, extent)
     }
 
     fn spec(

@@ -5,7 +5,8 @@
 //! tracker accepts, and every leaf must materialise as a map.
 
 use crate::map::{Extent, UNEXPLORED};
-use crate::tracker::{Dormant, History, Tracker, MAX_DEGREE};
+use crate::options::MAX_DEGREE;
+use crate::tracker::{Dormant, History, Tracker};
 use crate::tree::{Change, Cursor, Delta, NodeId, Tree};
 
 type Check = std::result::Result<(), &'static str>;

@@ -1,0 +1,233 @@
+//! What configures a tracker, and every rule on what it accepts: the options' own rules
+//! ([`Options::validate`]), how they fix the measurements' dimensions, and the checks of a
+//! measurement and a degree that a step, a sequence and a checkpoint share.
+
+use crate::error::{Error, Result};
+use crate::noise::Noise;
+use crate::scoring::{Gaussian, Likelihood};
+
+/// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
+/// request.
+pub const MAX_DEGREE: i64 = 1 << 16;
+
+/// Everything that configures a tracker; the defaults reproduce the paper.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    pub edge_noise: Noise,
+    pub vertex_noise: Noise,
+    /// `None` disables the gate (MODEL.md 4.2).
+    pub gate: Option<f64>,
+    /// `0` disables the posterior test (4.4).
+    pub posterior_threshold: f64,
+    pub degree_test: bool,
+    pub allow_self_loops: bool,
+    /// Edge-ordered planarity (4.3).
+    pub planarity: bool,
+    /// At most this many leaves after a step; `None` for no limit.
+    pub max_hypotheses: Option<usize>,
+    /// What a step that would exceed `max_hypotheses` does.
+    pub on_limit: OnLimit,
+    /// Probability of leaving by a neighbouring slot (wrong turns); 0 as in the paper.
+    pub p_slip: f64,
+    pub likelihood: Likelihood,
+    /// Dropped branches kept for revival; `None` disables revival.
+    pub revival: Option<usize>,
+    /// Also revive when the best leaf's log-likelihood gain in a step is below `-collapse`.
+    pub collapse: Option<f64>,
+    /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
+    /// on it, so checkpoints do not record it.
+    pub threads: usize,
+}
+
+/// What a step does when it would leave more than `max_hypotheses` leaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnLimit {
+    /// Keep the most probable (ties in tree order), count the rest in
+    /// `StepReport::pruned_limit` and renormalise.
+    KeepBest,
+    /// Fail with [`Error::LimitExceeded`], leaving the tracker as it was.
+    Raise,
+}
+
+impl Options {
+    /// The paper's tests with the given noise.
+    pub fn new(edge_noise: Noise, vertex_noise: Noise) -> Self {
+        Options {
+            edge_noise,
+            vertex_noise,
+            gate: Some(16.0),
+            posterior_threshold: 1e-6,
+            degree_test: true,
+            allow_self_loops: false,
+            planarity: true,
+            max_hypotheses: None,
+            on_limit: OnLimit::KeepBest,
+            p_slip: 0.0,
+            likelihood: Likelihood::Paper,
+            revival: None,
+            collapse: None,
+            threads: 0,
+        }
+    }
+
+    pub(crate) fn validate(&self) -> Result<()> {
+        if let Some(g) = self.gate {
+            if g.is_nan() || g < 0.0 {
+                return Err(Error::invalid(
+                    "gate",
+                    format!("must be a squared Mahalanobis distance >= 0 (16 is the paper's 4 sigma), or None to disable; got {g}"),
+                ));
+            }
+        }
+        if self.max_hypotheses == Some(0) {
+            return Err(Error::invalid(
+                "max_hypotheses",
+                "must be >= 1 (or None for no limit)",
+            ));
+        }
+        if self.revival == Some(0) {
+            return Err(Error::invalid(
+                "revival",
+                "is the number of dropped branches kept and must be >= 1 (or None to disable revival)",
+            ));
+        }
+        let t = self.posterior_threshold;
+        if !(0.0..1.0).contains(&t) {
+            return Err(Error::invalid(
+                "posterior_threshold",
+                format!("must be in [0, 1) (0 disables the test); got {t}"),
+            ));
+        }
+        for (name, prior) in [
+            ("edge_prior", self.edge_prior()),
+            ("vertex_prior", self.vertex_prior()),
+        ] {
+            if let Some(g) = prior {
+                check_vector(name, &g.mean, g.covariance.dim())?;
+            }
+        }
+        if let Some(c) = self.collapse {
+            if self.revival.is_none() || !c.is_finite() || c <= 0.0 {
+                return Err(Error::invalid(
+                    "collapse",
+                    format!("is a log-likelihood drop, finite and > 0, and needs revival (the dormant branches it revives); got {c}{}", if self.revival.is_none() { " without revival" } else { "" }),
+                ));
+            }
+        }
+        let p = self.p_slip;
+        if !(0.0..1.0).contains(&p) {
+            return Err(Error::invalid(
+                "p_slip",
+                format!("is a probability of a wrong turn and must be in [0, 1); got {p}"),
+            ));
+        }
+        Ok(())
+    }
+
+    pub(crate) fn edge_prior(&self) -> Option<&Gaussian> {
+        match &self.likelihood {
+            Likelihood::Predictive { edge_prior, .. } => edge_prior.as_ref(),
+            Likelihood::Paper => None,
+        }
+    }
+
+    pub(crate) fn vertex_prior(&self) -> Option<&Gaussian> {
+        match &self.likelihood {
+            Likelihood::Predictive { vertex_prior, .. } => vertex_prior.as_ref(),
+            Likelihood::Paper => None,
+        }
+    }
+
+    /// Whether the vertex noise and prior fit measurements of `d` components (those of
+    /// `initial_vertex_measurement`).
+    pub(crate) fn vertex_dim_fits(&self, d: usize) -> Result<()> {
+        if let Some(n) = self.vertex_noise.dim() {
+            if n != d {
+                return Err(Error::invalid(
+                    "vertex_noise",
+                    format!("is {n}x{n} but initial_vertex_measurement has {d} components"),
+                ));
+            }
+        }
+        if let Some(g) = self.vertex_prior() {
+            if g.mean.len() != d {
+                return Err(Error::invalid(
+                    "vertex_prior",
+                    format!(
+                        "has {} components but initial_vertex_measurement has {d}",
+                        g.mean.len()
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The edge dimension the edge noise and prior fix (`None`: the first step fixes it),
+    /// or an error when they disagree.
+    pub(crate) fn edge_dim(&self) -> Result<Option<usize>> {
+        joint_dim(
+            &self.edge_noise,
+            self.edge_prior(),
+            "edge_prior",
+            "edge_noise",
+        )
+    }
+
+    /// Whether some prior is fitted to the measurements, which then need their moments.
+    pub(crate) fn fits_priors(&self) -> bool {
+        matches!(self.likelihood, Likelihood::Predictive { ref edge_prior, ref vertex_prior }
+            if edge_prior.is_none() || vertex_prior.is_none())
+    }
+}
+
+pub(crate) fn check_vector(name: &'static str, z: &[f64], dim: Option<usize>) -> Result<()> {
+    if z.is_empty() {
+        return Err(Error::invalid(
+            name,
+            "a measurement needs at least one component",
+        ));
+    }
+    if let Some(d) = dim {
+        if z.len() != d {
+            return Err(Error::invalid(
+                name,
+                format!(
+                    "has {} components but the tracker's measurements have {d}",
+                    z.len()
+                ),
+            ));
+        }
+    }
+    if let Some(bad) = z.iter().find(|x| !x.is_finite()) {
+        return Err(Error::invalid(name, format!("must be finite, got {bad}")));
+    }
+    Ok(())
+}
+
+pub(crate) fn check_degree(name: &'static str, degree: i64) -> Result<u32> {
+    if !(1..=MAX_DEGREE).contains(&degree) {
+        return Err(Error::invalid(
+            name,
+            format!("a degree counts the corridors leaving a place and must be in 1..={MAX_DEGREE}; got {degree}"),
+        ));
+    }
+    Ok(degree as u32)
+}
+
+/// The dimension both a noise and a prior fix, or an error naming the prior.
+fn joint_dim(
+    noise: &Noise,
+    prior: Option<&Gaussian>,
+    prior_name: &'static str,
+    noise_name: &str,
+) -> Result<Option<usize>> {
+    let from_prior = prior.map(|g| g.mean.len());
+    match (noise.dim(), from_prior) {
+        (Some(a), Some(b)) if a != b => Err(Error::invalid(
+            prior_name,
+            format!("has {b} components but {noise_name} is {a}x{a}"),
+        )),
+        (a, b) => Ok(a.or(b)),
+    }
+}
