@@ -1,0 +1,414 @@
+//! The tracker: per step, expand every leaf (Algorithm 1, MODEL.md section 3), score the
+//! children (section 5) and prune them (section 4); with the options of
+//! docs/beyond-the-paper.md, wrong turns, the predictive likelihood and revival.
+//!
+//! A step runs in two phases. The expansion (`expand`) reads the tree only: the leaves are
+//! split into contiguous shards, each expanded by its own cursor (on several threads when
+//! the step is large), giving the children that passed the degree, gate and planarity
+//! tests as specifications with their scores. Then, on one thread and in leaf order, the
+//! scores are normalised, the posterior test and the limit applied (`select`), and only
+//! the survivors (and the dormant branches revival keeps, `revival`) are written into the
+//! tree. Nothing a thread decides depends on how the leaves were split, so results are the
+//! same for any thread count. `history` keeps every step's measurements.
+
+mod expand;
+mod history;
+mod revival;
+mod select;
+
+use crate::error::{Error, Result};
+use crate::map::Snapshot;
+use crate::options::{check_degree, check_vector};
+pub use crate::options::{OnLimit, Options, MAX_DEGREE};
+use crate::scoring::StepModel;
+use crate::tree::{Cursor, Memory, NodeId, Tree};
+
+use expand::ChildBatch;
+pub(crate) use expand::Workers;
+pub(crate) use history::History;
+use history::Inputs;
+pub(crate) use revival::Dormant;
+
+/// What one step did: every count is of children, before and after each test.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StepReport {
+    /// The step number `k` this report is for (1 for the first step).
+    pub step: usize,
+    /// Children Algorithm 1 made, before any test.
+    pub created: u64,
+    pub pruned_degree: u64,
+    pub pruned_gate: u64,
+    pub pruned_planarity: u64,
+    pub pruned_posterior: u64,
+    /// Leaves cut by `max_hypotheses` (the least probable).
+    pub pruned_limit: u64,
+    /// Leaves after the step.
+    pub leaves: u64,
+    /// Dormant branches revived during the step.
+    pub revivals: u64,
+    /// Steps re-run from revived branches (each revival replays from the step after the one
+    /// its branch was dropped at, through this step).
+    pub replayed: u64,
+}
+
+impl StepReport {
+    fn add_counts(&mut self, other: &StepReport) {
+        self.created += other.created;
+        self.pruned_degree += other.pruned_degree;
+        self.pruned_gate += other.pruned_gate;
+        self.pruned_planarity += other.pruned_planarity;
+    }
+}
+
+/// A leaf with its whole map materialised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hypothesis {
+    pub vertex: u32,
+    pub arrival_edge: u32,
+    pub log_likelihood: f64,
+    pub log_posterior: f64,
+    pub map: Snapshot,
+}
+
+/// The filter's state is crate-visible for the checkpoint codec (crate::checkpoint), which
+/// writes and reads all of it.
+#[derive(Clone)]
+pub struct Tracker {
+    pub(crate) options: Options,
+    /// Fixed by the edge noise or prior, or by the first step.
+    pub(crate) d_e: Option<usize>,
+    pub(crate) d_v: usize,
+    pub(crate) k: usize,
+    pub(crate) tree: Tree,
+    /// Leaves in tree (Algorithm 1) order, with their normalised log-posteriors.
+    pub(crate) leaves: Vec<NodeId>,
+    pub(crate) log_post: Vec<f64>,
+    /// Best first (score, then the order they were dropped in).
+    pub(crate) dormant: Vec<Dormant>,
+    pub(crate) history: History,
+    pub(crate) workers: Workers,
+}
+
+impl Tracker {
+    pub fn new(
+        initial_degree: i64,
+        initial_vertex_measurement: &[f64],
+        options: Options,
+    ) -> Result<Self> {
+        let degree = check_degree("initial_degree", initial_degree)?;
+        let z_v0 = initial_vertex_measurement;
+        check_vector("initial_vertex_measurement", z_v0, None)?;
+        options.vertex_dim_fits(z_v0.len())?;
+        options.validate()?;
+        let d_e = options.edge_dim()?;
+        let tree = Tree::new(degree, z_v0, d_e.unwrap_or(0));
+        let history = History::new(z_v0, options.fits_priors());
+        Ok(Tracker {
+            leaves: vec![tree.root()],
+            log_post: vec![0.0],
+            tree,
+            options,
+            d_e,
+            d_v: z_v0.len(),
+            k: 0,
+            dormant: Vec::new(),
+            history,
+            workers: Workers::default(),
+        })
+    }
+
+    /// Check one step's inputs without changing anything.
+    pub fn check_step(&self, degree: i64, z_e: &[f64], z_v: &[f64]) -> Result<()> {
+        check_degree("degree", degree)?;
+        check_vector("edge_measurement", z_e, self.d_e)?;
+        check_vector("vertex_measurement", z_v, Some(self.d_v))
+    }
+
+    /// One step of the filter. On error nothing changes.
+    pub fn step(&mut self, u: i64, degree: i64, z_e: &[f64], z_v: &[f64]) -> Result<StepReport> {
+        self.step_interruptible(u, degree, z_e, z_v, &mut || false)
+    }
+
+    /// [`Tracker::step`] that asks `interrupted` now and then while it expands; when it
+    /// says yes the step is abandoned with [`Error::Interrupted`] and nothing changes.
+    pub fn step_interruptible(
+        &mut self,
+        u: i64,
+        degree: i64,
+        z_e: &[f64],
+        z_v: &[f64],
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<StepReport> {
+        self.check_step(degree, z_e, z_v)?;
+        let fixing_dim = self.d_e.is_none();
+        if fixing_dim {
+            self.d_e = Some(z_e.len());
+            self.tree.set_edge_dim(z_e.len());
+        }
+        let inputs = Inputs {
+            u,
+            degree: degree as u32,
+            z_e,
+            z_v,
+        };
+        let fit = self.options.fits_priors();
+        self.history.push(&inputs, fit);
+        let result = self.advance(interrupted);
+        if result.is_err() {
+            self.history.pop(z_e.len(), self.d_v);
+            if fixing_dim {
+                self.workers.shards.clear();
+                self.d_e = None;
+                self.tree.set_edge_dim(0);
+            }
+        }
+        result
+    }
+
+    /// Shard whole sequences: `us` and `degrees` of length `K`, `z_e` and `z_v` row-major with
+    /// `K` rows. Every row is checked before the first step, so a rejected call changes
+    /// nothing. `interrupted` is asked between steps and now and then within them (see
+    /// [`Tracker::step_interruptible`]). The report of every completed step is pushed to
+    /// `reports` as it completes; on a lost track or an interrupt the tracker stays at the
+    /// last completed step, and `reports` says how far it got.
+    pub fn run(
+        &mut self,
+        us: &[i64],
+        degrees: &[i64],
+        z_e: &[f64],
+        z_v: &[f64],
+        interrupted: &mut dyn FnMut() -> bool,
+        reports: &mut Vec<StepReport>,
+    ) -> Result<()> {
+        let k = us.len();
+        if degrees.len() != k {
+            return Err(Error::invalid(
+                "degrees",
+                format!(
+                    "has {} entries but us has {k}; pass one per step",
+                    degrees.len()
+                ),
+            ));
+        }
+        if k == 0 {
+            if !z_e.is_empty() || !z_v.is_empty() {
+                return Err(Error::invalid("us", "is empty but measurements were given"));
+            }
+            return Ok(());
+        }
+        for (name, len) in [
+            ("edge_measurements", z_e.len()),
+            ("vertex_measurements", z_v.len()),
+        ] {
+            if len % k != 0 || len == 0 {
+                return Err(Error::invalid(
+                    name,
+                    format!("must have one row per step ({k} rows), got {len} values"),
+                ));
+            }
+        }
+        let (d_e, d_v) = (z_e.len() / k, z_v.len() / k);
+        if let Some(d) = self.d_e.or(self.options.edge_noise.dim()) {
+            if d != d_e {
+                return Err(Error::invalid(
+                    "edge_measurements",
+                    format!(
+                        "rows have {d_e} components but the tracker's edge measurements have {d}"
+                    ),
+                ));
+            }
+        }
+        for i in 0..k {
+            check_degree("degrees", degrees[i]).map_err(|e| at_row(e, i))?;
+            check_vector("edge_measurements", &z_e[i * d_e..(i + 1) * d_e], Some(d_e))
+                .map_err(|e| at_row(e, i))?;
+            check_vector(
+                "vertex_measurements",
+                &z_v[i * d_v..(i + 1) * d_v],
+                Some(self.d_v),
+            )
+            .map_err(|e| at_row(e, i))?;
+        }
+        reports.reserve(k);
+        for i in 0..k {
+            if interrupted() {
+                return Err(Error::Interrupted { step: self.k + 1 });
+            }
+            let r = self.step_interruptible(
+                us[i],
+                degrees[i],
+                &z_e[i * d_e..(i + 1) * d_e],
+                &z_v[i * d_v..(i + 1) * d_v],
+                interrupted,
+            )?;
+            reports.push(r);
+        }
+        Ok(())
+    }
+
+    /// Step `k + 1`, whose inputs are the last of the history; revives when it leaves no
+    /// leaf and revival is on.
+    fn advance(&mut self, interrupted: &mut dyn FnMut() -> bool) -> Result<StepReport> {
+        let target = self.k + 1;
+        let lost = match self.pass(interrupted) {
+            Ok(done) => return Ok(self.unless_collapsed(done, interrupted)),
+            Err(Failure::Error(e)) => return Err(e),
+            Err(Failure::Lost(lost)) => lost,
+        };
+        let Some(budget) = self.options.revival else {
+            return Err(lost.error);
+        };
+        if self.dormant.is_empty() {
+            return Err(lost.error);
+        }
+        // Revival changes the tree; a revival that finds nothing must leave it as it was.
+        let before = self.clone();
+        let result = self.revive(*lost, target, budget, interrupted);
+        if result.is_err() {
+            *self = before;
+        }
+        result
+    }
+
+    /// One pass of step `k + 1` (inputs from the history): expand, score, prune, commit.
+    /// On failure nothing in the tree changed.
+    fn pass(
+        &mut self,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> std::result::Result<Passed, Failure> {
+        let k = self.k + 1;
+        let d_e = self.d_e.expect("fixed before the first pass");
+        let inputs = self.history.inputs(k, d_e, self.d_v);
+        let moments = (
+            &self.history.edge_moments[..],
+            &self.history.vertex_moments[..],
+        );
+        let model = StepModel::new(&self.options, k, inputs.z_e, inputs.z_v, moments);
+        let mut shards = std::mem::take(&mut self.workers.shards);
+        let result = self
+            .expand_all(&mut shards, &model, &inputs, interrupted)
+            .map_err(Failure::Error)
+            .and_then(|()| {
+                let batches: Vec<&ChildBatch> = shards.iter().map(|r| &r.batch).collect();
+                self.settle(k, &model, &batches)
+            });
+        self.workers.shards = shards;
+        result
+    }
+
+    /// Leaf indices, most probable first; ties keep tree (Algorithm 1) order.
+    pub fn ranking(&self) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.leaves.len()).collect();
+        order.sort_by(|&a, &b| self.log_post[b].total_cmp(&self.log_post[a]));
+        order
+    }
+
+    /// The `top` most probable leaves (all when `None`) with their maps, most probable first.
+    pub fn hypotheses(&self, top: Option<usize>) -> Vec<Hypothesis> {
+        let order = self.ranking();
+        let n = top.unwrap_or(order.len()).min(order.len());
+        let mut chosen: Vec<(usize, usize)> = order[..n]
+            .iter()
+            .enumerate()
+            .map(|(r, &i)| (i, r))
+            .collect();
+        // Visit in tree order so that positioning costs the tree's size once.
+        chosen.sort_unstable();
+        let mut out: Vec<Option<Hypothesis>> = (0..n).map(|_| None).collect();
+        let mut cursor = Cursor::new(&self.tree);
+        for (i, rank) in chosen {
+            out[rank] = Some(self.materialise(&mut cursor, self.leaves[i], self.log_post[i]));
+        }
+        out.into_iter()
+            .map(|h| h.expect("every rank is filled"))
+            .collect()
+    }
+
+    pub(crate) fn materialise(
+        &self,
+        cursor: &mut Cursor,
+        tip: NodeId,
+        log_posterior: f64,
+    ) -> Hypothesis {
+        cursor.goto_parent(&self.tree, tip);
+        cursor.apply_leaf(&self.tree, tip);
+        let node = self.tree.node(tip);
+        Hypothesis {
+            vertex: node.vertex,
+            arrival_edge: node.arrival,
+            log_likelihood: node.log_lik,
+            log_posterior,
+            map: cursor.map().snapshot(),
+        }
+    }
+
+    pub fn options(&self) -> &Options {
+        &self.options
+    }
+
+    /// Steps taken.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    pub fn num_leaves(&self) -> usize {
+        self.leaves.len()
+    }
+
+    /// Dormant branches kept for revival.
+    pub fn num_dormant(&self) -> usize {
+        self.dormant.len()
+    }
+
+    pub fn edge_dim(&self) -> Option<usize> {
+        self.d_e
+    }
+
+    pub fn vertex_dim(&self) -> usize {
+        self.d_v
+    }
+
+    /// Nodes alive in the tree: the leaves, the dormant branches and their ancestors.
+    pub fn num_nodes(&self) -> usize {
+        self.tree.num_nodes()
+    }
+
+    /// Memory the hypothesis tree holds.
+    pub fn memory(&self) -> Memory {
+        self.tree.memory()
+    }
+
+    fn threads(&self) -> usize {
+        match self.options.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+    }
+}
+
+/// A completed pass: its report, and its best leaf's log-likelihood gain (for `collapse`).
+struct Passed {
+    report: StepReport,
+    best_gain: f64,
+}
+
+/// Why a pass failed: lost (revival may help) or anything else.
+enum Failure {
+    Lost(Box<Lost>),
+    Error(Error),
+}
+
+struct Lost {
+    error: Error,
+    report: StepReport,
+}
+
+fn at_row(e: Error, row: usize) -> Error {
+    match e {
+        Error::InvalidArgument { name, message } => Error::InvalidArgument {
+            name,
+            message: format!("row {row} {message}"),
+        },
+        other => other,
+    }
+}
