@@ -19,7 +19,6 @@ pub(crate) fn score(log_lik: f64, vertices: u32, ln_k: f64) -> f64 {
 /// What scoring the children of one step needs beyond their own statistics.
 pub(crate) struct StepModel {
     pub ln_k: f64,
-    pub ln_tau: f64,
     /// The predictive likelihood's terms; `None` for the paper's.
     edge: Option<Terms>,
     vertex: Option<Terms>,
@@ -48,15 +47,9 @@ impl StepModel {
         z_v: &[f64],
         moments: (&[Moments], &[Moments]),
     ) -> Self {
-        let tau = options.posterior_threshold;
         let p = options.p_slip;
         let mut model = StepModel {
             ln_k: (k as f64).ln(),
-            ln_tau: if tau > 0.0 {
-                tau.ln()
-            } else {
-                f64::NEG_INFINITY
-            },
             edge: None,
             vertex: None,
             departures: [

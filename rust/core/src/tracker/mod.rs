@@ -5,14 +5,15 @@
 //! A step runs in two phases. The expansion (`expand`) reads the tree only: the leaves are
 //! split into contiguous shards, each expanded by its own cursor (on several threads when
 //! the step is large), giving the children that passed the degree, gate and planarity
-//! tests as specifications with their scores. Then, on one thread and in leaf order, the
-//! scores are normalised, the posterior test and the limit applied (`select`), and only
-//! the survivors (and the dormant branches revival keeps, `revival`) are written into the
-//! tree. Nothing a thread decides depends on how the leaves were split, so results are the
-//! same for any thread count. `history` keeps every step's measurements.
+//! tests (`prune`) as specifications with their scores. Then, on one thread and in leaf
+//! order, the scores are normalised, the posterior test and the limit applied (`select`),
+//! and only the survivors (and the dormant branches revival keeps, `revival`) are written
+//! into the tree. Nothing a thread decides depends on how the leaves were split, so
+//! results are the same for any thread count. `history` keeps every step's measurements.
 
 mod expand;
 mod history;
+mod prune;
 mod revival;
 mod select;
 
@@ -27,6 +28,7 @@ use expand::ChildBatch;
 pub(crate) use expand::Workers;
 pub(crate) use history::History;
 use history::Inputs;
+use prune::Tests;
 pub(crate) use revival::Dormant;
 
 /// What one step did: every count is of children, before and after each test.
@@ -52,11 +54,14 @@ pub struct StepReport {
 }
 
 impl StepReport {
+    /// Add the children another part of the step made and what each test removed.
     fn add_counts(&mut self, other: &StepReport) {
         self.created += other.created;
         self.pruned_degree += other.pruned_degree;
         self.pruned_gate += other.pruned_gate;
         self.pruned_planarity += other.pruned_planarity;
+        self.pruned_posterior += other.pruned_posterior;
+        self.pruned_limit += other.pruned_limit;
     }
 }
 
@@ -70,6 +75,26 @@ pub struct Hypothesis {
     pub map: Snapshot,
 }
 
+/// A completed pass: its report, and its best leaf's log-likelihood gain (for `collapse`).
+struct Passed {
+    report: StepReport,
+    best_gain: f64,
+}
+
+/// Why a pass failed: lost (revival may help) or anything else.
+enum Failure {
+    Lost(Box<Lost>),
+    Error(Error),
+}
+
+struct Lost {
+    error: Error,
+    report: StepReport,
+}
+
+/// The multi-hypothesis filter: the tree of hypotheses, its leaves and their posteriors,
+/// the dormant branches revival keeps, and every measurement so far.
+///
 /// The filter's state is crate-visible for the checkpoint codec (crate::checkpoint), which
 /// writes and reads all of it.
 #[derive(Clone)]
@@ -165,7 +190,7 @@ impl Tracker {
         result
     }
 
-    /// Shard whole sequences: `us` and `degrees` of length `K`, `z_e` and `z_v` row-major with
+    /// Run whole sequences: `us` and `degrees` of length `K`, `z_e` and `z_v` row-major with
     /// `K` rows. Every row is checked before the first step, so a rejected call changes
     /// nothing. `interrupted` is asked between steps and now and then within them (see
     /// [`Tracker::step_interruptible`]). The report of every completed step is pushed to
@@ -181,6 +206,36 @@ impl Tracker {
         reports: &mut Vec<StepReport>,
     ) -> Result<()> {
         let k = us.len();
+        let Some((d_e, d_v)) = self.check_rows(us, degrees, z_e, z_v)? else {
+            return Ok(());
+        };
+        reports.reserve(k);
+        for i in 0..k {
+            if interrupted() {
+                return Err(Error::Interrupted { step: self.k + 1 });
+            }
+            let r = self.step_interruptible(
+                us[i],
+                degrees[i],
+                &z_e[i * d_e..(i + 1) * d_e],
+                &z_v[i * d_v..(i + 1) * d_v],
+                interrupted,
+            )?;
+            reports.push(r);
+        }
+        Ok(())
+    }
+
+    /// Check every row of a sequence for [`Tracker::run`]; its measurements' dimensions,
+    /// or `None` when it is empty.
+    fn check_rows(
+        &self,
+        us: &[i64],
+        degrees: &[i64],
+        z_e: &[f64],
+        z_v: &[f64],
+    ) -> Result<Option<(usize, usize)>> {
+        let k = us.len();
         if degrees.len() != k {
             return Err(Error::invalid(
                 "degrees",
@@ -194,7 +249,7 @@ impl Tracker {
             if !z_e.is_empty() || !z_v.is_empty() {
                 return Err(Error::invalid("us", "is empty but measurements were given"));
             }
-            return Ok(());
+            return Ok(None);
         }
         for (name, len) in [
             ("edge_measurements", z_e.len()),
@@ -229,21 +284,7 @@ impl Tracker {
             )
             .map_err(|e| at_row(e, i))?;
         }
-        reports.reserve(k);
-        for i in 0..k {
-            if interrupted() {
-                return Err(Error::Interrupted { step: self.k + 1 });
-            }
-            let r = self.step_interruptible(
-                us[i],
-                degrees[i],
-                &z_e[i * d_e..(i + 1) * d_e],
-                &z_v[i * d_v..(i + 1) * d_v],
-                interrupted,
-            )?;
-            reports.push(r);
-        }
-        Ok(())
+        Ok(Some((d_e, d_v)))
     }
 
     /// Step `k + 1`, whose inputs are the last of the history; revives when it leaves no
@@ -284,13 +325,14 @@ impl Tracker {
             &self.history.vertex_moments[..],
         );
         let model = StepModel::new(&self.options, k, inputs.z_e, inputs.z_v, moments);
+        let tests = Tests::new(&self.options, inputs.degree);
         let mut shards = std::mem::take(&mut self.workers.shards);
         let result = self
-            .expand_all(&mut shards, &model, &inputs, interrupted)
+            .expand_all(&mut shards, &model, &tests, &inputs, interrupted)
             .map_err(Failure::Error)
             .and_then(|()| {
-                let batches: Vec<&ChildBatch> = shards.iter().map(|r| &r.batch).collect();
-                self.settle(k, &model, &batches)
+                let batches: Vec<&ChildBatch> = shards.iter().map(|s| &s.batch).collect();
+                self.settle(k, &tests, &batches)
             });
         self.workers.shards = shards;
         result
@@ -298,9 +340,7 @@ impl Tracker {
 
     /// Leaf indices, most probable first; ties keep tree (Algorithm 1) order.
     pub fn ranking(&self) -> Vec<usize> {
-        let mut order: Vec<usize> = (0..self.leaves.len()).collect();
-        order.sort_by(|&a, &b| self.log_post[b].total_cmp(&self.log_post[a]));
-        order
+        select::ranked(&self.log_post)
     }
 
     /// The `top` most probable leaves (all when `None`) with their maps, most probable first.
@@ -377,30 +417,6 @@ impl Tracker {
     pub fn memory(&self) -> Memory {
         self.tree.memory()
     }
-
-    fn threads(&self) -> usize {
-        match self.options.threads {
-            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-            n => n,
-        }
-    }
-}
-
-/// A completed pass: its report, and its best leaf's log-likelihood gain (for `collapse`).
-struct Passed {
-    report: StepReport,
-    best_gain: f64,
-}
-
-/// Why a pass failed: lost (revival may help) or anything else.
-enum Failure {
-    Lost(Box<Lost>),
-    Error(Error),
-}
-
-struct Lost {
-    error: Error,
-    report: StepReport,
 }
 
 fn at_row(e: Error, row: usize) -> Error {

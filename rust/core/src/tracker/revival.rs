@@ -3,10 +3,11 @@
 //! and replayed to the current step.
 
 use super::expand::Child;
-use super::select::{keep_best, log_normalise_posts};
+use super::select::select;
 use super::{Failure, Lost, Passed, StepReport, Tracker};
 use crate::error::Result;
-use crate::scoring::score;
+use crate::options::OnLimit;
+use crate::scoring::{log_normalise, score};
 use crate::tree::{ChildSpec, NodeId};
 
 /// A branch a risky test dropped, kept for revival.
@@ -63,7 +64,8 @@ impl Tracker {
         }
     }
 
-    /// Replay the whole dormant set to the current step and add its leaves to the step's.
+    /// Replay the whole dormant set to the current step and add its leaves to the step's:
+    /// both are scored together, limited and normalised (as `select` says).
     fn revive_all(
         &mut self,
         mut report: StepReport,
@@ -73,11 +75,48 @@ impl Tracker {
         let dormant = std::mem::take(&mut self.dormant);
         let own = std::mem::take(&mut self.leaves);
         self.log_post.clear();
+        let passes = self.replay(&dormant, interrupted)?;
+        let at_k = dormant.iter().filter(|d| d.step == k).map(|d| d.node);
+        let replayed = std::mem::take(&mut self.leaves);
+        let leaves: Vec<NodeId> = own.into_iter().chain(replayed).chain(at_k).collect();
+        let ln_k = (k as f64).ln();
+        let scores: Vec<f64> = leaves
+            .iter()
+            .map(|&l| {
+                let n = self.tree.node(l);
+                score(n.log_lik, n.extent.vertices, ln_k)
+            })
+            .collect();
+        let posts = log_normalise(&scores).expect("the best leaf has a finite log");
+        let limit = self.options.max_hypotheses.map(|m| (m, OnLimit::KeepBest));
+        let tree = &mut self.tree;
+        let cut = |leaf, _, verdict| {
+            tree.release(leaf, true);
+            report.count(verdict, 1);
+        };
+        let (leaves, posts) = select(leaves.into_iter().zip(posts), true, None, limit, cut)
+            .expect("keeping the best never fails");
+        report.revivals += dormant.len() as u64;
+        report.replayed += passes;
+        report.leaves = leaves.len() as u64;
+        self.set_leaves(leaves, posts);
+        Ok(report)
+    }
+
+    /// Replay the `dormant` branches to the current step, each from the step after the one
+    /// it was dropped at, joining the leaves replayed so far; they end as the current
+    /// leaves. Returns the passes run.
+    fn replay(
+        &mut self,
+        dormant: &[Dormant],
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<u64> {
+        let k = self.k;
         let j0 = dormant.iter().map(|d| d.step).min().unwrap_or(k);
-        let at = |i: usize| dormant.iter().filter(move |d| d.step == i).map(|d| d.node);
         let mut passes = 0u64;
         for i in j0..k {
-            self.leaves.extend(at(i));
+            let joining = dormant.iter().filter(|d| d.step == i).map(|d| d.node);
+            self.leaves.extend(joining);
             if self.leaves.is_empty() {
                 continue;
             }
@@ -91,43 +130,7 @@ impl Tracker {
             }
         }
         self.k = k;
-        let replayed: Vec<NodeId> = std::mem::take(&mut self.leaves)
-            .into_iter()
-            .chain(at(k))
-            .collect();
-        let mut leaves: Vec<NodeId> = own.into_iter().chain(replayed).collect();
-        let ln_k = (k as f64).ln();
-        let scores: Vec<f64> = leaves
-            .iter()
-            .map(|&l| {
-                let n = self.tree.node(l);
-                score(n.log_lik, n.extent.vertices, ln_k)
-            })
-            .collect();
-        let mut posts = log_normalise_posts(&scores);
-        if let Some(max) = self.options.max_hypotheses.filter(|&m| leaves.len() > m) {
-            let keep = keep_best(&posts, max);
-            let (mut kept, mut kept_posts) = (Vec::with_capacity(max), Vec::with_capacity(max));
-            for (j, (&leaf, &p)) in leaves.iter().zip(&posts).enumerate() {
-                if keep[j] {
-                    kept.push(leaf);
-                    kept_posts.push(p);
-                } else {
-                    self.tree.release(leaf, true);
-                    report.pruned_limit += 1;
-                }
-            }
-            leaves = kept;
-            posts = log_normalise_posts(&kept_posts);
-        }
-        let tips: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
-        self.tree.fold_chains(leaves.iter().copied().chain(tips));
-        report.revivals += dormant.len() as u64;
-        report.replayed += passes;
-        report.leaves = leaves.len() as u64;
-        self.leaves = leaves;
-        self.log_post = posts;
-        Ok(report)
+        Ok(passes)
     }
 
     /// Revive dormant branches and replay from them until step `target` has leaves.
@@ -176,8 +179,9 @@ impl Tracker {
         }
     }
 
-    /// Release the current leaves that have no live children: a revival replaces them.
-    fn abandon_leaves(&mut self) {
+    /// Release the current leaves left without live children: the leaves of a new pass,
+    /// or of a revival, replace them.
+    pub(super) fn abandon_leaves(&mut self) {
         for &leaf in &self.leaves {
             if self.tree.node(leaf).live_children() == 0 {
                 self.tree.release(leaf, true);

@@ -1,20 +1,101 @@
-//! The serial half of a pass: the posterior test (MODEL.md 4.4), the limit and the
-//! renormalisation, and the commit of the survivors into the tree.
+//! The serial half of a pass: the children's posteriors (MODEL.md 5), the posterior test
+//! (4.4), the limit and the renormalisation ([`select`], shared with the collapse
+//! revival), and the commit of the survivors into the tree.
 
+use super::expand::{Child, ChildBatch};
+use super::prune::{Tests, Verdict};
 use super::revival::Candidate;
-use super::{ChildBatch, Failure, Lost, Passed, StepReport, Tracker};
+use super::{Failure, Lost, Passed, StepReport, Tracker};
 use crate::error::Error;
 use crate::options::OnLimit;
-use crate::scoring::{Normaliser, StepModel};
+use crate::scoring::{log_normalise, Normaliser};
 use crate::tree::NodeId;
 
+/// What survives a selection: the kept items in their order, with their log-posteriors
+/// normalised over them.
+pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
+
+/// The selection of a step's hypotheses, in their order, with their log-posteriors: the
+/// posterior test when `posterior` is given, then the limit, then renormalisation when
+/// anything was removed or, unless `complete`, the log-posteriors were normalised over a
+/// set larger than `items`. Every removed item is handed to `reject` with its
+/// log-posterior and verdict, in order; `Err(n)` when `n` items passed the posterior test
+/// and the limit says raise.
+///
+/// A pass selects its children this way with its `on_limit`. The collapse revival
+/// (`revival`) selects the step's leaves merged with the replayed ones without a posterior
+/// test (each passed its own pass's) and always keeps the best: it adds to a step that
+/// already completed, so it never fails it.
+pub(super) fn select<T: Copy>(
+    items: impl Iterator<Item = (T, f64)>,
+    complete: bool,
+    posterior: Option<&Tests>,
+    limit: Option<(usize, OnLimit)>,
+    mut reject: impl FnMut(T, f64, Verdict),
+) -> Result<Selected<T>, usize> {
+    let mut kept = Vec::new();
+    let mut posts = Vec::new();
+    let mut renormalise = !complete;
+    for (item, p) in items {
+        match posterior.map_or(Verdict::Kept, |t| t.posterior(p)) {
+            Verdict::Kept => {
+                kept.push(item);
+                posts.push(p);
+            }
+            removed => {
+                renormalise = true;
+                reject(item, p, removed);
+            }
+        }
+    }
+    if kept.is_empty() {
+        return Ok((kept, posts));
+    }
+    if let Some((max, on_limit)) = limit.filter(|&(max, _)| kept.len() > max) {
+        if on_limit == OnLimit::Raise {
+            return Err(kept.len());
+        }
+        let keep = keep_best(&posts, max);
+        let (mut best, mut best_posts) = (Vec::with_capacity(max), Vec::with_capacity(max));
+        for ((item, p), keep) in kept.into_iter().zip(posts).zip(keep) {
+            if keep {
+                best.push(item);
+                best_posts.push(p);
+            } else {
+                reject(item, p, Verdict::Limit);
+            }
+        }
+        (kept, posts, renormalise) = (best, best_posts, true);
+    }
+    if renormalise {
+        posts = log_normalise(&posts).expect("the best survivor has a finite log");
+    }
+    Ok((kept, posts))
+}
+
+/// Indices of `posts`, most probable first; ties keep their order.
+pub(super) fn ranked(posts: &[f64]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..posts.len()).collect();
+    order.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
+    order
+}
+
+/// Which of `posts` are among the `max` most probable; ties rank in order.
+fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
+    let mut keep = vec![false; posts.len()];
+    for i in ranked(posts).into_iter().take(max) {
+        keep[i] = true;
+    }
+    keep
+}
+
 impl Tracker {
-    /// The serial half of a pass: normalise, apply the posterior test and the limit, and
-    /// write the survivors and the kept dormant branches into the tree.
+    /// The serial half of a pass: normalise the children's scores, select the survivors,
+    /// and write them and the kept dormant branches into the tree.
     pub(super) fn settle(
         &mut self,
         k: usize,
-        model: &StepModel,
+        tests: &Tests,
         batches: &[&ChildBatch],
     ) -> std::result::Result<Passed, Failure> {
         let mut report = StepReport {
@@ -24,134 +105,106 @@ impl Tracker {
         for b in batches {
             report.add_counts(&b.report);
         }
-        let stride = self.d_e.unwrap_or(0) + self.d_v;
-        let revival = self.options.revival.is_some();
-        let lost = |reason: &str| Error::TrackingLost {
-            step: k,
-            reason: reason.to_string(),
+        // A failed pass keeps nothing: its children have no normaliser to be scored with.
+        let lost = |reason: &str, report| {
+            let error = Error::TrackingLost {
+                step: k,
+                reason: reason.to_string(),
+            };
+            Failure::Lost(Box::new(Lost { error, report }))
         };
         // Posterior (MODEL.md 5): log L - N log k, normalised over every child that passed
         // tests 1-3, including those already known to fail test 4; summed in leaf order.
         let scored: usize = batches.iter().map(|b| b.scores.len()).sum();
-        // A failed pass keeps nothing: its children have no normaliser to be scored with.
-        let failure = |error: Error, report| Failure::Lost(Box::new(Lost { error, report }));
         if scored == 0 {
-            return Err(failure(
-                lost("every child failed the degree, gate or planarity test"),
-                report,
-            ));
+            let reason = "every child failed the degree, gate or planarity test";
+            return Err(lost(reason, report));
         }
         let Some(normaliser) =
             Normaliser::of(|| batches.iter().flat_map(|b| b.scores.iter().copied()))
         else {
-            return Err(failure(
-                lost("every hypothesis has zero likelihood"),
-                report,
-            ));
+            return Err(lost("every hypothesis has zero likelihood", report));
         };
-        let normalise = |score: f64| normaliser.log_posterior(score);
-        // Every child as (batch, index in it), survivors and candidates for dormancy.
-        let mut survivors: Vec<(usize, usize)> = Vec::new();
-        let mut posts = Vec::new();
+        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        let revival = self.options.revival.is_some();
         let mut candidates: Vec<Candidate> = Vec::new();
-        for (bi, b) in batches.iter().enumerate() {
-            for (i, child) in b.children.iter().enumerate() {
-                let p = normalise(child.score);
-                if p >= model.ln_tau {
-                    survivors.push((bi, i));
-                    posts.push(p);
-                } else if revival {
+        if revival {
+            for (child, means) in batches.iter().flat_map(|b| &b.spare) {
+                let p = normaliser.log_posterior(child.score);
+                candidates.push(Candidate::of_child(child, means, p));
+            }
+        }
+        // Every child kept so far, as (batch, index in it).
+        let children = batches.iter().enumerate().flat_map(|(bi, b)| {
+            let posterior =
+                move |(i, c): (usize, &Child)| ((bi, i), normaliser.log_posterior(c.score));
+            b.children.iter().enumerate().map(posterior)
+        });
+        let built: usize = batches.iter().map(|b| b.children.len()).sum();
+        let limit = self
+            .options
+            .max_hypotheses
+            .map(|m| (m, self.options.on_limit));
+        let selected = select(
+            children,
+            built == scored,
+            Some(tests),
+            limit,
+            |(bi, i), p, verdict| {
+                report.count(verdict, 1);
+                if revival {
+                    let b = batches[bi];
                     candidates.push(Candidate::of_child(
-                        child,
-                        &b.means[i * stride..(i + 1) * stride],
+                        &b.children[i],
+                        b.means_of(i, stride),
                         p,
                     ));
                 }
+            },
+        );
+        let (survivors, posts) = match selected {
+            Ok(s) if s.0.is_empty() => {
+                return Err(lost("the posterior test removed every hypothesis", report));
             }
-            if revival {
-                for (child, means) in &b.spare {
-                    candidates.push(Candidate::of_child(child, means, normalise(child.score)));
-                }
-            }
-        }
-        report.pruned_posterior = (scored - survivors.len()) as u64;
-        if survivors.is_empty() {
-            return Err(failure(
-                lost("the posterior test removed every hypothesis"),
-                report,
-            ));
-        }
-        if let Some(max_h) = self.options.max_hypotheses.filter(|&m| survivors.len() > m) {
-            if self.options.on_limit == OnLimit::Raise {
+            Ok(s) => s,
+            Err(leaves) => {
+                let max = limit.map_or(0, |(m, _)| m);
                 return Err(Failure::Error(Error::LimitExceeded {
                     step: k,
-                    leaves: survivors.len(),
-                    max: max_h,
+                    leaves,
+                    max,
                 }));
             }
-            let keep = keep_best(&posts, max_h);
-            let mut kept = Vec::with_capacity(max_h);
-            let mut kept_posts = Vec::with_capacity(max_h);
-            for (j, (&(bi, i), &p)) in survivors.iter().zip(&posts).enumerate() {
-                if keep[j] {
-                    kept.push((bi, i));
-                    kept_posts.push(p);
-                } else if revival {
-                    let child = &batches[bi].children[i];
-                    let means = &batches[bi].means[i * stride..(i + 1) * stride];
-                    candidates.push(Candidate::of_child(child, means, p));
-                }
-            }
-            report.pruned_limit = (survivors.len() - kept.len()) as u64;
-            survivors = kept;
-            posts = kept_posts;
-            posts = log_normalise_posts(&posts);
-        } else if report.pruned_posterior > 0 {
-            posts = log_normalise_posts(&posts);
-        }
+        };
 
         // Commit: nothing below can fail.
         let mut leaves = Vec::with_capacity(survivors.len());
         let mut best_gain = f64::NEG_INFINITY;
-        for &(bi, i) in &survivors {
-            let b = &batches[bi];
+        for (bi, i) in survivors {
+            let b = batches[bi];
             let child = &b.children[i];
             let gain = child.spec.log_lik - self.tree.node(child.spec.parent).log_lik;
             best_gain = best_gain.max(gain);
             leaves.push(
                 self.tree
-                    .add_child(child.spec.clone(), &b.means[i * stride..(i + 1) * stride]),
+                    .add_child(child.spec.clone(), b.means_of(i, stride)),
             );
         }
         candidates.sort_by_key(|c| c.pos);
         self.admit(candidates, k);
-        for &old in &self.leaves {
-            if self.tree.node(old).live_children() == 0 {
-                self.tree.release(old, true);
-            }
-        }
-        let dormant: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
-        self.tree.fold_chains(leaves.iter().copied().chain(dormant));
+        self.abandon_leaves();
         report.leaves = leaves.len() as u64;
-        self.leaves = leaves;
-        self.log_post = posts;
+        self.set_leaves(leaves, posts);
         self.k = k;
         Ok(Passed { report, best_gain })
     }
-}
 
-pub(super) fn log_normalise_posts(posts: &[f64]) -> Vec<f64> {
-    crate::scoring::log_normalise(posts).expect("the best survivor has a finite log")
-}
-
-/// Which of the leaves (tree order) are among the `max` most probable; ties rank in tree
-/// order.
-pub(super) fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
-    let mut order: Vec<usize> = (0..posts.len()).collect();
-    order.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
-    let mut keep = vec![false; posts.len()];
-    for &i in &order[..max] {
-        keep[i] = true;
+    /// Make `leaves` (in tree order, with their log-posteriors) the current leaves, and fold
+    /// the chains above them and the dormant branches.
+    pub(super) fn set_leaves(&mut self, leaves: Vec<NodeId>, log_post: Vec<f64>) {
+        let dormant: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
+        self.tree.fold_chains(leaves.iter().copied().chain(dormant));
+        self.leaves = leaves;
+        self.log_post = log_post;
     }
-    keep
 }
