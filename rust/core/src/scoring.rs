@@ -22,10 +22,31 @@ pub(crate) struct StepModel {
     /// The predictive likelihood's terms; `None` for the paper's.
     edge: Option<Terms>,
     vertex: Option<Terms>,
-    /// The departures and their log-probabilities, as offsets from the intended slot
-    /// (docs/beyond-the-paper.md): `[(0, ln(1-p)), (+1, ln(p/2)), (-1, ln(p/2))]`, folded
-    /// by degree when expanding.
-    pub departures: [(i64, f64); 3],
+    /// The departures from a vertex of one, two, and three or more slots.
+    departures: [Departures; 3],
+}
+
+/// Where a step may depart from a vertex, as offsets from the intended slot with their
+/// log-probabilities (docs/beyond-the-paper.md); the first `.1` of the table.
+type Departures = ([(i64, f64); 3], usize);
+
+/// The departures of a step with wrong turns of probability `p`: `(0, ln(1-p))`, and when
+/// `p > 0` the neighbours, `(+1, ln(p/2))` and `(-1, ln(p/2))`. With one slot there is
+/// nowhere else to go; with two, both neighbours are the other slot, which takes both
+/// halves.
+fn departures(p: f64) -> [Departures; 3] {
+    let none = (0, 0.0);
+    let stay = (0, (1.0 - p).ln());
+    let one = ([(0, 0.0), none, none], 1);
+    if p == 0.0 {
+        return [one, ([stay, none, none], 1), ([stay, none, none], 1)];
+    }
+    let wrong = (0.5 * p).ln();
+    [
+        one,
+        ([stay, (1, p.ln()), none], 2),
+        ([stay, (1, wrong), (-1, wrong)], 3),
+    ]
 }
 
 /// The predictive likelihood's terms of one kind of element (edges or vertices) at a step.
@@ -47,16 +68,11 @@ impl StepModel {
         z_v: &[f64],
         moments: (&[Moments], &[Moments]),
     ) -> Self {
-        let p = options.p_slip;
         let mut model = StepModel {
             ln_k: (k as f64).ln(),
             edge: None,
             vertex: None,
-            departures: [
-                (0, (1.0 - p).ln()),
-                (1, (0.5 * p).ln()),
-                (-1, (0.5 * p).ln()),
-            ],
+            departures: departures(options.p_slip),
         };
         if let Likelihood::Predictive {
             edge_prior,
@@ -77,6 +93,14 @@ impl StepModel {
             model.vertex = Some(terms(vertex_prior, moments.1, &options.vertex_noise, z_v));
         }
         model
+    }
+
+    /// The departures from a vertex of `degree` slots: offsets from the intended slot and
+    /// their log-probabilities.
+    #[inline]
+    pub fn departures(&self, degree: u32) -> &[(i64, f64)] {
+        let (table, n) = &self.departures[degree.clamp(1, 3) as usize - 1];
+        &table[..*n]
     }
 
     /// A child's [`score`] at this step.
