@@ -17,62 +17,9 @@ const NONE: u32 = u32::MAX;
 /// (unexplored) or the twin `(vertex, slot)`: the sum over connected components of
 /// `(2 - V + E - F) / 2`. Zero iff the map is planar with its edge order.
 pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
+    let flat = Flat::of(slots)?;
+    let (face, faces) = flat.faces();
     let n = slots.len();
-    let mut offset = Vec::with_capacity(n + 1);
-    offset.push(0usize);
-    for row in slots {
-        offset.push(offset.last().expect("offsets start at 0") + row.len());
-    }
-    let total = offset[n];
-    let mut twin = vec![NONE; total];
-    let mut owner = vec![0u32; total];
-    for (x, row) in slots.iter().enumerate() {
-        for (s, t) in row.iter().enumerate() {
-            owner[offset[x] + s] = x as u32;
-            let Some((w, b)) = *t else { continue };
-            let (w, b) = (w as usize, b as usize);
-            if w >= n || b >= slots[w].len() {
-                return Err(Error::invalid(
-                    "slots",
-                    format!("slot ({x}, {s}) is twinned with ({w}, {b}), which does not exist"),
-                ));
-            }
-            if (w, b) == (x, s) {
-                return Err(Error::invalid(
-                    "slots",
-                    format!("slot ({x}, {s}) is twinned with itself"),
-                ));
-            }
-            if slots[w][b] != Some((x as u32, s as u32)) {
-                return Err(Error::invalid(
-                    "slots",
-                    format!("slot ({x}, {s}) is twinned with ({w}, {b}), but ({w}, {b}) is not twinned back"),
-                ));
-            }
-            twin[offset[x] + s] = (offset[w] + b) as u32;
-        }
-    }
-    // Faces, by tracing from every half-edge not yet on one.
-    let next = |t: u32| {
-        let x = owner[t as usize] as usize;
-        let (off, end) = (offset[x] as u32, offset[x + 1] as u32);
-        next_explored(off, end, t, |h| twin[h as usize] != NONE)
-            .expect("a slot that is a twin is explored")
-    };
-    let mut face = vec![NONE; total];
-    let mut faces = 0u32;
-    for start in 0..total as u32 {
-        if twin[start as usize] != NONE && face[start as usize] == NONE {
-            trace_face(
-                start,
-                |h| twin[h as usize],
-                next,
-                |h| face[h as usize] = faces,
-            );
-            faces += 1;
-        }
-    }
-
     // Components over explored edges (union-find on vertices).
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(p: &mut [usize], mut a: usize) -> usize {
@@ -82,12 +29,11 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
         }
         a
     }
-    for s in 0..total {
-        if twin[s] != NONE {
-            let a = find(&mut parent, owner[s] as usize);
-            let b = find(&mut parent, owner[twin[s] as usize] as usize);
-            parent[a] = b;
-        }
+    let explored = || (0..flat.twin.len()).filter(|&s| flat.twin[s] != NONE);
+    for s in explored() {
+        let a = find(&mut parent, flat.owner[s] as usize);
+        let b = find(&mut parent, flat.owner[flat.twin[s] as usize] as usize);
+        parent[a] = b;
     }
     // Per component root: V, explored half-edges, faces.
     let mut v = vec![0i64; n];
@@ -98,11 +44,8 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
         v[r] += 1;
     }
     let mut counted = vec![false; faces as usize];
-    for s in 0..total {
-        if twin[s] == NONE {
-            continue;
-        }
-        let r = find(&mut parent, owner[s] as usize);
+    for s in explored() {
+        let r = find(&mut parent, flat.owner[s] as usize);
         half[r] += 1;
         let l = face[s] as usize;
         if !counted[l] {
@@ -119,6 +62,85 @@ pub fn genus(slots: &[Vec<Option<(u32, u32)>>]) -> Result<u32> {
         g += (2 - chi) / 2;
     }
     Ok(g as u32)
+}
+
+/// A rotation system with global slot numbers: vertex `x` owns `offset[x]..offset[x + 1]`.
+struct Flat {
+    offset: Vec<usize>,
+    /// The twin of each slot, `NONE` when unexplored.
+    twin: Vec<u32>,
+    owner: Vec<u32>,
+}
+
+impl Flat {
+    /// The rotation system `slots`, whose twins must exist and be mutual.
+    fn of(slots: &[Vec<Option<(u32, u32)>>]) -> Result<Flat> {
+        let n = slots.len();
+        let mut offset = Vec::with_capacity(n + 1);
+        offset.push(0usize);
+        for row in slots {
+            offset.push(offset.last().expect("offsets start at 0") + row.len());
+        }
+        let total = offset[n];
+        let mut twin = vec![NONE; total];
+        let mut owner = vec![0u32; total];
+        for (x, row) in slots.iter().enumerate() {
+            for (s, t) in row.iter().enumerate() {
+                owner[offset[x] + s] = x as u32;
+                let Some((w, b)) = *t else { continue };
+                let (w, b) = (w as usize, b as usize);
+                if w >= n || b >= slots[w].len() {
+                    return Err(Error::invalid(
+                        "slots",
+                        format!("slot ({x}, {s}) is twinned with ({w}, {b}), which does not exist"),
+                    ));
+                }
+                if (w, b) == (x, s) {
+                    return Err(Error::invalid(
+                        "slots",
+                        format!("slot ({x}, {s}) is twinned with itself"),
+                    ));
+                }
+                if slots[w][b] != Some((x as u32, s as u32)) {
+                    return Err(Error::invalid(
+                        "slots",
+                        format!("slot ({x}, {s}) is twinned with ({w}, {b}), but ({w}, {b}) is not twinned back"),
+                    ));
+                }
+                twin[offset[x] + s] = (offset[w] + b) as u32;
+            }
+        }
+        Ok(Flat {
+            offset,
+            twin,
+            owner,
+        })
+    }
+
+    /// The face of every explored half-edge (`NONE` for the others), and how many faces
+    /// there are: traced from every half-edge not yet on one.
+    fn faces(&self) -> (Vec<u32>, u32) {
+        let next = |t: u32| {
+            let x = self.owner[t as usize] as usize;
+            let (off, end) = (self.offset[x] as u32, self.offset[x + 1] as u32);
+            next_explored(off, end, t, |h| self.twin[h as usize] != NONE)
+                .expect("a slot that is a twin is explored")
+        };
+        let mut face = vec![NONE; self.twin.len()];
+        let mut faces = 0u32;
+        for start in 0..self.twin.len() as u32 {
+            if self.twin[start as usize] != NONE && face[start as usize] == NONE {
+                trace_face(
+                    start,
+                    |h| self.twin[h as usize],
+                    next,
+                    |h| face[h as usize] = faces,
+                );
+                faces += 1;
+            }
+        }
+        (face, faces)
+    }
 }
 
 /// The next explored slot after global slot `s` among the slots `off..end` of its vertex,

@@ -25,23 +25,6 @@ const INTERRUPT_EVERY: usize = 512;
 /// Steps with fewer leaves than this are expanded on the calling thread.
 const PARALLEL_MIN_LEAVES: usize = 8192;
 
-/// What a tracker runs with but is not its state: the thread pool and the shards' buffers.
-/// A clone shares the pool and starts with fresh buffers.
-#[derive(Default)]
-pub(crate) struct Workers {
-    pool: OnceLock<Arc<rayon::ThreadPool>>,
-    pub(super) shards: Vec<Shard>,
-}
-
-impl Clone for Workers {
-    fn clone(&self) -> Self {
-        Workers {
-            pool: self.pool.clone(),
-            shards: Vec::new(),
-        }
-    }
-}
-
 /// A child not yet in the tree: one the tests kept, or one a risky test removed that
 /// revival may keep.
 pub(super) struct Child {
@@ -120,6 +103,23 @@ impl Shard {
                 faces: Faces::default(),
             },
             batch: ChildBatch::new(),
+        }
+    }
+}
+
+/// What a tracker runs with but is not its state: the thread pool and the shards' buffers.
+/// A clone shares the pool and starts with fresh buffers.
+#[derive(Default)]
+pub(crate) struct Workers {
+    pool: OnceLock<Arc<rayon::ThreadPool>>,
+    pub(super) shards: Vec<Shard>,
+}
+
+impl Clone for Workers {
+    fn clone(&self) -> Self {
+        Workers {
+            pool: self.pool.clone(),
+            shards: Vec::new(),
         }
     }
 }

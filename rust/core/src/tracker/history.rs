@@ -11,7 +11,7 @@ pub(super) struct Inputs<'a> {
     pub(super) z_v: &'a [f64],
 }
 
-/// Every step's measurements, for replays after a revival and for fitted priors.
+/// Every step's measurements.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct History {
     pub(crate) z_v0: Vec<f64>,
@@ -65,6 +65,7 @@ impl History {
         }
     }
 
+    /// Append a step's inputs, and with `fit` the moments they bring.
     pub(super) fn push(&mut self, inp: &Inputs<'_>, fit: bool) {
         self.us.push(inp.u);
         self.degrees.push(inp.degree);
@@ -89,6 +90,7 @@ impl History {
         }
     }
 
+    /// Take the last step's inputs back (the step failed).
     pub(super) fn pop(&mut self, d_e: usize, d_v: usize) {
         self.us.pop();
         self.degrees.pop();

@@ -11,6 +11,17 @@ use crate::options::OnLimit;
 use crate::scoring::{log_normalise, Normaliser};
 use crate::tree::NodeId;
 
+/// The normaliser of a pass's scores (MODEL.md 5: log L - N log k, normalised over every
+/// child that passed tests 1-3, including those already known to fail test 4; summed in
+/// leaf order), or why there is none.
+fn normaliser(batches: &[&ChildBatch]) -> Result<Normaliser, &'static str> {
+    if batches.iter().all(|b| b.scores.is_empty()) {
+        return Err("every child failed the degree, gate or planarity test");
+    }
+    Normaliser::of(|| batches.iter().flat_map(|b| b.scores.iter().copied()))
+        .ok_or("every hypothesis has zero likelihood")
+}
+
 /// What survives a selection: the kept items in their order, with their log-posteriors
 /// normalised over them.
 pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
@@ -19,8 +30,8 @@ pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
 /// posterior test when `posterior` is given, then the limit, then renormalisation when
 /// anything was removed or, unless `complete`, the log-posteriors were normalised over a
 /// set larger than `items`. Every removed item is handed to `reject` with its
-/// log-posterior and verdict, in order; `Err(n)` when `n` items passed the posterior test
-/// and the limit says raise.
+/// log-posterior and verdict, in order; `Err((n, max))` when `n > max` items passed the
+/// posterior test and the limit says raise.
 ///
 /// A pass selects its children this way with its `on_limit`. The collapse revival
 /// (`revival`) selects the step's leaves merged with the replayed ones without a posterior
@@ -32,7 +43,7 @@ pub(super) fn select<T: Copy>(
     posterior: Option<&Tests>,
     limit: Option<(usize, OnLimit)>,
     mut reject: impl FnMut(T, f64, Verdict),
-) -> Result<Selected<T>, usize> {
+) -> Result<Selected<T>, (usize, usize)> {
     let mut kept = Vec::new();
     let mut posts = Vec::new();
     let mut renormalise = !complete;
@@ -53,7 +64,7 @@ pub(super) fn select<T: Copy>(
     }
     if let Some((max, on_limit)) = limit.filter(|&(max, _)| kept.len() > max) {
         if on_limit == OnLimit::Raise {
-            return Err(kept.len());
+            return Err((kept.len(), max));
         }
         let keep = keep_best(&posts, max);
         let (mut best, mut best_posts) = (Vec::with_capacity(max), Vec::with_capacity(max));
@@ -113,90 +124,105 @@ impl Tracker {
             };
             Failure::Lost(Box::new(Lost { error, report }))
         };
-        // Posterior (MODEL.md 5): log L - N log k, normalised over every child that passed
-        // tests 1-3, including those already known to fail test 4; summed in leaf order.
-        let scored: usize = batches.iter().map(|b| b.scores.len()).sum();
-        if scored == 0 {
-            let reason = "every child failed the degree, gate or planarity test";
-            return Err(lost(reason, report));
-        }
-        let Some(normaliser) =
-            Normaliser::of(|| batches.iter().flat_map(|b| b.scores.iter().copied()))
-        else {
-            return Err(lost("every hypothesis has zero likelihood", report));
+        let normaliser = match normaliser(batches) {
+            Ok(n) => n,
+            Err(reason) => return Err(lost(reason, report)),
         };
+        let mut candidates = Vec::new();
+        let selected =
+            self.select_children(batches, normaliser, tests, &mut report, &mut candidates);
+        let (survivors, posts) = match selected {
+            Ok(s) if s.0.is_empty() => {
+                return Err(lost("the posterior test removed every hypothesis", report));
+            }
+            Ok(s) => s,
+            Err((leaves, max)) => {
+                let error = Error::LimitExceeded {
+                    step: k,
+                    leaves,
+                    max,
+                };
+                return Err(Failure::Error(error));
+            }
+        };
+        // Nothing below can fail.
+        let (leaves, best_gain) = self.commit(k, batches, &survivors, candidates);
+        report.leaves = leaves.len() as u64;
+        self.set_leaves(leaves, posts);
+        self.k = k;
+        Ok(Passed { report, best_gain })
+    }
+
+    /// The children of a pass that [`select`] keeps, as (batch, index in it), with their
+    /// log-posteriors. Those it removes are counted in `report` and, with revival, join
+    /// the children the expansion set aside as `candidates`.
+    fn select_children(
+        &self,
+        batches: &[&ChildBatch],
+        normaliser: Normaliser,
+        tests: &Tests,
+        report: &mut StepReport,
+        candidates: &mut Vec<Candidate>,
+    ) -> Result<Selected<(usize, usize)>, (usize, usize)> {
         let stride = self.d_e.unwrap_or(0) + self.d_v;
         let revival = self.options.revival.is_some();
-        let mut candidates: Vec<Candidate> = Vec::new();
         if revival {
             for (child, means) in batches.iter().flat_map(|b| &b.spare) {
                 let p = normaliser.log_posterior(child.score);
                 candidates.push(Candidate::of_child(child, means, p));
             }
         }
-        // Every child kept so far, as (batch, index in it).
         let children = batches.iter().enumerate().flat_map(|(bi, b)| {
             let posterior =
                 move |(i, c): (usize, &Child)| ((bi, i), normaliser.log_posterior(c.score));
             b.children.iter().enumerate().map(posterior)
         });
+        // The expansion built only children that may pass the posterior test.
+        let scored: usize = batches.iter().map(|b| b.scores.len()).sum();
         let built: usize = batches.iter().map(|b| b.children.len()).sum();
         let limit = self
             .options
             .max_hypotheses
             .map(|m| (m, self.options.on_limit));
-        let selected = select(
-            children,
-            built == scored,
-            Some(tests),
-            limit,
-            |(bi, i), p, verdict| {
-                report.count(verdict, 1);
-                if revival {
-                    let b = batches[bi];
-                    candidates.push(Candidate::of_child(
-                        &b.children[i],
-                        b.means_of(i, stride),
-                        p,
-                    ));
-                }
-            },
-        );
-        let (survivors, posts) = match selected {
-            Ok(s) if s.0.is_empty() => {
-                return Err(lost("the posterior test removed every hypothesis", report));
-            }
-            Ok(s) => s,
-            Err(leaves) => {
-                let max = limit.map_or(0, |(m, _)| m);
-                return Err(Failure::Error(Error::LimitExceeded {
-                    step: k,
-                    leaves,
-                    max,
-                }));
+        let reject = |(bi, i): (usize, usize), p, verdict| {
+            report.count(verdict, 1);
+            if revival {
+                let b: &ChildBatch = batches[bi];
+                candidates.push(Candidate::of_child(
+                    &b.children[i],
+                    b.means_of(i, stride),
+                    p,
+                ));
             }
         };
+        select(children, built == scored, Some(tests), limit, reject)
+    }
 
-        // Commit: nothing below can fail.
+    /// Write the survivors into the tree, the candidates into the dormant set, and release
+    /// the old leaves left childless. Returns the new leaves and their best log-likelihood
+    /// gain.
+    fn commit(
+        &mut self,
+        k: usize,
+        batches: &[&ChildBatch],
+        survivors: &[(usize, usize)],
+        mut candidates: Vec<Candidate>,
+    ) -> (Vec<NodeId>, f64) {
+        let stride = self.d_e.unwrap_or(0) + self.d_v;
         let mut leaves = Vec::with_capacity(survivors.len());
         let mut best_gain = f64::NEG_INFINITY;
-        for (bi, i) in survivors {
+        for &(bi, i) in survivors {
             let b = batches[bi];
             let child = &b.children[i];
             let gain = child.spec.log_lik - self.tree.node(child.spec.parent).log_lik;
             best_gain = best_gain.max(gain);
-            leaves.push(
-                self.tree
-                    .add_child(child.spec.clone(), b.means_of(i, stride)),
-            );
+            let spec = child.spec.clone();
+            leaves.push(self.tree.add_child(spec, b.means_of(i, stride)));
         }
         candidates.sort_by_key(|c| c.pos);
         self.admit(candidates, k);
         self.abandon_leaves();
-        report.leaves = leaves.len() as u64;
-        self.set_leaves(leaves, posts);
-        self.k = k;
-        Ok(Passed { report, best_gain })
+        (leaves, best_gain)
     }
 
     /// Make `leaves` (in tree order, with their log-posteriors) the current leaves, and fold
