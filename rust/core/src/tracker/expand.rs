@@ -1,0 +1,599 @@
+//! Algorithm 1's expansion (MODEL.md section 3): the children of every leaf by each of its
+//! departures, a move along an explored edge or, by an unexplored slot, a new vertex and
+//! every loop closure, tested for degree, gate and planarity as they are made (`prune`).
+//!
+//! The leaves are split into contiguous [`Shard`]s, each expanded with its own cursor into
+//! its own [`ChildBatch`], on the thread pool when the step is large. Nothing a shard
+//! decides depends on how the leaves were split.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, OnceLock};
+use std::time::Duration;
+
+use super::prune::{Tests, Verdict};
+use super::{Inputs, StepReport, Tracker};
+use crate::error::{Error, Result};
+use crate::map::{Extent, Map, UNEXPLORED};
+use crate::options::Options;
+use crate::planarity::Faces;
+use crate::scoring::StepModel;
+use crate::tree::{Change, ChildSpec, Cursor, NodeId, Tree, View};
+
+/// How many leaves an expansion handles between two looks at its interrupt flag.
+const INTERRUPT_EVERY: usize = 512;
+
+/// Steps with fewer leaves than this are expanded on the calling thread.
+const PARALLEL_MIN_LEAVES: usize = 8192;
+
+/// A child not yet in the tree: one the tests kept, or one a risky test removed that
+/// revival may keep.
+pub(super) struct Child {
+    pub(super) spec: ChildSpec,
+    pub(super) score: f64,
+    /// Position in the step's child order: leaf index, then order within the leaf.
+    pub(super) pos: u64,
+}
+
+/// The children of one shard of leaves, in tree order.
+pub(super) struct ChildBatch {
+    /// Children kept for the posterior test, with their new means (`stride` each).
+    pub(super) children: Vec<Child>,
+    pub(super) means: Vec<f64>,
+    /// The score of every child that passed tests 1-3, kept or sure to fail test 4.
+    pub(super) scores: Vec<f64>,
+    /// Revival candidates among the removed children (with their means); the best
+    /// `revival` are enough.
+    pub(super) spare: Vec<(Child, Vec<f64>)>,
+    /// Children made and what each test removed.
+    pub(super) report: StepReport,
+    /// The best score so far: the normaliser is at least its exponential.
+    best: f64,
+}
+
+impl ChildBatch {
+    fn new() -> Self {
+        ChildBatch {
+            children: Vec::new(),
+            means: Vec::new(),
+            scores: Vec::new(),
+            spare: Vec::new(),
+            report: StepReport::default(),
+            best: f64::NEG_INFINITY,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.children.clear();
+        self.means.clear();
+        self.scores.clear();
+        self.spare.clear();
+        self.report = StepReport::default();
+        self.best = f64::NEG_INFINITY;
+    }
+
+    /// The new means `[edge | vertex]` of `children[i]`.
+    pub(super) fn means_of(&self, i: usize, stride: usize) -> &[f64] {
+        &self.means[i * stride..(i + 1) * stride]
+    }
+}
+
+/// Per-shard buffers for the new means and the planarity test, so the expansion allocates
+/// nothing per child.
+struct Scratch {
+    edge_mean: Vec<f64>,
+    vertex_mean: Vec<f64>,
+    faces: Faces,
+}
+
+/// A contiguous run of leaves with what expanding it needs, kept from step to step so that
+/// large steps reuse their buffers rather than fault in fresh memory.
+pub(super) struct Shard {
+    cursor: Cursor,
+    scratch: Scratch,
+    pub(super) batch: ChildBatch,
+}
+
+impl Shard {
+    fn new(tree: &Tree, d_e: usize, d_v: usize) -> Self {
+        Shard {
+            cursor: Cursor::new(tree),
+            scratch: Scratch {
+                edge_mean: vec![0.0; d_e],
+                vertex_mean: vec![0.0; d_v],
+                faces: Faces::default(),
+            },
+            batch: ChildBatch::new(),
+        }
+    }
+}
+
+/// What a tracker runs with but is not its state: the thread pool and the shards' buffers.
+/// A clone shares the pool and starts with fresh buffers.
+#[derive(Default)]
+pub(crate) struct Workers {
+    pool: OnceLock<Arc<rayon::ThreadPool>>,
+    pub(super) shards: Vec<Shard>,
+}
+
+impl Clone for Workers {
+    fn clone(&self) -> Self {
+        Workers {
+            pool: self.pool.clone(),
+            shards: Vec::new(),
+        }
+    }
+}
+
+/// One step's expansion: what every shard reads; shared by every thread.
+struct Expansion<'a> {
+    tree: &'a Tree,
+    options: &'a Options,
+    model: &'a StepModel,
+    tests: &'a Tests,
+    inputs: &'a Inputs<'a>,
+    leaves: &'a [NodeId],
+}
+
+/// A leaf's departure by an unexplored slot.
+struct Departure {
+    /// The leaf's vertex, its degree and first global slot.
+    v: u32,
+    degree: u32,
+    offset: u32,
+    /// The departure's global slot.
+    slot: u32,
+    /// The leaf's log-likelihood and the departure's log-probability.
+    log_lik: f64,
+    ln_p: f64,
+    extent: Extent,
+}
+
+/// Where one leaf's children go. Every child the expansion makes is counted by
+/// [`Sink::made`] and passes through [`Sink::reject`] or [`Sink::offer`], which count
+/// what the tests removed and route each child by its verdict.
+struct Sink<'b, 'a> {
+    batch: &'b mut ChildBatch,
+    expansion: &'b Expansion<'a>,
+    parent: NodeId,
+    pos: u64,
+}
+
+impl Sink<'_, '_> {
+    fn spec(
+        &self,
+        vertex: u32,
+        arrival: u32,
+        extent: Extent,
+        log_lik: f64,
+        change: Change,
+    ) -> ChildSpec {
+        ChildSpec {
+            parent: self.parent,
+            vertex,
+            arrival,
+            extent,
+            log_lik,
+            change,
+        }
+    }
+
+    /// Algorithm 1 made `n` children, whatever the tests say of them.
+    fn made(&mut self, n: u64) {
+        self.batch.report.created += n;
+    }
+
+    /// `n` children removed for good (by a certain test, or by the gate when revival is
+    /// off): counted, never made in full.
+    fn reject(&mut self, verdict: Verdict, n: u64) {
+        self.batch.report.count(verdict, n);
+    }
+
+    /// A child made in full, with the verdict of the degree, gate and planarity tests
+    /// (kept, or removed by the gate). A kept child is scored for the normaliser and kept
+    /// unless the posterior test is sure to remove it: the normaliser is at least
+    /// `exp(best)`, so `score - best` bounds its log-posterior. A removed child is counted,
+    /// and kept spare when revival may keep it. Inlined, so that at each call site the
+    /// match on a known verdict folds away (the hot path's instructions are ~1% fewer).
+    #[inline(always)]
+    fn offer(&mut self, verdict: Verdict, spec: ChildSpec, em: &[f64], vm: &[f64]) {
+        let score = self.expansion.model.score(spec.log_lik, spec.extent);
+        let b = &mut *self.batch;
+        let verdict = match verdict {
+            Verdict::Kept => {
+                b.best = b.best.max(score);
+                b.scores.push(score);
+                self.expansion.tests.posterior(score - b.best)
+            }
+            removed => removed,
+        };
+        let child = Child {
+            spec,
+            score,
+            pos: self.pos,
+        };
+        self.pos += 1;
+        if verdict == Verdict::Kept {
+            b.children.push(child);
+            b.means.extend_from_slice(em);
+            b.means.extend_from_slice(vm);
+            return;
+        }
+        b.report.count(verdict, 1);
+        if verdict.revivable() {
+            self.spare(child, em, vm);
+        }
+    }
+
+    fn spare(&mut self, child: Child, em: &[f64], vm: &[f64]) {
+        let Some(budget) = self.expansion.options.revival else {
+            return;
+        };
+        let spare = &mut self.batch.spare;
+        spare.push((child, [em, vm].concat()));
+        if spare.len() >= budget.saturating_mul(2) {
+            // The best `budget` of a shard hold every one of it the dormant set could keep.
+            spare.sort_by(|a, b| b.0.score.total_cmp(&a.0.score).then(a.0.pos.cmp(&b.0.pos)));
+            spare.truncate(budget);
+            spare.sort_by_key(|(c, _)| c.pos);
+        }
+    }
+}
+
+impl Expansion<'_> {
+    /// Expand `range` of the leaves into `shard.batch`; false when `stop` said so.
+    fn expand_shard(
+        &self,
+        shard: &mut Shard,
+        range: std::ops::Range<usize>,
+        stop: &mut dyn FnMut() -> bool,
+    ) -> bool {
+        let Shard {
+            cursor,
+            scratch,
+            batch,
+        } = shard;
+        batch.clear();
+        cursor.reset(self.tree);
+        for (n, i) in range.enumerate() {
+            if n % INTERRUPT_EVERY == INTERRUPT_EVERY - 1 && stop() {
+                return false;
+            }
+            let leaf = self.leaves[i];
+            cursor.goto_parent(self.tree, leaf);
+            let mut sink = Sink {
+                batch,
+                expansion: self,
+                parent: leaf,
+                pos: (i as u64) << 32,
+            };
+            self.expand_leaf(cursor, leaf, scratch, &mut sink);
+        }
+        true
+    }
+
+    /// Algorithm 1 for one leaf (the cursor at its parent) and each of its departures.
+    fn expand_leaf(
+        &self,
+        cursor: &mut Cursor,
+        leaf: NodeId,
+        scratch: &mut Scratch,
+        sink: &mut Sink<'_, '_>,
+    ) {
+        let node = self.tree.node(leaf);
+        let (v, ll, ext) = (node.vertex, node.log_lik, node.extent);
+        // Most leaves only move: look the departures up without writing the leaf into the
+        // map.
+        let view = cursor.view(self.tree, leaf);
+        let here = view.vertex(v);
+        let (degree, offset) = (here.degree, here.offset);
+        let (slots, n) = self.departures(degree, offset, node.arrival);
+        let departures = &slots[..n];
+        if departures
+            .iter()
+            .all(|&(s, _)| view.slot(s).0 != UNEXPLORED)
+        {
+            for &(s, ln_p) in departures {
+                self.moved(&view, s, ln_p, (ll, ext), scratch, sink);
+            }
+            return;
+        }
+        // An unexplored departure needs the whole map.
+        cursor.apply_leaf(self.tree, leaf);
+        for &(s, ln_p) in departures {
+            let view = cursor.plain_view();
+            if view.slot(s).0 != UNEXPLORED {
+                self.moved(&view, s, ln_p, (ll, ext), scratch, sink);
+                continue;
+            }
+            let at = Departure {
+                v,
+                degree,
+                offset,
+                slot: s,
+                log_lik: ll,
+                ln_p,
+                extent: ext,
+            };
+            self.closures(cursor.map(), &at, scratch, sink);
+        }
+    }
+
+    /// The distinct global slots a leaf at a vertex of `degree` slots from `offset`, arrived
+    /// by local slot `alpha`, departs by, with their log-probabilities. Returns them and how
+    /// many there are.
+    fn departures(&self, degree: u32, offset: u32, alpha: u32) -> ([(u32, f64); 3], usize) {
+        let mut out = [(0, 0.0); 3];
+        let d = i64::from(degree);
+        // Reduce `u` first: `alpha + u` could overflow for extreme offsets.
+        let beta = (i64::from(alpha) + self.inputs.u.rem_euclid(d)) % d;
+        let departures = self.model.departures(degree);
+        for (o, &(shift, ln_p)) in out.iter_mut().zip(departures) {
+            *o = (offset + (beta + shift).rem_euclid(d) as u32, ln_p);
+        }
+        (out, departures.len())
+    }
+
+    /// The one child of a departure by the explored global slot `s`: moved along its edge.
+    fn moved(
+        &self,
+        view: &View<'_>,
+        s: u32,
+        ln_p: f64,
+        (ll, ext): (f64, Extent),
+        scratch: &mut Scratch,
+        sink: &mut Sink<'_, '_>,
+    ) {
+        let (opts, inp, tests) = (self.options, self.inputs, self.tests);
+        sink.made(1);
+        let (t, e) = view.slot(s);
+        let w = view.owner(t);
+        let there = view.vertex(w);
+        if !tests.degree_fits(there.degree) {
+            sink.reject(Verdict::Degree, 1);
+            return;
+        }
+        let edge = view.edge(e);
+        let d2e = opts.edge_noise.d2(inp.z_e, edge.mean, edge.count);
+        let d2v = opts.vertex_noise.d2(inp.z_v, there.mean, there.count);
+        let verdict = tests.gate(d2e).then(tests.gate(d2v));
+        if !tests.worth_making(verdict) {
+            sink.reject(verdict, 1);
+            return;
+        }
+        updated_mean(&mut scratch.edge_mean, edge.mean, inp.z_e, edge.count + 1);
+        updated_mean(
+            &mut scratch.vertex_mean,
+            there.mean,
+            inp.z_v,
+            there.count + 1,
+        );
+        let log_lik = ll
+            + self.model.revisit_edge(d2e, edge.count)
+            + self.model.revisit_vertex(d2v, there.count)
+            + ln_p;
+        let change = Change::Move {
+            edge: e,
+            edge_count: edge.count + 1,
+            vertex_count: there.count + 1,
+        };
+        let spec = sink.spec(w, t - there.offset, ext, log_lik, change);
+        sink.offer(verdict, spec, &scratch.edge_mean, &scratch.vertex_mean);
+    }
+
+    /// The children of an unexplored departure (the leaf written into `map`): a new vertex,
+    /// then a loop closure onto every other unexplored slot (at the leaf's own vertex only
+    /// with self-loops).
+    fn closures(&self, map: &Map, at: &Departure, scratch: &mut Scratch, sink: &mut Sink<'_, '_>) {
+        let (inp, model, ext) = (self.inputs, self.model, at.extent);
+        let spec = sink.spec(
+            ext.vertices,
+            0,
+            Extent {
+                vertices: ext.vertices + 1,
+                edges: ext.edges + 1,
+                slots: ext.slots + inp.degree,
+            },
+            at.log_lik + model.new_edge() + model.new_vertex() + at.ln_p,
+            Change::NewVertex {
+                slot: at.slot,
+                degree: inp.degree,
+            },
+        );
+        sink.offer(Verdict::Kept, spec, inp.z_e, inp.z_v);
+        let unexplored_v = (at.offset..at.offset + at.degree)
+            .filter(|&a| map.twin(a) == UNEXPLORED)
+            .count() as u64;
+        let others_at_v = if self.options.allow_self_loops {
+            unexplored_v - 1
+        } else {
+            0
+        };
+        let candidates = u64::from(map.num_unexplored()) - unexplored_v + others_at_v;
+        sink.made(1 + candidates);
+        // No unexplored slot elsewhere: no closure, and no need to look at every vertex.
+        let made = if candidates == 0 {
+            0
+        } else {
+            self.closures_onto(map, at, scratch, sink)
+        };
+        // Test 1 removes a vertex of another degree whole, without looking at its slots:
+        // its closures are the candidates not made.
+        sink.reject(Verdict::Degree, candidates - made);
+    }
+
+    /// The loop closures of a departure onto the unexplored slots of every vertex of the
+    /// measured degree; returns how many it made.
+    fn closures_onto(
+        &self,
+        map: &Map,
+        at: &Departure,
+        scratch: &mut Scratch,
+        sink: &mut Sink<'_, '_>,
+    ) -> u64 {
+        let (opts, inp, tests) = (self.options, self.inputs, self.tests);
+        let (v, s, ln_p) = (at.v, at.slot, at.ln_p);
+        let extent = Extent {
+            edges: at.extent.edges + 1,
+            ..at.extent
+        };
+        let closure_ll = at.log_lik + self.model.new_edge();
+        let mut made = 0u64;
+        // The departure corner's face, traced when the first closure needs it.
+        let mut faces_ready = false;
+        for x in 0..at.extent.vertices {
+            if x == v && !opts.allow_self_loops {
+                continue;
+            }
+            let dx = map.degree(x);
+            if !tests.degree_fits(dx) {
+                continue;
+            }
+            let off = map.offset(x);
+            // The vertex's fit and new mean are shared by all its slots.
+            let vc = map.vertex_count(x);
+            let mut fit: Option<f64> = None;
+            for sa in off..off + dx {
+                if sa == s || map.twin(sa) != UNEXPLORED {
+                    continue;
+                }
+                made += 1;
+                let d2v = *fit.get_or_insert_with(|| {
+                    let mean = map.vertex_mean(x);
+                    updated_mean(&mut scratch.vertex_mean, mean, inp.z_v, vc + 1);
+                    opts.vertex_noise.d2(inp.z_v, mean, vc)
+                });
+                let verdict = tests.gate(d2v);
+                if !tests.worth_making(verdict) {
+                    sink.reject(verdict, 1);
+                    continue;
+                }
+                if tests.planarity {
+                    if !faces_ready {
+                        scratch.faces.mark_corner(map, s);
+                        faces_ready = true;
+                    }
+                    if !scratch.faces.joinable(map, sa) {
+                        sink.reject(verdict.then(Verdict::Planarity), 1);
+                        continue;
+                    }
+                }
+                let change = Change::Closure {
+                    slot: s,
+                    twin: sa,
+                    vertex_count: vc + 1,
+                };
+                let log_lik = closure_ll + self.model.revisit_vertex(d2v, vc) + ln_p;
+                let spec = sink.spec(x, sa - off, extent, log_lik, change);
+                sink.offer(verdict, spec, inp.z_e, &scratch.vertex_mean);
+            }
+        }
+        made
+    }
+}
+
+impl Tracker {
+    /// Expand every leaf into `shards`: on this thread for small steps, else in contiguous
+    /// shards on the thread pool while this thread watches `interrupted`.
+    pub(super) fn expand_all(
+        &self,
+        shards: &mut Vec<Shard>,
+        model: &StepModel,
+        tests: &Tests,
+        inputs: &Inputs<'_>,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<()> {
+        let n = self.leaves.len();
+        let threads = self.threads();
+        let expansion = Expansion {
+            tree: &self.tree,
+            options: &self.options,
+            model,
+            tests,
+            inputs,
+            leaves: &self.leaves,
+        };
+        let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
+            1
+        } else {
+            (threads * 4).min(n / (PARALLEL_MIN_LEAVES / 4))
+        };
+        shards.truncate(count);
+        while shards.len() < count {
+            shards.push(Shard::new(&self.tree, inputs.z_e.len(), self.d_v));
+        }
+        let done = if count == 1 {
+            expansion.expand_shard(&mut shards[0], 0..n, &mut || interrupted())
+        } else {
+            self.expand_parallel(&expansion, shards, threads, interrupted)
+        };
+        done.then_some(())
+            .ok_or(Error::Interrupted { step: self.k + 1 })
+    }
+
+    /// Expand the shards on the thread pool; false when `interrupted` said stop.
+    fn expand_parallel(
+        &self,
+        expansion: &Expansion<'_>,
+        shards: &mut [Shard],
+        threads: usize,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> bool {
+        let (n, count) = (self.leaves.len(), shards.len());
+        let bounds = |r: usize| r * n / count..(r + 1) * n / count;
+        let pool = self.workers.pool.get_or_init(|| {
+            Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("a thread pool can be built"),
+            )
+        });
+        let stop = &AtomicBool::new(false);
+        let (tx, rx) = mpsc::channel();
+        // The pool works while this thread watches `interrupted`, which may only be asked
+        // here (it may need the caller's thread, as Python's signal check does).
+        std::thread::scope(|s| {
+            s.spawn(move || {
+                use rayon::prelude::*;
+                let done = pool.install(|| {
+                    shards.par_iter_mut().enumerate().all(|(r, shard)| {
+                        let mut check = || stop.load(Ordering::Relaxed);
+                        expansion.expand_shard(shard, bounds(r), &mut check)
+                    })
+                });
+                // The receiver waits for this; it cannot be gone.
+                let _ = tx.send(done);
+            });
+            loop {
+                match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(done) => break done,
+                    Err(mpsc::RecvTimeoutError::Disconnected) => {
+                        panic!("an expansion thread stopped without its result")
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        if !stop.load(Ordering::Relaxed) && interrupted() {
+                            stop.store(true, Ordering::Relaxed);
+                        }
+                    }
+                }
+            }
+        })
+    }
+
+    /// Threads a large step's expansion uses.
+    fn threads(&self) -> usize {
+        match self.options.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+    }
+}
+
+/// `mu + (z - mu) / count`, the running mean after the `count`-th measurement.
+#[inline]
+fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
+    let c = f64::from(count);
+    for ((o, m), x) in out.iter_mut().zip(mu).zip(z) {
+        *o = m + (x - m) / c;
+    }
+}

@@ -1,0 +1,236 @@
+//! The serial half of a pass: the children's posteriors (MODEL.md 5), the posterior test
+//! (4.4), the limit and the renormalisation ([`select`], shared with the collapse
+//! revival), and the commit of the survivors into the tree.
+
+use super::expand::{Child, ChildBatch};
+use super::prune::{Tests, Verdict};
+use super::revival::Candidate;
+use super::{Failure, Lost, Passed, StepReport, Tracker};
+use crate::error::Error;
+use crate::options::OnLimit;
+use crate::scoring::{log_normalise, Normaliser};
+use crate::tree::NodeId;
+
+/// The normaliser of a pass's scores (MODEL.md 5: log L - N log k, normalised over every
+/// child that passed tests 1-3, including those already known to fail test 4; summed in
+/// leaf order), or why there is none.
+fn normaliser(batches: &[&ChildBatch]) -> Result<Normaliser, &'static str> {
+    if batches.iter().all(|b| b.scores.is_empty()) {
+        return Err("every child failed the degree, gate or planarity test");
+    }
+    Normaliser::of(|| batches.iter().flat_map(|b| b.scores.iter().copied()))
+        .ok_or("every hypothesis has zero likelihood")
+}
+
+/// What survives a selection: the kept items in their order, with their log-posteriors
+/// normalised over them.
+pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
+
+/// The selection of a step's hypotheses, in their order, with their log-posteriors: the
+/// posterior test when `posterior` is given, then the limit, then renormalisation when
+/// anything was removed or, unless `complete`, the log-posteriors were normalised over a
+/// set larger than `items`. Every removed item is handed to `reject` with its
+/// log-posterior and verdict, in order; `Err((n, max))` when `n > max` items passed the
+/// posterior test and the limit says raise.
+///
+/// A pass selects its children this way with its `on_limit`. The collapse revival
+/// (`revival`) selects the step's leaves merged with the replayed ones without a posterior
+/// test (each passed its own pass's) and always keeps the best: it adds to a step that
+/// already completed, so it never fails it.
+pub(super) fn select<T: Copy>(
+    items: impl Iterator<Item = (T, f64)>,
+    complete: bool,
+    posterior: Option<&Tests>,
+    limit: Option<(usize, OnLimit)>,
+    mut reject: impl FnMut(T, f64, Verdict),
+) -> Result<Selected<T>, (usize, usize)> {
+    let mut kept = Vec::new();
+    let mut posts = Vec::new();
+    let mut renormalise = !complete;
+    for (item, p) in items {
+        match posterior.map_or(Verdict::Kept, |t| t.posterior(p)) {
+            Verdict::Kept => {
+                kept.push(item);
+                posts.push(p);
+            }
+            removed => {
+                renormalise = true;
+                reject(item, p, removed);
+            }
+        }
+    }
+    if kept.is_empty() {
+        return Ok((kept, posts));
+    }
+    if let Some((max, on_limit)) = limit.filter(|&(max, _)| kept.len() > max) {
+        if on_limit == OnLimit::Raise {
+            return Err((kept.len(), max));
+        }
+        let keep = keep_best(&posts, max);
+        let (mut best, mut best_posts) = (Vec::with_capacity(max), Vec::with_capacity(max));
+        for ((item, p), keep) in kept.into_iter().zip(posts).zip(keep) {
+            if keep {
+                best.push(item);
+                best_posts.push(p);
+            } else {
+                reject(item, p, Verdict::Limit);
+            }
+        }
+        (kept, posts, renormalise) = (best, best_posts, true);
+    }
+    if renormalise {
+        posts = log_normalise(&posts).expect("the best survivor has a finite log");
+    }
+    Ok((kept, posts))
+}
+
+/// Indices of `posts`, most probable first; ties keep their order.
+pub(super) fn ranked(posts: &[f64]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..posts.len()).collect();
+    order.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
+    order
+}
+
+/// Which of `posts` are among the `max` most probable; ties rank in order.
+fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
+    let mut keep = vec![false; posts.len()];
+    for i in ranked(posts).into_iter().take(max) {
+        keep[i] = true;
+    }
+    keep
+}
+
+impl Tracker {
+    /// The serial half of a pass: normalise the children's scores, select the survivors,
+    /// and write them and the kept dormant branches into the tree.
+    pub(super) fn settle(
+        &mut self,
+        k: usize,
+        tests: &Tests,
+        batches: &[&ChildBatch],
+    ) -> std::result::Result<Passed, Failure> {
+        let mut report = StepReport {
+            step: k,
+            ..StepReport::default()
+        };
+        for b in batches {
+            report.add_counts(&b.report);
+        }
+        // A failed pass keeps nothing: its children have no normaliser to be scored with.
+        let lost = |reason: &str, report| {
+            let error = Error::TrackingLost {
+                step: k,
+                reason: reason.to_string(),
+            };
+            Failure::Lost(Box::new(Lost { error, report }))
+        };
+        let normaliser = match normaliser(batches) {
+            Ok(n) => n,
+            Err(reason) => return Err(lost(reason, report)),
+        };
+        let mut candidates = Vec::new();
+        let selected =
+            self.select_children(batches, normaliser, tests, &mut report, &mut candidates);
+        let (survivors, posts) = match selected {
+            Ok(s) if s.0.is_empty() => {
+                return Err(lost("the posterior test removed every hypothesis", report));
+            }
+            Ok(s) => s,
+            Err((leaves, max)) => {
+                let error = Error::LimitExceeded {
+                    step: k,
+                    leaves,
+                    max,
+                };
+                return Err(Failure::Error(error));
+            }
+        };
+        // Nothing below can fail.
+        let (leaves, best_gain) = self.commit(k, batches, &survivors, candidates);
+        report.leaves = leaves.len() as u64;
+        self.set_leaves(leaves, posts);
+        self.k = k;
+        Ok(Passed { report, best_gain })
+    }
+
+    /// The children of a pass that [`select`] keeps, as (batch, index in it), with their
+    /// log-posteriors. Those it removes are counted in `report` and, with revival, join
+    /// the children the expansion set aside as `candidates`.
+    fn select_children(
+        &self,
+        batches: &[&ChildBatch],
+        normaliser: Normaliser,
+        tests: &Tests,
+        report: &mut StepReport,
+        candidates: &mut Vec<Candidate>,
+    ) -> Result<Selected<(usize, usize)>, (usize, usize)> {
+        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        let revival = self.options.revival.is_some();
+        if revival {
+            for (child, means) in batches.iter().flat_map(|b| &b.spare) {
+                let p = normaliser.log_posterior(child.score);
+                candidates.push(Candidate::of_child(child, means, p));
+            }
+        }
+        let children = batches.iter().enumerate().flat_map(|(bi, b)| {
+            let posterior =
+                move |(i, c): (usize, &Child)| ((bi, i), normaliser.log_posterior(c.score));
+            b.children.iter().enumerate().map(posterior)
+        });
+        // The expansion built only children that may pass the posterior test.
+        let scored: usize = batches.iter().map(|b| b.scores.len()).sum();
+        let built: usize = batches.iter().map(|b| b.children.len()).sum();
+        let limit = self
+            .options
+            .max_hypotheses
+            .map(|m| (m, self.options.on_limit));
+        let reject = |(bi, i): (usize, usize), p, verdict| {
+            report.count(verdict, 1);
+            if revival {
+                let b: &ChildBatch = batches[bi];
+                candidates.push(Candidate::of_child(
+                    &b.children[i],
+                    b.means_of(i, stride),
+                    p,
+                ));
+            }
+        };
+        select(children, built == scored, Some(tests), limit, reject)
+    }
+
+    /// Write the survivors into the tree, the candidates into the dormant set, and release
+    /// the old leaves left childless. Returns the new leaves and their best log-likelihood
+    /// gain.
+    fn commit(
+        &mut self,
+        k: usize,
+        batches: &[&ChildBatch],
+        survivors: &[(usize, usize)],
+        mut candidates: Vec<Candidate>,
+    ) -> (Vec<NodeId>, f64) {
+        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        let mut leaves = Vec::with_capacity(survivors.len());
+        let mut best_gain = f64::NEG_INFINITY;
+        for &(bi, i) in survivors {
+            let b = batches[bi];
+            let child = &b.children[i];
+            let gain = child.spec.log_lik - self.tree.node(child.spec.parent).log_lik;
+            best_gain = best_gain.max(gain);
+            let spec = child.spec.clone();
+            leaves.push(self.tree.add_child(spec, b.means_of(i, stride)));
+        }
+        candidates.sort_by_key(|c| c.pos);
+        self.admit(candidates, k);
+        self.abandon_leaves();
+        (leaves, best_gain)
+    }
+
+    /// Make `leaves` (in tree order, with their log-posteriors) the current leaves, and fold
+    /// the chains above them and the dormant branches.
+    pub(super) fn set_leaves(&mut self, leaves: Vec<NodeId>, log_post: Vec<f64>) {
+        let dormant: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
+        self.tree.fold_chains(leaves.iter().copied().chain(dormant));
+        self.leaves = leaves;
+        self.log_post = log_post;
+    }
+}
