@@ -1,5 +1,5 @@
 //! Multi-hypothesis topological SLAM on edge-ordered graphs, after Tully, Kantor, Choset and
-//! Werner (IROS 2009), as fixed by the project's MODEL.md.
+//! Werner (IROS 2009), as fixed by the project's docs/model.md.
 //!
 //! The [`Tracker`] keeps a tree of hypotheses (map + state), expands every leaf per step
 //! (Algorithm 1), scores children recursively and prunes them by degree, gate, edge-ordered
@@ -19,6 +19,6 @@ mod tree;
 pub use error::{Error, Result};
 pub use map::{Rotation, Snapshot, UNEXPLORED};
 pub use noise::Noise;
-pub use scoring::{Gaussian, Likelihood};
+pub use scoring::{Gaussian, Likelihood, NewPlace, Prior};
 pub use tracker::{Hypothesis, OnLimit, Options, StepReport, Tracker};
 pub use tree::Memory;

@@ -4,7 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::noise::Noise;
-use crate::scoring::{Gaussian, Likelihood};
+use crate::scoring::{Gaussian, Likelihood, NewPlace, Prior};
 
 /// Largest degree accepted for a vertex: corridors meeting at one place, not an allocation
 /// request.
@@ -34,6 +34,11 @@ pub struct Options {
     pub revival: Option<usize>,
     /// Also revive when the best leaf's log-likelihood gain in a step is below `-collapse`.
     pub collapse: Option<f64>,
+    /// The prior over maps; BIC as in the paper.
+    pub prior: Prior,
+    /// Drop the least probable leaves while the posterior mass dropped in a step stays at
+    /// most this; 0 disables it.
+    pub prune_mass: f64,
     /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
     /// on it, so checkpoints do not record it.
     pub threads: usize,
@@ -66,6 +71,8 @@ impl Options {
             likelihood: Likelihood::Paper,
             revival: None,
             collapse: None,
+            prior: Prior::Bic,
+            prune_mass: 0.0,
             threads: 0,
         }
     }
@@ -111,6 +118,25 @@ impl Options {
                 return Err(Error::invalid(
                     "collapse",
                     format!("is a log-likelihood drop, finite and > 0, and needs revival (the dormant branches it revives); got {c}{}", if self.revival.is_none() { " without revival" } else { "" }),
+                ));
+            }
+        }
+        let m = self.prune_mass;
+        if !(0.0..1.0).contains(&m) {
+            return Err(Error::invalid(
+                "prune_mass",
+                format!("is the posterior mass a step may drop and must be in [0, 1) (0 disables it); got {m}"),
+            ));
+        }
+        if let Prior::Arrival { new_place } = self.prior {
+            let ok = match new_place {
+                NewPlace::Fixed(p) => p > 0.0 && p < 1.0,
+                NewPlace::Learned { a, b } => a > 0.0 && b > 0.0 && a.is_finite() && b.is_finite(),
+            };
+            if !ok {
+                return Err(Error::invalid(
+                    "new_place",
+                    format!("is a probability in (0, 1), or (a, b) Beta pseudo-counts, finite and > 0; got {new_place:?}"),
                 ));
             }
         }

@@ -1,6 +1,7 @@
-//! Scoring (MODEL.md section 5), the one place a score is formed: the likelihood's
-//! increments ([`StepModel`]), the BIC prior ([`score`]), the priors of the predictive
-//! likelihood, and log-space normalisation ([`Normaliser`]).
+//! Scoring (docs/model.md sections 5, 8.3 and 8.7), the one place a score is formed: the
+//! likelihood's increments ([`StepModel`]), the map prior ([`MapPrior`]: BIC, none, or the
+//! arrival prior's decisions), the priors of the predictive likelihood, and log-space
+//! normalisation ([`Normaliser`]).
 
 use crate::map::Extent;
 use crate::noise::Noise;
@@ -9,16 +10,92 @@ use crate::options::Options;
 /// `log(2 pi)`.
 const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
-/// The score of a hypothesis (MODEL.md 5): its log-likelihood with the BIC prior,
-/// `log L - N log k` for `N` vertices after step `k`, given `ln_k = log k`.
-#[inline]
-pub(crate) fn score(log_lik: f64, vertices: u32, ln_k: f64) -> f64 {
-    log_lik - f64::from(vertices) * ln_k
+/// The prior over maps (docs/model.md 5.4, 8.7).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Prior {
+    /// The paper's BIC, `-N log k`.
+    Bic,
+    /// No prior: the posterior is the normalised likelihood.
+    None,
+    /// The arrival prior: a new place with probability `p`, else one of the compatible
+    /// open slots, summed over the map's decisions.
+    Arrival { new_place: NewPlace },
+}
+
+/// The arrival prior's probability of a new place.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum NewPlace {
+    /// Given.
+    Fixed(f64),
+    /// Learned: the Beta-Bernoulli predictive with pseudo-counts `a` (new) and `b` (closed).
+    Learned { a: f64, b: f64 },
+}
+
+impl Default for NewPlace {
+    fn default() -> Self {
+        NewPlace::Learned { a: 1.0, b: 1.0 }
+    }
+}
+
+/// The map prior at one step: `log p(G)` of a hypothesis from its size and the sum of its
+/// arrival decisions' logs (`log_arrival`, 0 unless the prior is the arrival prior).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct MapPrior {
+    prior: Prior,
+    ln_k: f64,
+}
+
+impl MapPrior {
+    pub fn new(prior: Prior, k: usize) -> Self {
+        MapPrior {
+            prior,
+            ln_k: (k as f64).ln(),
+        }
+    }
+
+    #[inline]
+    pub fn log_prior(&self, vertices: u32, log_arrival: f64) -> f64 {
+        match self.prior {
+            // `l + -(N ln k)` is `l - N ln k` to the bit.
+            Prior::Bic => -(f64::from(vertices) * self.ln_k),
+            Prior::None => 0.0,
+            Prior::Arrival { .. } => log_arrival,
+        }
+    }
+
+    /// The score of a hypothesis: `log L + log p(G)`, normalised over the step later.
+    #[inline]
+    pub fn score(&self, log_lik: f64, vertices: u32, log_arrival: f64) -> f64 {
+        log_lik + self.log_prior(vertices, log_arrival)
+    }
+
+    /// The arrival prior's `(log P(new vertex), log P(one closure))` for a departure by an
+    /// unexplored slot from a map of `extent` with `compatible` closures the degree test
+    /// keeps; `None` under the other priors. With no compatible closure the new vertex is
+    /// certain.
+    #[inline]
+    pub fn arrival(&self, extent: Extent, compatible: u64) -> Option<(f64, f64)> {
+        let Prior::Arrival { new_place } = self.prior else {
+            return None;
+        };
+        if compatible == 0 {
+            return Some((0.0, f64::NEG_INFINITY));
+        }
+        let p = match new_place {
+            NewPlace::Fixed(p) => p,
+            NewPlace::Learned { a, b } => {
+                // Every edge was made by one decision: N - 1 new vertices, the rest closures.
+                let new = f64::from(extent.vertices) - 1.0;
+                (a + new) / (a + b + f64::from(extent.edges))
+            }
+        };
+        Some((p.ln(), (1.0 - p).ln() - (compatible as f64).ln()))
+    }
 }
 
 /// What scoring the children of one step needs beyond their own statistics.
 pub(crate) struct StepModel {
-    pub ln_k: f64,
+    pub prior: MapPrior,
     /// The predictive likelihood's terms; `None` for the paper's.
     edge: Option<Terms>,
     vertex: Option<Terms>,
@@ -69,7 +146,7 @@ impl StepModel {
         moments: (&[Moments], &[Moments]),
     ) -> Self {
         let mut model = StepModel {
-            ln_k: (k as f64).ln(),
+            prior: MapPrior::new(options.prior, k),
             edge: None,
             vertex: None,
             departures: departures(options.p_slip),
@@ -103,10 +180,10 @@ impl StepModel {
         &table[..*n]
     }
 
-    /// A child's [`score`] at this step.
+    /// A child's score at this step ([`MapPrior::score`]).
     #[inline]
-    pub fn score(&self, log_lik: f64, extent: Extent) -> f64 {
-        score(log_lik, extent.vertices, self.ln_k)
+    pub fn score(&self, log_lik: f64, log_arrival: f64, extent: Extent) -> f64 {
+        self.prior.score(log_lik, extent.vertices, log_arrival)
     }
 
     /// The increment of a revisited edge with `count` earlier measurements at `d2`.

@@ -6,7 +6,7 @@ use super::codec::corrupt;
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {

@@ -41,6 +41,7 @@ pub(super) fn encode_tree(tree: &Tree, out: &mut Encoder) -> HashMap<usize, u32>
             out.u32(v);
         }
         out.f64(n.log_lik);
+        out.f64(n.log_arrival);
         encode_change(n.change(), || tree.fresh_means(id), out);
     }
     order
@@ -123,6 +124,7 @@ pub(super) fn decode_tree(input: &mut Decoder<'_>, d_v: usize) -> Result<(Tree, 
             slots: f[4],
         };
         let log_lik = input.f64()?;
+        let log_arrival = input.f64()?;
         let change = decode_change(input, extent, d_e, d_v)?;
         let mut fresh_means = None;
         if !matches!(change, Change::Merged(_)) {
@@ -135,7 +137,7 @@ pub(super) fn decode_tree(input: &mut Decoder<'_>, d_v: usize) -> Result<(Tree, 
         if f[0] >= extent.vertices {
             return Err(input.fail("a node's vertex is outside its map"));
         }
-        let node = Node::new(parent, f[0], f[1], extent, log_lik, change);
+        let node = Node::new(parent, f[0], f[1], extent, (log_lik, log_arrival), change);
         ids.push(tree.insert(node, fresh_means.as_deref()));
     }
     Ok((tree, ids))

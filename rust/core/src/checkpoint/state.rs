@@ -7,7 +7,7 @@ use super::nodes::{decode_tree, encode_tree};
 use super::validate::{check_history, check_tips};
 use crate::error::Result;
 use crate::noise::Noise;
-use crate::scoring::{Gaussian, Likelihood};
+use crate::scoring::{Gaussian, Likelihood, NewPlace, Prior};
 use crate::tracker::{Dormant, History, OnLimit, Options, Tracker, Workers};
 use crate::tree::NodeId;
 
@@ -115,6 +115,25 @@ fn encode_options(out: &mut Encoder, o: &Options) {
     out.u64(o.revival.unwrap_or(0) as u64);
     out.u8(u8::from(o.collapse.is_some()));
     out.f64(o.collapse.unwrap_or(0.0));
+    let (prior, new_place) = match o.prior {
+        Prior::Bic => (0, NewPlace::default()),
+        Prior::None => (1, NewPlace::default()),
+        Prior::Arrival { new_place } => (2, new_place),
+    };
+    out.u8(prior);
+    match new_place {
+        NewPlace::Fixed(p) => {
+            out.u8(0);
+            out.f64(p);
+            out.f64(0.0);
+        }
+        NewPlace::Learned { a, b } => {
+            out.u8(1);
+            out.f64(a);
+            out.f64(b);
+        }
+    }
+    out.f64(o.prune_mass);
 }
 
 /// Options from [`encode_options`], validated as [`crate::Tracker::new`] validates them.
@@ -155,6 +174,25 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize) -> Result<Options> {
     let revival = input.u64()?;
     let has_collapse = input.u8()? != 0;
     let collapse = input.f64()?;
+    let prior = input.u8()?;
+    let new_place = match input.u8()? {
+        0 => NewPlace::Fixed(input.f64()?),
+        1 => NewPlace::Learned {
+            a: input.f64()?,
+            b: input.f64()?,
+        },
+        _ => return Err(input.fail("unknown new_place")),
+    };
+    if matches!(new_place, NewPlace::Fixed(_)) {
+        input.f64()?;
+    }
+    let prior = match prior {
+        0 => Prior::Bic,
+        1 => Prior::None,
+        2 => Prior::Arrival { new_place },
+        _ => return Err(input.fail("unknown prior")),
+    };
+    let prune_mass = input.f64()?;
     let options = Options {
         edge_noise,
         vertex_noise,
@@ -169,6 +207,8 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize) -> Result<Options> {
         likelihood,
         revival: has_revival.then_some(revival as usize),
         collapse: has_collapse.then_some(collapse),
+        prior,
+        prune_mass,
         threads,
     };
     options.validate().map_err(|e| input.fail(&e.to_string()))?;

@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::map::{Extent, Map, UNEXPLORED};
 use crate::options::Options;
 use crate::planarity::Faces;
-use crate::scoring::StepModel;
+use crate::scoring::{Prior, StepModel};
 use crate::tree::{Change, ChildSpec, Cursor, NodeId, Tree, View};
 
 /// How many leaves an expansion handles between two looks at its interrupt flag.
@@ -142,8 +142,9 @@ struct Departure {
     offset: u32,
     /// The departure's global slot.
     slot: u32,
-    /// The leaf's log-likelihood and the departure's log-probability.
+    /// The leaf's log-likelihood and arrival log-prior, and the departure's log-probability.
     log_lik: f64,
+    log_arrival: f64,
     ln_p: f64,
     extent: Extent,
 }
@@ -164,7 +165,7 @@ impl Sink<'_, '_> {
         vertex: u32,
         arrival: u32,
         extent: Extent,
-        log_lik: f64,
+        (log_lik, log_arrival): (f64, f64),
         change: Change,
     ) -> ChildSpec {
         ChildSpec {
@@ -173,6 +174,7 @@ impl Sink<'_, '_> {
             arrival,
             extent,
             log_lik,
+            log_arrival,
             change,
         }
     }
@@ -196,7 +198,10 @@ impl Sink<'_, '_> {
     /// match on a known verdict folds away (the hot path's instructions are ~1% fewer).
     #[inline(always)]
     fn offer(&mut self, verdict: Verdict, spec: ChildSpec, em: &[f64], vm: &[f64]) {
-        let score = self.expansion.model.score(spec.log_lik, spec.extent);
+        let score = self
+            .expansion
+            .model
+            .score(spec.log_lik, spec.log_arrival, spec.extent);
         let b = &mut *self.batch;
         let verdict = match verdict {
             Verdict::Kept => {
@@ -280,7 +285,7 @@ impl Expansion<'_> {
         sink: &mut Sink<'_, '_>,
     ) {
         let node = self.tree.node(leaf);
-        let (v, ll, ext) = (node.vertex, node.log_lik, node.extent);
+        let (v, ll, ext) = (node.vertex, (node.log_lik, node.log_arrival), node.extent);
         // Most leaves only move: look the departures up without writing the leaf into the
         // map.
         let view = cursor.view(self.tree, leaf);
@@ -310,7 +315,8 @@ impl Expansion<'_> {
                 degree,
                 offset,
                 slot: s,
-                log_lik: ll,
+                log_lik: ll.0,
+                log_arrival: ll.1,
                 ln_p,
                 extent: ext,
             };
@@ -339,7 +345,7 @@ impl Expansion<'_> {
         view: &View<'_>,
         s: u32,
         ln_p: f64,
-        (ll, ext): (f64, Extent),
+        ((ll, log_arrival), ext): ((f64, f64), Extent),
         scratch: &mut Scratch,
         sink: &mut Sink<'_, '_>,
     ) {
@@ -376,7 +382,7 @@ impl Expansion<'_> {
             edge_count: edge.count + 1,
             vertex_count: there.count + 1,
         };
-        let spec = sink.spec(w, t - there.offset, ext, log_lik, change);
+        let spec = sink.spec(w, t - there.offset, ext, (log_lik, log_arrival), change);
         sink.offer(verdict, spec, &scratch.edge_mean, &scratch.vertex_mean);
     }
 
@@ -385,6 +391,13 @@ impl Expansion<'_> {
     /// with self-loops).
     fn closures(&self, map: &Map, at: &Departure, scratch: &mut Scratch, sink: &mut Sink<'_, '_>) {
         let (inp, model, ext) = (self.inputs, self.model, at.extent);
+        // The arrival prior's decision (docs/model.md 8.7): counted only when it is on.
+        let (ln_new, ln_close) = if matches!(self.options.prior, Prior::Arrival { .. }) {
+            let compatible = self.compatible_closures(map, at);
+            model.prior.arrival(ext, compatible).expect("the arrival prior is on")
+        } else {
+            (0.0, 0.0)
+        };
         let spec = sink.spec(
             ext.vertices,
             0,
@@ -393,7 +406,10 @@ impl Expansion<'_> {
                 edges: ext.edges + 1,
                 slots: ext.slots + inp.degree,
             },
-            at.log_lik + model.new_edge() + model.new_vertex() + at.ln_p,
+            (
+                at.log_lik + model.new_edge() + model.new_vertex() + at.ln_p,
+                at.log_arrival + ln_new,
+            ),
             Change::NewVertex {
                 slot: at.slot,
                 degree: inp.degree,
@@ -414,11 +430,28 @@ impl Expansion<'_> {
         let made = if candidates == 0 {
             0
         } else {
-            self.closures_onto(map, at, scratch, sink)
+            self.closures_onto(map, at, at.log_arrival + ln_close, scratch, sink)
         };
         // Test 1 removes a vertex of another degree whole, without looking at its slots:
         // its closures are the candidates not made.
         sink.reject(Verdict::Degree, candidates - made);
+    }
+
+    /// The loop closures Algorithm 1 enumerates for a departure and the degree test keeps:
+    /// the arrival prior's compatible open slots.
+    fn compatible_closures(&self, map: &Map, at: &Departure) -> u64 {
+        let mut n = 0;
+        for x in 0..at.extent.vertices {
+            let dx = map.degree(x);
+            if (x == at.v && !self.options.allow_self_loops) || !self.tests.degree_fits(dx) {
+                continue;
+            }
+            let off = map.offset(x);
+            n += (off..off + dx)
+                .filter(|&sa| sa != at.slot && map.twin(sa) == UNEXPLORED)
+                .count() as u64;
+        }
+        n
     }
 
     /// The loop closures of a departure onto the unexplored slots of every vertex of the
@@ -427,6 +460,7 @@ impl Expansion<'_> {
         &self,
         map: &Map,
         at: &Departure,
+        log_arrival: f64,
         scratch: &mut Scratch,
         sink: &mut Sink<'_, '_>,
     ) -> u64 {
@@ -483,7 +517,7 @@ impl Expansion<'_> {
                     vertex_count: vc + 1,
                 };
                 let log_lik = closure_ll + self.model.revisit_vertex(d2v, vc) + ln_p;
-                let spec = sink.spec(x, sa - off, extent, log_lik, change);
+                let spec = sink.spec(x, sa - off, extent, (log_lik, log_arrival), change);
                 sink.offer(verdict, spec, inp.z_e, &scratch.vertex_mean);
             }
         }

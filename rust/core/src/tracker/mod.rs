@@ -21,7 +21,7 @@ use crate::error::{Error, Result};
 use crate::map::Snapshot;
 use crate::options::{check_degree, check_vector};
 pub use crate::options::{OnLimit, Options, MAX_DEGREE};
-use crate::scoring::StepModel;
+use crate::scoring::{MapPrior, StepModel};
 use crate::tree::{Cursor, Memory, NodeId, Tree};
 
 use expand::ChildBatch;
@@ -42,6 +42,8 @@ pub struct StepReport {
     pub pruned_gate: u64,
     pub pruned_planarity: u64,
     pub pruned_posterior: u64,
+    /// Leaves dropped by bounded-mass pruning (`prune_mass`).
+    pub pruned_mass: u64,
     /// Leaves cut by `max_hypotheses` (the least probable).
     pub pruned_limit: u64,
     /// Leaves after the step.
@@ -61,6 +63,7 @@ impl StepReport {
         self.pruned_gate += other.pruned_gate;
         self.pruned_planarity += other.pruned_planarity;
         self.pruned_posterior += other.pruned_posterior;
+        self.pruned_mass += other.pruned_mass;
         self.pruned_limit += other.pruned_limit;
     }
 }
@@ -71,6 +74,8 @@ pub struct Hypothesis {
     pub vertex: u32,
     pub arrival_edge: u32,
     pub log_likelihood: f64,
+    /// `log p(G)` at the current step (docs/model.md 5.4, 8.7).
+    pub log_prior: f64,
     pub log_posterior: f64,
     pub map: Snapshot,
 }
@@ -377,6 +382,8 @@ impl Tracker {
             vertex: node.vertex,
             arrival_edge: node.arrival,
             log_likelihood: node.log_lik,
+            log_prior: MapPrior::new(self.options.prior, self.k)
+                .log_prior(node.extent.vertices, node.log_arrival),
             log_posterior,
             map: cursor.map().snapshot(),
         }

@@ -19,6 +19,8 @@ pub(super) enum Verdict {
     Planarity,
     /// Its posterior is below the threshold (4.4).
     Posterior,
+    /// It is among the least probable leaves whose mass bounded-mass pruning drops (8.8).
+    Mass,
     /// It is not among the `max_hypotheses` most probable.
     Limit,
 }
@@ -40,7 +42,10 @@ impl Verdict {
     /// child the gate removed is kept only if the certain tests pass it too.
     #[inline]
     pub(super) fn revivable(self) -> bool {
-        matches!(self, Verdict::Gate | Verdict::Posterior | Verdict::Limit)
+        matches!(
+            self,
+            Verdict::Gate | Verdict::Posterior | Verdict::Mass | Verdict::Limit
+        )
     }
 }
 
@@ -53,6 +58,7 @@ impl StepReport {
             Verdict::Gate => &mut self.pruned_gate,
             Verdict::Planarity => &mut self.pruned_planarity,
             Verdict::Posterior => &mut self.pruned_posterior,
+            Verdict::Mass => &mut self.pruned_mass,
             Verdict::Limit => &mut self.pruned_limit,
         };
         *counter += n;
@@ -69,6 +75,8 @@ pub(super) struct Tests {
     pub revival: bool,
     /// `log tau`; `-inf` when the posterior test is off.
     ln_tau: f64,
+    /// The posterior mass a step may drop from its least probable leaves (0: off).
+    pub prune_mass: f64,
 }
 
 impl Tests {
@@ -85,6 +93,7 @@ impl Tests {
             } else {
                 f64::NEG_INFINITY
             },
+            prune_mass: options.prune_mass,
         }
     }
 

@@ -7,7 +7,7 @@ use super::select::select;
 use super::{Failure, Lost, Passed, StepReport, Tracker};
 use crate::error::Result;
 use crate::options::OnLimit;
-use crate::scoring::{log_normalise, score};
+use crate::scoring::{log_normalise, MapPrior};
 use crate::tree::{ChildSpec, NodeId};
 
 /// A branch a risky test dropped, kept for revival.
@@ -79,12 +79,12 @@ impl Tracker {
         let at_k = dormant.iter().filter(|d| d.step == k).map(|d| d.node);
         let replayed = std::mem::take(&mut self.leaves);
         let leaves: Vec<NodeId> = own.into_iter().chain(replayed).chain(at_k).collect();
-        let ln_k = (k as f64).ln();
+        let prior = MapPrior::new(self.options.prior, k);
         let scores: Vec<f64> = leaves
             .iter()
             .map(|&l| {
                 let n = self.tree.node(l);
-                score(n.log_lik, n.extent.vertices, ln_k)
+                prior.score(n.log_lik, n.extent.vertices, n.log_arrival)
             })
             .collect();
         let posts = log_normalise(&scores).expect("the best leaf has a finite log");

@@ -27,7 +27,8 @@ fn normaliser(batches: &[&ChildBatch]) -> Result<Normaliser, &'static str> {
 pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
 
 /// The selection of a step's hypotheses, in their order, with their log-posteriors: the
-/// posterior test when `posterior` is given, then the limit, then renormalisation when
+/// posterior test and bounded-mass pruning when `posterior` is given, then the limit, then
+/// renormalisation when
 /// anything was removed or, unless `complete`, the log-posteriors were normalised over a
 /// set larger than `items`. Every removed item is handed to `reject` with its
 /// log-posterior and verdict, in order; `Err((n, max))` when `n > max` items passed the
@@ -62,6 +63,21 @@ pub(super) fn select<T: Copy>(
     if kept.is_empty() {
         return Ok((kept, posts));
     }
+    if let Some(eps) = posterior.map(|t| t.prune_mass).filter(|&e| e > 0.0) {
+        let drop = least_probable(&posts, eps);
+        if drop.iter().any(|&d| d) {
+            let (mut rest, mut rest_posts) = (Vec::new(), Vec::new());
+            for ((item, p), drop) in kept.into_iter().zip(posts).zip(drop) {
+                if drop {
+                    reject(item, p, Verdict::Mass);
+                } else {
+                    rest.push(item);
+                    rest_posts.push(p);
+                }
+            }
+            (kept, posts, renormalise) = (rest, rest_posts, true);
+        }
+    }
     if let Some((max, on_limit)) = limit.filter(|&(max, _)| kept.len() > max) {
         if on_limit == OnLimit::Raise {
             return Err((kept.len(), max));
@@ -82,6 +98,25 @@ pub(super) fn select<T: Copy>(
         posts = log_normalise(&posts).expect("the best survivor has a finite log");
     }
     Ok((kept, posts))
+}
+
+/// Which of `posts` bounded-mass pruning drops (docs/model.md 8.8): the least probable
+/// (ties: the later first) while their mass, renormalised over `posts`, stays at most
+/// `eps`. Summed in that order, so the choice does not depend on the thread count.
+fn least_probable(posts: &[f64], eps: f64) -> Vec<bool> {
+    let mut drop = vec![false; posts.len()];
+    let Some(n) = Normaliser::of(|| posts.iter().copied()) else {
+        return drop;
+    };
+    let mut mass = 0.0;
+    for i in ranked(posts).into_iter().rev() {
+        mass += n.log_posterior(posts[i]).exp();
+        if mass > eps {
+            break;
+        }
+        drop[i] = true;
+    }
+    drop
 }
 
 /// Indices of `posts`, most probable first; ties keep their order.

@@ -32,6 +32,9 @@ pub struct Node {
     /// Sizes of this node's map.
     pub extent: Extent,
     pub log_lik: f64,
+    /// The sum of the logs of the map's arrival decisions (docs/model.md 8.7; 0 unless the
+    /// arrival prior is on).
+    pub log_arrival: f64,
     change: Change,
 }
 
@@ -42,7 +45,7 @@ impl Node {
         vertex: u32,
         arrival: u32,
         extent: Extent,
-        log_lik: f64,
+        (log_lik, log_arrival): (f64, f64),
         change: Change,
     ) -> Self {
         Node {
@@ -52,6 +55,7 @@ impl Node {
             arrival,
             extent,
             log_lik,
+            log_arrival,
             change,
         }
     }
@@ -102,6 +106,7 @@ pub(crate) struct ChildSpec {
     pub arrival: u32,
     pub extent: Extent,
     pub log_lik: f64,
+    pub log_arrival: f64,
     pub change: Change,
 }
 
@@ -125,7 +130,7 @@ impl Tree {
             slots: degree,
         };
         let mut tree = Tree::empty(d_e, d_v);
-        let root = Node::new(None, 0, 0, extent, 0.0, Change::Merged(Box::new(delta)));
+        let root = Node::new(None, 0, 0, extent, (0.0, 0.0), Change::Merged(Box::new(delta)));
         tree.insert(root, None);
         tree
     }
@@ -229,7 +234,7 @@ impl Tree {
             spec.vertex,
             spec.arrival,
             spec.extent,
-            spec.log_lik,
+            (spec.log_lik, spec.log_arrival),
             spec.change,
         );
         self.insert(node, Some(means))
