@@ -149,16 +149,14 @@ def read_carmen(path, *, max_range: float | None = None) -> Recording:
     text = _read_text(path)
     params: dict[str, str] = {}
     odom_poses, odom_times, odom_rebase = [], [], []
-    odom_before = {"FLASER": [], "ROBOTLASER1": []}  # ODOM lines before each scan
-    scans = {"FLASER": [], "ROBOTLASER1": []}
+    odom_before: dict[str, list[int]] = {"FLASER": [], "ROBOTLASER1": []}  # ODOMs before each scan
+    scans: dict[str, list[dict]] = {"FLASER": [], "ROBOTLASER1": []}
     skipped: dict[str, int] = {}
-    records = 0
-    first_record = None
+    first_record: tuple[int, str] | None = None
     for lineno, line in enumerate(text.splitlines(), start=1):
         tokens = line.split()
         if not tokens or tokens[0].startswith("#"):
             continue
-        records += 1
         kind = tokens[0]
         if first_record is None:
             first_record = (lineno, line.strip()[:40])
@@ -179,7 +177,7 @@ def read_carmen(path, *, max_range: float | None = None) -> Recording:
                 skipped[kind] = skipped.get(kind, 0) + 1
         except _Bad as exc:
             raise ValueError(f"{path}:{lineno}: {exc}") from None
-    if records == 0:
+    if first_record is None:
         raise ValueError(f"{path}: empty: no CARMEN record")
     kind = "FLASER" if scans["FLASER"] else "ROBOTLASER1"
     lines = scans[kind]

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from topo_slam.experiments.runner import progress_bar
 from topo_slam.maps import OccupancyGrid
 from topo_slam.robot.recording import Recording
 
@@ -79,7 +80,7 @@ def _check(name: str, value, lo: float = 0.0, hi: float = math.inf) -> float:
 
 def build_grid(recording: Recording, *, progress: bool = False, **params) -> LogOddsGrid:
     """Ray-cast every scan of ``recording`` from its corrected pose (``GRID_DEFAULTS``
-    names the parameters). ``progress`` shows a tqdm bar over the chunks."""
+    names the parameters). ``progress`` shows a tqdm bar over the chunks on a terminal."""
     unknown = set(params) - set(GRID_DEFAULTS)
     if unknown:
         raise TypeError(f"build_grid got unknown parameters {sorted(unknown)}")
@@ -122,15 +123,16 @@ def build_grid(recording: Recording, *, progress: bool = False, **params) -> Log
     direction = np.stack([np.cos(bearing), np.sin(bearing)], -1)[valid]
     counts = np.maximum(np.floor((length[valid] - res) / res).astype(np.int64), 0)
     bounds = _chunks(counts, _CHUNK_SAMPLES)
-    from tqdm import tqdm
-
-    for a, b in tqdm(bounds, desc="grid", unit="chunk", disable=not progress, leave=False):
+    bar = progress_bar(len(bounds), "grid", progress, unit="chunk")
+    for a, b in bounds:
         n = counts[a:b]
         beam = np.repeat(np.arange(a, b), n)
         first = np.repeat(np.cumsum(n) - n, n)
         t = (np.arange(int(n.sum())) - first + 0.5) * res
         pts = origin_xy[beam] + direction[beam] * t[:, None]
         frees += np.bincount(cells_of(pts), minlength=width * height)
+        bar.update()
+    bar.close()
 
     log_odds = hits * _logit(hit) + frees * _logit(miss)
     near = _near(track, lo, res, width, height, beyond)

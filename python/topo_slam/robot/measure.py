@@ -24,13 +24,14 @@ or a place gives an innovation ``z - mean of the earlier readings`` with varianc
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from topo_slam.logs import MeasurementLog
 from topo_slam.maps import GvgMap
 from topo_slam.robot.recording import Recording
-from topo_slam.robot.route import Route, project
+from topo_slam.robot.route import Route, geometry, project
 
 __all__ = ["MEASURE_DEFAULTS", "estimate_noise", "measurement_log", "place_clearance"]
 
@@ -115,7 +116,7 @@ def _corridor_length(route: Route, gvg: GvgMap, step: np.ndarray, k: int, detour
     e = route.traversed[k]
     x, _, w, _ = gvg.world.edges()[e]
     clearance = gvg.world.vertex_features[:, 0]
-    _, d = project(route.points[a : b + 1], gvg.polylines[e])
+    _, d = project(route.points[a : b + 1], geometry(gvg)[1][e])
     # Sample i stands for the readings from its own to the next sample's.
     on = d[:-1] <= min(clearance[x], clearance[w]) + detour
     cum = np.concatenate([[0.0], np.cumsum(step)])
@@ -133,6 +134,7 @@ def measurement_log(
     map's clearance, for places where no scan had a return)."""
     p = _check(params)
     world = gvg.world
+    positions = geometry(gvg)[0]
     visits = route.visits
     reading = route.readings
     step = np.hypot(*np.diff(recording.odometry[:, :2], axis=0).T)
@@ -149,7 +151,7 @@ def measurement_log(
     for i, v in enumerate(visits):
         lo = reading[visits[i - 1].depart] if i else 0
         hi = reading[visits[i + 1].arrive] if i < k else last
-        point = gvg.positions[v.vertex]
+        point = positions[v.vertex]
         scans = _visit_scans(recording, lo, hi, point, p["near"], p["least"])
         z = place_clearance(recording, scans, point, bins=p["bins"], quantile=p["quantile"])
         if not math.isfinite(z):
@@ -193,22 +195,21 @@ def _spread(groups: dict, truth: dict) -> dict:
     n = len(innov)
     values = np.concatenate([np.asarray(v, dtype=np.float64) for v in groups.values()])
     bias = np.concatenate([np.asarray(v) - truth[g] for g, v in groups.items()])
-    out = {
+    robust = float(_MAD * np.median(np.abs(innov))) if n else None
+    out: dict[str, Any] = {
         "elements": len(groups),
         "readings": int(len(values)),
         "revisits": n,
         "sd": float(np.sqrt(np.mean(innov**2))) if n else None,
-        "robust_sd": float(_MAD * np.median(np.abs(innov))) if n else None,
+        "robust_sd": robust,
         "bias_vs_map": float(np.mean(bias)),
         "sd_vs_map": float(np.std(bias)),
     }
-    if n and out["robust_sd"] > 0:
-        big = np.abs(innov) > 4.0 * out["robust_sd"]
-        out["outlier_rate"] = float(np.mean(big))
-        out["max_abs_innovation"] = float(np.max(np.abs(innov)))
+    if robust:  # revisits, not all alike
+        out["outlier_rate"] = float(np.mean(np.abs(innov) > 4.0 * robust))
     else:
         out["outlier_rate"] = 0.0 if n else None
-        out["max_abs_innovation"] = float(np.max(np.abs(innov))) if n else None
+    out["max_abs_innovation"] = float(np.max(np.abs(innov))) if n else None
     return out
 
 
@@ -219,7 +220,7 @@ def estimate_noise(log: MeasurementLog, world) -> dict:
     (MAD), the outlier rate (innovations beyond 4 robust sd), and the mean and sd of the
     readings against the map's own features (length, clearance); for edges also
     ``short_readings``, corridors driven in under half their length less 0.5 m."""
-    if not log.has_truth:
+    if log.true_vertices is None or log.true_slots is None:
         raise ValueError("estimate_noise needs a log with ground truth")
     tv, ts = log.true_vertices, log.true_slots
     edges: dict[int, list[float]] = {}

@@ -19,8 +19,10 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from topo_slam import logs, maps
+from topo_slam.experiments.runner import progress_bar
 from topo_slam.robot.grid import GRID_DEFAULTS, build_grid, write_map
 from topo_slam.robot.measure import MEASURE_DEFAULTS, estimate_noise, measurement_log
 from topo_slam.robot.recording import Recording
@@ -107,8 +109,9 @@ def process_log(
     ``reader`` (options of the reader), ``grid`` (``GRID_DEFAULTS``), ``gvg``
     (``topo_slam.maps.DEFAULTS``), ``route`` (``ROUTE_DEFAULTS``) and ``measure``
     (``MEASURE_DEFAULTS``) override the defaults of each stage; ``progress`` shows tqdm
-    bars on the slow stages. Raises ``ValueError`` for an unreadable log or one whose
-    drive yields no graph or no place, ``OSError`` if ``out_dir`` cannot be written.
+    bars on stderr (the stages, the grid's chunks) when it is a terminal. Raises
+    ``ValueError`` for an unreadable log or one whose drive yields no graph or no place,
+    ``OSError`` if ``out_dir`` cannot be written.
     """
     t0 = time.perf_counter()
     seconds = {}
@@ -119,83 +122,84 @@ def process_log(
     path = Path(path)
     name = log_name(path) if name is None else name
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
 
-    from tqdm import tqdm
+    with progress_bar(5 + bool(figure), name, progress, unit="stage") as stages:
 
-    stages = tqdm(total=5, desc=name, unit="stage", disable=not progress, leave=False)
+        def lap(stage: str, start: float) -> float:
+            now = time.perf_counter()
+            seconds[stage] = round(now - start, 3)
+            stages.update()
+            stages.set_postfix_str(f"{stage} done")
+            return now
 
-    def lap(stage: str, start: float) -> float:
-        now = time.perf_counter()
-        seconds[stage] = round(now - start, 3)
-        stages.update()
-        stages.set_postfix_str(f"{stage} done")
-        return now
-
-    t = time.perf_counter()
-    recording = read_recording(path, **(reader or {}))
-    t = lap("read", t)
-    log_odds = build_grid(recording, progress=progress, **grid_p)
-    yaml_path = write_map(out / f"{name}.yaml", log_odds)
-    t = lap("grid", t)
-    graph = maps.build_gvg(yaml_path, **gvg_p)
-    world_path = maps.save_world(out / f"{name}.world.json", graph)
-    t = lap("gvg", t)
-    trajectory = recording.trajectory()
-    matched = match_route(graph, trajectory, **route_p)
-    t = lap("route", t)
-    log = measurement_log(recording, graph, matched, **measure_p)
-    noise = estimate_noise(log, graph.world)
-    edges = graph.world.edges()
-    self_loops = any(edges[e][0] == edges[e][2] for e in matched.traversed)
-    tracker = recommend(noise, self_loops)
-    meta = {
-        **log.meta,
-        "source": "topo_slam.robot.process_log",
-        "log": str(path),
-        "recording": recording.source,
-        "map": yaml_path.name,
-        "world": world_path.name,
-        "route": {**matched.stats(), **matched.params},
-        "edge_noise": tracker["edge_noise"],
-        "vertex_noise": tracker["vertex_noise"],
-        "noise": noise,
-        "tracker": tracker,
-        "credit": CREDIT if recording.source.get("format") == "carmen" else None,
-    }
-    log = logs.MeasurementLog(
-        initial_degree=log.initial_degree,
-        initial_vertex_measurement=log.initial_vertex_measurement,
-        us=log.us,
-        degrees=log.degrees,
-        edge_measurements=log.edge_measurements,
-        vertex_measurements=log.vertex_measurements,
-        meta=meta,
-        true_vertices=log.true_vertices,
-        true_slots=log.true_slots,
-    )
-    log_path = out / f"{name}.jsonl"
-    logs.write_log(log_path, log)
-    t = lap("measurements", t)
-    figure_path = None
-    if figure:
-        from topo_slam.robot.figure import plot_route
-
-        st = matched.stats()
-        ax = plot_route(
-            graph,
-            matched,
-            trajectory,
-            title=f"{name}: {st['places']} places, {st['steps']} steps,"
-            f" {st['excursions']} excursions folded",
+        t = time.perf_counter()
+        recording = read_recording(path, **(reader or {}))
+        try:  # after reading: a bad log leaves no empty folder behind
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OSError(f"cannot create {out}: {exc.strerror or exc}") from None
+        t = lap("read", t)
+        log_odds = build_grid(recording, progress=progress, **grid_p)
+        yaml_path = write_map(out / f"{name}.yaml", log_odds)
+        t = lap("grid", t)
+        graph = maps.build_gvg(yaml_path, **gvg_p)
+        world_path = maps.save_world(out / f"{name}.world.json", graph)
+        t = lap("gvg", t)
+        trajectory = recording.trajectory()
+        matched = match_route(graph, trajectory, **route_p)
+        t = lap("route", t)
+        log = measurement_log(recording, graph, matched, **measure_p)
+        noise = estimate_noise(log, graph.world)
+        edges = graph.world.edges()
+        self_loops = any(edges[e][0] == edges[e][2] for e in matched.traversed)
+        tracker = recommend(noise, self_loops)
+        meta = {
+            **log.meta,
+            "source": "topo_slam.robot.process_log",
+            "log": str(path),
+            "recording": recording.source,
+            "map": yaml_path.name,
+            "world": world_path.name,
+            "route": {**matched.stats(), **matched.params},
+            "edge_noise": tracker["edge_noise"],
+            "vertex_noise": tracker["vertex_noise"],
+            "noise": noise,
+            "tracker": tracker,
+            "credit": CREDIT if recording.source.get("format") == "carmen" else None,
+        }
+        log = logs.MeasurementLog(
+            initial_degree=log.initial_degree,
+            initial_vertex_measurement=log.initial_vertex_measurement,
+            us=log.us,
+            degrees=log.degrees,
+            edge_measurements=log.edge_measurements,
+            vertex_measurements=log.vertex_measurements,
+            meta=meta,
+            true_vertices=log.true_vertices,
+            true_slots=log.true_slots,
         )
-        figure_path = out / f"{name}.route.png"
-        ax.figure.savefig(figure_path, dpi=150, bbox_inches="tight")
-        lap("figure", t)
-    stages.close()
-    summary = {
+        log_path = out / f"{name}.jsonl"
+        logs.write_log(log_path, log)
+        t = lap("measurements", t)
+        figure_path = None
+        if figure:
+            from topo_slam.robot.figure import plot_route
+
+            st = matched.stats()
+            ax = plot_route(
+                graph,
+                matched,
+                trajectory,
+                title=f"{name}: {st['places']} places, {st['steps']} steps,"
+                f" {st['excursions']} excursions folded",
+            )
+            figure_path = out / f"{name}.route.png"
+            ax.figure.savefig(figure_path, dpi=150, bbox_inches="tight")
+            lap("figure", t)
+    summary: dict[str, Any] = {
         "log": str(path),
         "name": name,
+        "recording": recording.source,
         "scans": len(recording),
         "odometry_readings": int(len(recording.odometry)),
         "distance_m": round(float(recording.odometry_distance()[-1]), 3),

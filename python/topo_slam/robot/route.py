@@ -28,7 +28,7 @@ import numpy as np
 
 from topo_slam.maps import GvgMap
 
-__all__ = ["ROUTE_DEFAULTS", "Route", "Visit", "match_route", "project"]
+__all__ = ["ROUTE_DEFAULTS", "Route", "Visit", "geometry", "match_route", "project"]
 
 ROUTE_DEFAULTS = {
     "spacing": 0.1,  # m of corrected travel between samples
@@ -94,6 +94,14 @@ class Route:
             "offset_median": float(np.median(self.distance)),
             "offset_p90": float(np.percentile(self.distance, 90)),
         }
+
+
+def geometry(gvg: GvgMap) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """``gvg``'s place positions and edge polylines; ValueError for a graph without them
+    (a world file holds only the graph): a route needs where the places are."""
+    if gvg.polylines is None or gvg.positions is None:
+        raise ValueError("gvg has no geometry (polylines and positions): cannot match a route")
+    return gvg.positions, gvg.polylines
 
 
 def project(points: np.ndarray, polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -209,22 +217,21 @@ def match_route(gvg: GvgMap, trajectory, **params) -> Route:
     parameters. Raises ValueError if the map has no polylines or the robot never reaches
     a place."""
     p = _check(params)
-    if gvg.polylines is None or gvg.positions is None:
-        raise ValueError("gvg has no geometry (polylines and positions): cannot match a route")
+    positions, polylines = geometry(gvg)
     trajectory = np.asarray(trajectory, dtype=np.float64)
     if trajectory.ndim != 2 or trajectory.shape[1] < 2 or len(trajectory) < 2:
         raise ValueError(f"trajectory must have shape (M >= 2, 2 or 3), got {trajectory.shape}")
     world = gvg.world
     readings = _samples(trajectory, p["spacing"])
     points = trajectory[readings, :2]
-    dist = _edge_distances(points, gvg.polylines)
+    dist = _edge_distances(points, polylines)
     pred, log_trans, via = _transitions(world, p["switch"])
     # Moving to the next edge passes the vertex they share: the robot must be near it (on
     # the scale of half the place's clearance), so the route rarely hops over a corridor.
     scale = np.maximum(p["sigma"], 0.5 * world.vertex_features[:, 0])
 
     def near_cost(t: int) -> np.ndarray:
-        return 0.5 * (np.hypot(*(gvg.positions - points[t]).T) / scale) ** 2
+        return 0.5 * (np.hypot(*(positions - points[t]).T) / scale) ** 2
 
     path = _viterbi(-0.5 * (dist / p["sigma"]) ** 2, pred, log_trans, via, near_cost)
     visits, departures, traversed = _walk(gvg, points, path, p["reach"])
@@ -252,7 +259,7 @@ class _Walker:
 
     def __init__(self, gvg: GvgMap, points: np.ndarray):
         self.edges = gvg.world.edges()
-        self.positions = gvg.positions
+        self.positions = geometry(gvg)[0]
         self.points = points
         self.visits: list[Visit] = []
         self.departures: list[int] = []
@@ -306,12 +313,13 @@ class _Run:
 def _runs(gvg: GvgMap, points: np.ndarray, path: np.ndarray, reach: float) -> list[_Run]:
     edges = gvg.world.edges()
     clearance = gvg.world.vertex_features[:, 0]
+    polylines = geometry(gvg)[1]
     cut = np.flatnonzero(np.diff(path)) + 1
     runs = []
     for a, b in zip([0, *cut.tolist()], [*cut.tolist(), len(path)]):
         e = int(path[a])
         x, _, w, _ = edges[e]
-        poly = gvg.polylines[e]
+        poly = polylines[e]
         s, _ = project(points[a:b], poly)
         length = float(np.hypot(*np.diff(poly, axis=0).T).sum())
         tol0, tol1 = (min(max(reach, float(clearance[v])), 0.45 * length) for v in (x, w))

@@ -6,6 +6,7 @@ import time
 import warnings
 
 import topo_slam
+from topo_slam.experiments.runner import progress_bar
 from topo_slam.logs import MeasurementLog, true_hypothesis
 
 __all__ = ["PAPER_OPTIONS", "track_truth"]
@@ -38,12 +39,10 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
     peak = len(slam)
     lost_at = None
     stopped = None
-    rank = 1
+    rank: int | None = 1
     cut = 0
-    from tqdm import tqdm
-
-    steps = tqdm(log.steps(), total=len(log), desc="tracking", disable=not progress, leave=False)
-    for k, (u, degree, z_e, z_v) in enumerate(steps, start=1):
+    bar = progress_bar(len(log), "tracking", progress)
+    for k, (u, degree, z_e, z_v) in enumerate(log.steps(), start=1):
         try:
             with warnings.catch_warnings():
                 # keep_best warns at every cutting step; the total is in the result.
@@ -52,11 +51,13 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
         except (topo_slam.TrackingLost, topo_slam.HypothesisLimitExceeded) as exc:
             stopped = f"step {k}: {type(exc).__name__}: {exc}"
             break
+        bar.update()
         peak = max(peak, len(slam))
         if lost_at is None or revival:
             rank = _rank(slam, true_hypothesis(log, k).key())
             if rank is None and lost_at is None:
                 lost_at = k
+    bar.close()
     if lost_at is not None and not revival:
         rank = None
     return {
