@@ -21,6 +21,7 @@ __all__ = [
     "command_parser",
     "describe_options",
     "fail",
+    "given_tracker_flags",
     "log_path",
     "seeds",
     "tracker_option_sets",
@@ -73,6 +74,21 @@ def seeds(text: str) -> list[int]:
 # --------------------------------------------------------------------------------------
 
 
+# The namespace attribute that names the tracker keywords given on the command line.
+GIVEN = "tracker_flags_given"
+
+
+class _TrackerFlag(argparse.Action):
+    """Store the value (a switch, ``nargs=0``: its ``const``) and note the keyword in
+    ``GIVEN``: the value parsed stays the table's default when the flag is absent (so
+    every command reads its options as before), yet a flag given at that default still
+    overrides a log's recommended options (``tracker_options(args, defaults)``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, self.const if self.nargs == 0 else values)
+        setattr(namespace, GIVEN, getattr(namespace, GIVEN, frozenset()) | {self.dest})
+
+
 def _add_option(group, o: Option, grid: bool) -> None:
     assert o.flag is not None
     many = grid and o.grid
@@ -81,10 +97,20 @@ def _add_option(group, o: Option, grid: bool) -> None:
         group.add_argument(
             o.flag,
             dest=o.keyword,
-            action="store_const",
+            action=_TrackerFlag,
+            nargs=0,
             const=not o.default,
             default=default,
             help=o.help,
+        )
+        group.add_argument(  # so that a log's recommendation can be turned back off
+            "--no-" + o.flag[2:],
+            dest=o.keyword,
+            action=_TrackerFlag,
+            nargs=0,
+            const=o.default,
+            default=argparse.SUPPRESS,
+            help=f"the opposite of {o.flag} (the default)",
         )
         return
     names = [o.flag]
@@ -93,6 +119,7 @@ def _add_option(group, o: Option, grid: bool) -> None:
     group.add_argument(
         *names,
         dest=o.keyword,
+        action=_TrackerFlag,
         type=o.type,
         choices=o.choices,
         nargs="+" if many else None,
@@ -104,8 +131,10 @@ def _add_option(group, o: Option, grid: bool) -> None:
         group.add_argument(
             "--no-" + o.flag[2:],
             dest=o.keyword,
-            action="store_const",
+            action=_TrackerFlag,
+            nargs=0,
             const=[False] if many else False,
+            default=argparse.SUPPRESS,
             help=f"the same as {o.flag} off",
         )
 
@@ -120,9 +149,26 @@ def add_tracker_flags(parser: argparse.ArgumentParser, *, grid: bool = False) ->
             _add_option(group, o, grid)
 
 
-def tracker_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The parsed tracker flags as ``TopoSlam`` keywords."""
-    return {o.keyword: getattr(args, o.keyword) for o in OPTIONS if o.flag is not None}
+def given_tracker_flags(args: argparse.Namespace) -> frozenset[str]:
+    """The keywords of the tracker flags given on the command line."""
+    return getattr(args, GIVEN, frozenset())
+
+
+def tracker_options(
+    args: argparse.Namespace, defaults: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The parsed tracker flags as ``TopoSlam`` keywords. ``defaults`` (``TopoSlam``
+    keywords, e.g. a log's recommended options) take the place of the table's default of
+    every flag not given, and add the keywords that have no flag."""
+    defaults = defaults or {}
+    given = given_tracker_flags(args)
+    out = {}
+    for o in OPTIONS:
+        if o.keyword in defaults and (o.flag is None or o.keyword not in given):
+            out[o.keyword] = defaults[o.keyword]
+        elif o.flag is not None:
+            out[o.keyword] = getattr(args, o.keyword)
+    return out
 
 
 def _value(o: Option, value) -> str:

@@ -24,12 +24,13 @@ from topo_slam.cli.common import (
     command_parser,
     describe_options,
     fail,
+    given_tracker_flags,
     tracker_options,
 )
 from topo_slam.experiments.runner import find_truth, track
 from topo_slam.io.files import one_line, show, write_text
 from topo_slam.io.logs import read_log
-from topo_slam.options import by_keyword
+from topo_slam.options import DEFAULTS, NOISE_KEYWORDS, by_keyword
 from topo_slam.simulation.truth import TrueHypothesis, true_hypothesis_from_states
 
 __all__ = ["BEST_MAP_FORMAT", "DEFAULT_NOISE", "STEP_COLUMNS", "add_parser", "run"]
@@ -68,6 +69,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " DIR/best_map.json (the most probable map: slots, edges, means, counts,"
             " posterior, state). When the log carries ground truth, also say whether the"
             " most probable map is the true one (exact comparison of map and state)."
+            " A log whose meta has 'tracker' (the options recommended for it, as"
+            " `topo-slam carmen` writes them) is tracked with those options where no flag"
+            " is given; the defaults shown are for a log without them."
             " Exit status: 0 done, 1 bad or unreadable log, unwritable output or tracking"
             " lost (what was tracked up to then is still written), 2 bad arguments."
         ),
@@ -81,7 +85,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             default=None,
             metavar="V",
             help=f"variance of the {kind} measurements (default: the log's"
-            f" meta.{kind}_noise, else {DEFAULT_NOISE:g})",
+            f" meta.tracker.{kind}_noise, else meta.{kind}_noise, else {DEFAULT_NOISE:g})",
         )
     p.add_argument(
         "--checkpoint",
@@ -94,9 +98,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _noise_from_meta(meta: dict, key: str):
-    """``meta[key]`` as the tracker takes it: a variance or a list (diagonal)."""
-    value = meta[key]
+def _noise_from_meta(value, where: str, key: str):
+    """A variance from the log's meta (``where``: its name there) as the tracker takes it:
+    a number or a list (diagonal)."""
     if isinstance(value, list) and value:
         ok = all(
             not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) and x > 0
@@ -108,9 +112,26 @@ def _noise_from_meta(meta: dict, key: str):
         if math.isfinite(value) and value > 0:
             return float(value)
     raise ValueError(
-        f"meta.{key} must be a variance > 0 or a list of them, got {show(value)}"
+        f"{where} must be a variance > 0 or a list of them, got {show(value)}"
         f" (or pass --{key.replace('_', '-')})"
     )
+
+
+def _recommended(meta: dict) -> dict:
+    """The log's ``meta.tracker``: the ``TopoSlam`` keywords recommended for it (empty if
+    absent). An unknown keyword is an error, not ignored: the log was made for another
+    tracker, and tracking it without that option would not be what it recommends."""
+    value = meta.get("tracker")
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValueError(f"meta.tracker must be an object of TopoSlam options, got {show(value)}")
+    unknown = sorted(set(value) - set(NOISE_KEYWORDS) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(
+            f"meta.tracker has {', '.join(map(repr, unknown))}, not TopoSlam option(s)"
+        )
+    return value
 
 
 def _fmt_noise(value) -> str:
@@ -203,20 +224,23 @@ def _why_stopped(tracked) -> str | None:
     return f"step {tracked.done + 1}: the tracker rejects it: {one_line(tracked.stopped)}"
 
 
-def _noise(args, meta: dict) -> tuple[dict, dict]:
-    """The noise variances and where each came from: the option, the log or the default."""
+def _noise(args, meta: dict, recommended: dict) -> tuple[dict, dict]:
+    """The noise variances and where each came from: the option, the log (its
+    ``meta.tracker``, else ``meta``) or the default."""
     noise, source = {}, {}
-    for key in ("edge_noise", "vertex_noise"):
+    for key in NOISE_KEYWORDS:
         given = getattr(args, key)
         if given is not None:
             noise[key], source[key] = given, "option"
+            continue
+        if key in recommended:
+            where, value = f"meta.tracker.{key}", recommended[key]
         elif key in meta:
-            try:
-                noise[key], source[key] = _noise_from_meta(meta, key), "log"
-            except ValueError as exc:
-                raise ValueError(f"{args.log}: {exc}") from None
+            where, value = f"meta.{key}", meta[key]
         else:
             noise[key], source[key] = DEFAULT_NOISE, "default"
+            continue
+        noise[key], source[key] = _noise_from_meta(value, where, key), "log"
     return noise, source
 
 
@@ -226,20 +250,26 @@ def run(args: argparse.Namespace) -> int:
     out = sys.stdout
     try:
         log = read_log(args.log)
-        noise, source = _noise(args, log.meta)
     except (OSError, ValueError) as exc:
         return fail(prog, exc)
+    try:
+        recommended = _recommended(log.meta)
+        noise, source = _noise(args, log.meta, recommended)
+    except ValueError as exc:
+        return fail(prog, f"{args.log}: {exc}")
     try:  # before tracking, so that a contradictory truth fails at once
         truth = true_hypothesis_from_states(log) if log.has_truth else None
     except ValueError as exc:
         return fail(prog, f"{args.log}: {exc}")
-    options = tracker_options(args)
+    options = tracker_options(args, recommended)
+    from_log = [k for k in options if k in recommended and k not in given_tracker_flags(args)]
     try:
         slam = topo_slam.TopoSlam(
             log.initial_degree, log.initial_vertex_measurement, **noise, **options
         )
     except (TypeError, ValueError) as exc:
-        return fail(prog, f"{args.log}: {exc}")
+        blame = f" (meta.tracker gave {', '.join(from_log)})" if from_log else ""
+        return fail(prog, f"{args.log}: {exc}{blame}")
 
     outdir = Path(args.out)
     try:
@@ -259,6 +289,8 @@ def run(args: argparse.Namespace) -> int:
         f" {describe_options(options)}",
         file=out,
     )
+    if from_log:
+        print(f"tracker options from the log's meta.tracker: {', '.join(from_log)}", file=out)
 
     rows: list[list] = []
 
