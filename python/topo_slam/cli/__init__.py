@@ -25,7 +25,7 @@ from topo_slam.cli.demo import run as run_demo
 
 __all__ = ["COMMANDS", "DEMO_DEFAULTS", "PROG", "build_parser", "main", "run_demo", "subcommand"]
 
-COMMANDS = ("demo", "experiment", "sweep", "gvg", "simulate", "run")
+COMMANDS = ("demo", "experiment", "sweep", "gvg", "simulate", "run", "carmen")
 
 # Commands registered from elsewhere with @subcommand: name -> parser builder.
 _EXTRA: dict[str, Callable[[argparse._SubParsersAction], object]] = {}
