@@ -466,10 +466,10 @@ class Reference:
     # --- Prior (MODEL §5 and "Arrival prior") -------------------------------------------
 
     def log_prior(self, h, k):
-        """log p(map) at step ``k``: BIC ``-N log k`` (the paper), 0 (``"none"``), or the
-        arrival prior's sum over the map's decisions (``"arrival"``)."""
+        """log p(map) at step ``k``: BIC ``-N log k`` (the paper; 0 before the first step),
+        0 (``"none"``), or the arrival prior's sum over the map's decisions (``"arrival"``)."""
         if self.prior == "bic":
-            return -h.num_vertices * math.log(k)
+            return -h.num_vertices * math.log(max(k, 1))  # step 0: the root alone, certain
         if self.prior == "none":
             return 0.0
         return h.log_arrival

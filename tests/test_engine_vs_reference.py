@@ -3,7 +3,8 @@
 Same leaf set (map, state and statistics), log-posteriors within 1e-9 and the same pruning
 counts, on random worlds with parallel edges and self-loops and random walks, with every
 combination of tests on and off, and of the options beyond the paper (wrong turns, the
-predictive likelihood, revival; docs/beyond-the-paper.md).
+predictive likelihood, revival, the map priors and bounded-mass pruning; docs/model.md
+section 8).
 """
 
 import math
@@ -27,6 +28,7 @@ COUNTS = (
     "pruned_gate",
     "pruned_planarity",
     "pruned_posterior",
+    "pruned_mass",
     "pruned_limit",
     "leaves",
     "revivals",
@@ -58,6 +60,7 @@ def assert_same_leaves(slam, ref):
     for h, r in zip(ours, theirs):
         assert h.log_posterior == pytest.approx(r.log_posterior, abs=1e-9)
         assert h.log_likelihood == pytest.approx(r.log_likelihood, abs=1e-9)
+        assert h.log_prior == pytest.approx(ref.log_prior(r, ref.k), abs=1e-9)
         assert h.edges == tuple(r.edges)
         np.testing.assert_array_equal(h.vertex_counts, r.vertex_counts)
         np.testing.assert_array_equal(h.edge_counts, r.edge_counts)
@@ -95,6 +98,8 @@ noises = st.sampled_from(
     p_slip=st.sampled_from([0.0, 0.0, 0.1, 0.4]),
     likelihood=st.sampled_from(["paper", "paper", "predictive", "predictive given"]),
     revival=st.sampled_from([None, None, 1, 6]),
+    prior=st.sampled_from(["bic", "bic", "none", "arrival", "arrival 0.3"]),
+    prune_mass=st.sampled_from([0.0, 0.0, 0.01, 0.2]),
 )
 def test_engine_agrees_with_reference(
     seed,
@@ -111,6 +116,8 @@ def test_engine_agrees_with_reference(
     p_slip,
     likelihood,
     revival,
+    prior,
+    prune_mass,
 ):
     rng = np.random.default_rng(seed)
     _, edge_noise, vertex_noise = noise
@@ -136,12 +143,18 @@ def test_engine_agrees_with_reference(
         degree_test=degree_test,
         allow_self_loops=allow_self_loops,
         planarity=planarity,
+        prior=prior.split()[0],
     )
+    if prior == "arrival 0.3":
+        options.update(new_place=0.3)
     # The limit breaks ties in tree order; with slips (two mirror-image wrong turns) or the
     # predictive densities, mathematically tied scores differ in the last bit between the
     # two implementations, so the cut may differ legitimately: no limit then.
-    if limit is not None and p_slip == 0.0 and likelihood == "paper":
-        options.update(max_hypotheses=limit[0], on_limit=limit[1])
+    if p_slip == 0.0 and likelihood == "paper":
+        # Bounded-mass pruning breaks ties in tree order too.
+        options.update(prune_mass=prune_mass)
+        if limit is not None:
+            options.update(max_hypotheses=limit[0], on_limit=limit[1])
     if likelihood == "predictive given":
         options.update(
             edge_prior=(np.full(max(d_e, 1), 1.5), 0.5),
@@ -174,6 +187,8 @@ def test_engine_agrees_with_reference(
         assert slam.num_dormant == len(ref.dormant)
         if report.revivals:
             event("revived")
+        if report.pruned_mass:
+            event("mass pruned")
         assert_same_leaves(slam, ref)
         if len(ref.leaves) > MAX_LEAVES:
             break
@@ -258,5 +273,66 @@ def test_revival_agrees_with_reference(
         assert_same_leaves(slam, ref)
         if report.revivals:
             event("revived" if collapse is None else "revived, collapse on")
+        if len(ref.leaves) > MAX_LEAVES:
+            break
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    num_vertices=st.integers(2, 7),
+    extra_edges=st.integers(0, 3),
+    steps=st.integers(3, 14),
+    gate=st.sampled_from([None, 16.0]),
+    tau=st.sampled_from([0.0, 1e-6]),
+    prior=st.sampled_from(["bic", "none", "arrival", "arrival 0.3", "arrival 2,5"]),
+    prune_mass=st.sampled_from([0.0, 0.01, 0.1, 0.4]),
+    likelihood=st.sampled_from(["paper", "predictive"]),
+    revival=st.sampled_from([None, 5]),
+)
+def test_priors_and_mass_pruning_agree_with_reference(
+    seed, num_vertices, extra_edges, steps, gate, tau, prior, prune_mass, likelihood, revival
+):
+    """The map priors and bounded-mass pruning (docs/model.md 8.7, 8.8), often enough that
+    both act: the leaves' log-priors, what mass pruning drops, and its dropped leaves as
+    revival candidates."""
+    rng = np.random.default_rng(seed)
+    world = random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges,
+        edge_values=[np.array([v]) for v in (1.0, 2.0)],
+        vertex_values=[np.array([v]) for v in (1.0, 1.5)],
+    )
+    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+    name, *place = prior.split()
+    options = dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        gate=gate,
+        posterior_threshold=tau,
+        planarity=True,
+        prior=name,
+        prune_mass=prune_mass,
+        likelihood=likelihood,
+        revival=revival,
+    )
+    if place:
+        values = [float(x) for x in place[0].split(",")]
+        options.update(new_place=values[0] if len(values) == 1 else tuple(values))
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    for u, degree, z_e, z_v in walk.steps():
+        try:
+            expected = ref.step(int(u), int(degree), z_e, z_v)
+        except RefTrackingLost:
+            with pytest.raises(topo_slam.TrackingLost):
+                slam.step(int(u), int(degree), z_e, z_v)
+            break
+        report = slam.step(int(u), int(degree), z_e, z_v)
+        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+        assert slam.num_dormant == len(ref.dormant)
+        assert_same_leaves(slam, ref)
+        if report.pruned_mass:
+            event("mass pruned")
         if len(ref.leaves) > MAX_LEAVES:
             break

@@ -169,7 +169,7 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
         likelihood,
         revival,
         collapse,
-        prior,
+        prior: map_prior,
         prune_mass,
         threads,
     } = options;
@@ -199,8 +199,8 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     )?;
     d.set_item("revival", revival)?;
     d.set_item("collapse", collapse)?;
-    d.set_item("prior", prior_name(prior))?;
-    let new_place = match prior {
+    d.set_item("prior", prior_name(map_prior))?;
+    let new_place = match map_prior {
         core::Prior::Arrival { new_place } => *new_place,
         _ => core::NewPlace::default(),
     };

@@ -382,7 +382,8 @@ impl Tracker {
             vertex: node.vertex,
             arrival_edge: node.arrival,
             log_likelihood: node.log_lik,
-            log_prior: MapPrior::new(self.options.prior, self.k)
+            // Before the first step only the root exists: `log 1 = 0`, not `-N log 0`.
+            log_prior: MapPrior::new(self.options.prior, self.k.max(1))
                 .log_prior(node.extent.vertices, node.log_arrival),
             log_posterior,
             map: cursor.map().snapshot(),
