@@ -14,6 +14,7 @@ from topo_slam._core import (
     genus,
     is_planar,
 )
+from topo_slam.options import PRESETS as presets
 
 __all__ = [
     "Hypothesis",
@@ -23,5 +24,6 @@ __all__ = [
     "TrackingLost",
     "genus",
     "is_planar",
+    "presets",
 ]
 __version__ = "0.1.0"

@@ -14,12 +14,22 @@ of the paper by name, every other keyword in ``extra``).
 from __future__ import annotations
 
 import argparse
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, Callable
 
 from topo_slam import argtypes
 
-__all__ = ["DEFAULTS", "NOISE_KEYWORDS", "OPTIONS", "Option", "TrackerOptions", "by_keyword"]
+__all__ = [
+    "DEFAULTS",
+    "NOISE_KEYWORDS",
+    "OPTIONS",
+    "PRESETS",
+    "Option",
+    "TrackerOptions",
+    "by_keyword",
+]
 
 # The required keywords, before the options (variances: a scalar, a diagonal or a matrix).
 NOISE_KEYWORDS = ("edge_noise", "vertex_noise")
@@ -201,6 +211,18 @@ OPTIONS: tuple[Option, ...] = (
 )
 
 DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
+
+# Named option sets for ``TopoSlam(..., **PRESETS[name])`` (``topo_slam.presets``, the
+# command line's ``--preset``). "recommended" is the best measured configuration for
+# worlds with look-alike places (docs/evidence-calibrated.md, studies/calibrated.py).
+PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {
+        "paper": MappingProxyType(dict(DEFAULTS)),
+        "recommended": MappingProxyType(
+            {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
+        ),
+    }
+)
 
 
 def by_keyword(keyword: str) -> Option:
