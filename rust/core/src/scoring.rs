@@ -278,6 +278,39 @@ impl Moments {
 mod tests {
     use super::*;
 
+    /// docs/beyond-the-paper.md: the intended slot with `1 - p`, each neighbour with `p/2`;
+    /// with two slots the other takes both halves, with one the only slot takes all.
+    #[test]
+    fn departures_share_a_step_by_the_slip_rule() {
+        for p in [0.0, 0.05, 0.3] {
+            let noise = || Noise::isotropic("n", 1.0).unwrap();
+            let options = Options {
+                p_slip: p,
+                ..Options::new(noise(), noise())
+            };
+            let model = StepModel::new(&options, 2, &[1.0], &[1.0], (&[], &[]));
+            for degree in 1..=5 {
+                let departures = model.departures(degree);
+                let offsets: Vec<i64> = departures.iter().map(|d| d.0).collect();
+                let expected: &[i64] = match (p == 0.0, degree) {
+                    (true, _) | (_, 1) => &[0],
+                    (false, 2) => &[0, 1],
+                    _ => &[0, 1, -1],
+                };
+                assert_eq!(offsets, expected, "p {p}, degree {degree}");
+                let total: f64 = departures.iter().map(|d| d.1.exp()).sum();
+                assert!(
+                    (total - 1.0).abs() < 1e-15,
+                    "p {p}, degree {degree}: {total}"
+                );
+            }
+            if p > 0.0 {
+                assert_eq!(model.departures(2)[1].1, p.ln());
+                assert_eq!(model.departures(4)[2].1, (p / 2.0).ln());
+            }
+        }
+    }
+
     #[test]
     fn normalising_is_stable_at_any_scale() {
         for scale in [0.0, 1000.0, -1e300, 1e300] {

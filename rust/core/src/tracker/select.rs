@@ -234,3 +234,70 @@ impl Tracker {
         self.log_post = log_post;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Noise, Options};
+
+    fn tests(tau: f64) -> Tests {
+        let noise = || Noise::isotropic("n", 1.0).unwrap();
+        let options = Options {
+            posterior_threshold: tau,
+            ..Options::new(noise(), noise())
+        };
+        Tests::new(&options, 3)
+    }
+
+    fn logs(ps: &[f64]) -> Vec<(usize, f64)> {
+        ps.iter().map(|p| p.ln()).enumerate().collect()
+    }
+
+    #[test]
+    fn the_limit_keeps_the_most_probable_ties_first_come_and_renormalises() {
+        let mut cut = Vec::new();
+        let items = logs(&[0.2, 0.3, 0.2, 0.1, 0.2]).into_iter();
+        let limit = Some((3, OnLimit::KeepBest));
+        let (kept, posts) = select(items, true, None, limit, |i, _, v| cut.push((i, v))).unwrap();
+        // 0.3, then the first two of the three tied at 0.2.
+        assert_eq!(kept, [0, 1, 2]);
+        assert_eq!(cut, [(3, Verdict::Limit), (4, Verdict::Limit)]);
+        let expected = [2.0 / 7.0, 3.0 / 7.0, 2.0 / 7.0];
+        for (p, e) in posts.iter().zip(expected) {
+            assert!((p.exp() - e).abs() < 1e-15, "{posts:?}");
+        }
+    }
+
+    #[test]
+    fn the_posterior_test_comes_before_the_limit_which_may_raise() {
+        let mut cut = Vec::new();
+        let items = logs(&[0.4, 0.05, 0.3, 0.25]).into_iter();
+        let limit = Some((2, OnLimit::Raise));
+        let result = select(items, true, Some(&tests(0.1)), limit, |i, _, v| {
+            cut.push((i, v))
+        });
+        // Three pass the test (0.05 < 0.1 fails it), more than the two allowed.
+        assert_eq!(result, Err((3, 2)));
+        assert_eq!(cut, [(1, Verdict::Posterior)]);
+    }
+
+    #[test]
+    fn only_a_changed_set_is_renormalised() {
+        let items = logs(&[0.3, 0.7]);
+        let never = |_, _, _| panic!("nothing fails");
+        // Nothing removed from logs normalised over exactly these items: the bits stay.
+        let (_, same) = select(
+            items.clone().into_iter(),
+            true,
+            Some(&tests(0.1)),
+            None,
+            never,
+        )
+        .unwrap();
+        assert_eq!(same, [0.3f64.ln(), 0.7f64.ln()]);
+        // Normalised over a larger set (`complete` false): renormalised over these.
+        let half = logs(&[0.1, 0.1]).into_iter();
+        let (_, renormalised) = select(half, false, None, None, never).unwrap();
+        assert_eq!(renormalised, [0.5f64.ln(), 0.5f64.ln()]);
+    }
+}
