@@ -47,18 +47,17 @@ pub(super) fn select<T: Copy>(
     let mut kept = Vec::new();
     let mut posts = Vec::new();
     let mut renormalise = !complete;
-    for (item, p) in items {
-        match posterior.map_or(Verdict::Kept, |t| t.posterior(p)) {
-            Verdict::Kept => {
-                kept.push(item);
-                posts.push(p);
-            }
-            removed => {
-                renormalise = true;
-                reject(item, p, removed);
-            }
+    // Internal iteration: a pass's children come flattened from its batches.
+    items.for_each(|(item, p)| {
+        let verdict = posterior.map_or(Verdict::Kept, |t| t.posterior(p));
+        if verdict == Verdict::Kept {
+            kept.push(item);
+            posts.push(p);
+        } else {
+            renormalise = true;
+            reject(item, p, verdict);
         }
-    }
+    });
     if kept.is_empty() {
         return Ok((kept, posts));
     }
