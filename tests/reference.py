@@ -223,8 +223,11 @@ class DormantBranch:
         self.hypothesis = hypothesis
 
     def sort_key(self):
-        """Best first: score descending, then serial ascending."""
-        return (-self.score, self.serial)
+        """Best first: score descending, then serial ascending, the score rounded down to a
+        multiple of 2^-30 (docs/model.md 8.4): scores equal in exact arithmetic, summed in
+        another order, differ in their last bits and must tie."""
+        rank = math.floor(self.score * 2.0**30) if math.isfinite(self.score) else self.score
+        return (-rank, self.serial)
 
     def __repr__(self):
         return (

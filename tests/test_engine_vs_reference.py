@@ -12,7 +12,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import event, given
+from hypothesis import event, example, given
 from hypothesis import strategies as st
 
 import topo_slam
@@ -194,6 +194,41 @@ def test_engine_agrees_with_reference(
             break
 
 
+def test_dormant_ties_go_to_the_first_dropped_whatever_the_rounding():
+    # Shrunk from test_revival_agrees_with_reference (seed 13, two vertices, two edges).
+    # Step 4 drops seven children whose scores are equal in exact arithmetic (the same
+    # terms, a slip taken at another step); the reference's sums put the first two an ulp
+    # below the others, the engine's put them all level. The dormant set keeps one branch
+    # and the step's fit collapses, so the step's leaves show which one was kept: the first
+    # dropped (docs/beyond-the-paper.md, scores compared on a 2^-30 grid).
+    options = dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        gate=1.0,
+        posterior_threshold=0.013,
+        planarity=False,
+        revival=1,
+        collapse=1.5,
+        p_slip=0.2,
+        likelihood="predictive",
+    )
+    slam = topo_slam.TopoSlam(3, 1.211294798158598, **options)
+    ref = Reference(3, 1.211294798158598, **options)
+    steps = [
+        (2, 3, 1.1252396781421559, 0.8518197309294459),
+        (2, 3, 1.5831888323874748, 0.8896858827940011),
+        (0, 3, 1.461132992838449, 0.4579628831240403),
+        (2, 1, 1.0954895318058713, 2.003762240246541),
+    ]
+    for u, degree, z_e, z_v in steps:
+        expected = ref.step(u, degree, z_e, z_v)
+        report = slam.step(u, degree, z_e, z_v)
+        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+        assert slam.num_dormant == len(ref.dormant)
+        assert_same_leaves(slam, ref)
+    assert report.revivals == 1  # the collapse revived the kept branch of the tie
+
+
 def test_leaves_of_zero_likelihood_are_kept_when_the_posterior_test_is_off():
     # Found in review: with every score so far -inf, `score - best` is NaN, and an early
     # "certain to fail the posterior test" check once dropped children although tau = 0.
@@ -229,6 +264,9 @@ def test_leaves_of_zero_likelihood_are_kept_when_the_posterior_test_is_off():
     likelihood=st.sampled_from(["paper", "predictive"]),
     collapse=st.sampled_from([None, 1.5, 6.0]),
 )
+# Found by this test: dormant scores equal in exact arithmetic but not in their last bits.
+@example(722722, 5, 2, 8, 1.0, 0.013, 1, 0.2, "predictive", 1.5)
+@example(722722, 5, 2, 9, 1.0, 0.013, 20, 0.2, "predictive", 1.5)
 def test_revival_agrees_with_reference(
     seed, num_vertices, extra_edges, steps, gate, tau, revival, p_slip, likelihood, collapse
 ):

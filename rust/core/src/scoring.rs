@@ -224,6 +224,16 @@ fn log_norm(covariance: &Noise, d: usize) -> f64 {
     d as f64 * LN_2PI + covariance.log_det(d)
 }
 
+/// The rank of a dormant branch's score (docs/model.md 8.4): the score rounded down to a
+/// multiple of 2^-30. Branches whose scores are equal in exact arithmetic (the same terms
+/// added in another order, a slip now and a straight move later or the other way round)
+/// differ in their last bits; their tie must go to the order of dropping, not to rounding.
+#[inline]
+pub(crate) fn dormant_rank(score: f64) -> f64 {
+    // Scaling by a power of two is exact, so the rank is a function of the score alone.
+    (score * (1u64 << 30) as f64).floor()
+}
+
 /// `log(x_i / sum_j x_j)` for each `x_i` given as logs, or `None` when every term is
 /// `-inf` (or there is none). Computed as `(x_i - max) - log sum exp(x_j - max)`, so that
 /// the result stays exact however large the logs are (with `x_i - (max + log sum)`, the

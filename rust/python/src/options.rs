@@ -85,7 +85,8 @@ impl Keywords<'_> {
         })?;
         let collapse = self.collapse.optional(|v| convert::real(v, "collapse"))?;
         let prior = prior_model(
-            self.prior.or(prior_name(&paper.prior), convert::prior_name)?,
+            self.prior
+                .or(prior_name(&paper.prior), convert::prior_name)?,
             self.new_place.optional(convert::new_place)?,
         )?;
         let prune_mass = self

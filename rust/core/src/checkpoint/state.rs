@@ -7,7 +7,7 @@ use super::nodes::{decode_tree, encode_tree};
 use super::validate::{check_history, check_tips};
 use crate::error::Result;
 use crate::noise::Noise;
-use crate::scoring::{Gaussian, Likelihood, NewPlace, Prior};
+use crate::scoring::{dormant_rank, Gaussian, Likelihood, NewPlace, Prior};
 use crate::tracker::{Dormant, History, OnLimit, Options, Tracker, Workers};
 use crate::tree::NodeId;
 
@@ -302,7 +302,10 @@ fn decode_dormant(
         }
         dormant.push(Dormant { node, step, score });
     }
-    if dormant.windows(2).any(|w| w[0].score < w[1].score) {
+    if dormant
+        .windows(2)
+        .any(|w| dormant_rank(w[0].score) < dormant_rank(w[1].score))
+    {
         return Err(input.fail("its dormant branches are not best first"));
     }
     if dormant.len() > budget.unwrap_or(0) {

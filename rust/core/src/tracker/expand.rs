@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::map::{Extent, Map, UNEXPLORED};
 use crate::options::Options;
 use crate::planarity::Faces;
-use crate::scoring::{Prior, StepModel};
+use crate::scoring::{dormant_rank, Prior, StepModel};
 use crate::tree::{Change, ChildSpec, Cursor, NodeId, Tree, View};
 
 /// How many leaves an expansion handles between two looks at its interrupt flag.
@@ -237,7 +237,11 @@ impl Sink<'_, '_> {
         spare.push((child, [em, vm].concat()));
         if spare.len() >= budget.saturating_mul(2) {
             // The best `budget` of a shard hold every one of it the dormant set could keep.
-            spare.sort_by(|a, b| b.0.score.total_cmp(&a.0.score).then(a.0.pos.cmp(&b.0.pos)));
+            spare.sort_by(|a, b| {
+                dormant_rank(b.0.score)
+                    .total_cmp(&dormant_rank(a.0.score))
+                    .then(a.0.pos.cmp(&b.0.pos))
+            });
             spare.truncate(budget);
             spare.sort_by_key(|(c, _)| c.pos);
         }
@@ -394,7 +398,10 @@ impl Expansion<'_> {
         // The arrival prior's decision (docs/model.md 8.7): counted only when it is on.
         let (ln_new, ln_close) = if matches!(self.options.prior, Prior::Arrival { .. }) {
             let compatible = self.compatible_closures(map, at);
-            model.prior.arrival(ext, compatible).expect("the arrival prior is on")
+            model
+                .prior
+                .arrival(ext, compatible)
+                .expect("the arrival prior is on")
         } else {
             (0.0, 0.0)
         };

@@ -7,7 +7,7 @@ use super::select::select;
 use super::{Failure, Lost, Passed, StepReport, Tracker};
 use crate::error::Result;
 use crate::options::OnLimit;
-use crate::scoring::{log_normalise, MapPrior};
+use crate::scoring::{dormant_rank, log_normalise, MapPrior};
 use crate::tree::{ChildSpec, NodeId};
 
 /// A branch a risky test dropped, kept for revival.
@@ -207,7 +207,7 @@ impl Tracker {
             .map(|d| (d.score, Some(d), None))
             .chain(candidates.into_iter().map(|c| (c.score, None, Some(c))))
             .collect();
-        all.sort_by(|a, b| b.0.total_cmp(&a.0));
+        all.sort_by(|a, b| dormant_rank(b.0).total_cmp(&dormant_rank(a.0)));
         let mut kept = Vec::with_capacity(budget.min(all.len()));
         let mut evicted = Vec::new();
         for (j, (score, old, new)) in all.into_iter().enumerate() {

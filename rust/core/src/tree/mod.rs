@@ -130,7 +130,14 @@ impl Tree {
             slots: degree,
         };
         let mut tree = Tree::empty(d_e, d_v);
-        let root = Node::new(None, 0, 0, extent, (0.0, 0.0), Change::Merged(Box::new(delta)));
+        let root = Node::new(
+            None,
+            0,
+            0,
+            extent,
+            (0.0, 0.0),
+            Change::Merged(Box::new(delta)),
+        );
         tree.insert(root, None);
         tree
     }
