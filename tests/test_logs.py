@@ -1007,3 +1007,21 @@ def test_simulate_refuses_a_bad_p_slip(tmp_path, capsys, value):
     assert exit_code_of("simulate", "--out", tmp_path / "w.jsonl", "--p-slip", value) == 2
     assert "--p-slip" in capsys.readouterr().err
     assert not (tmp_path / "w.jsonl").exists()
+
+
+def test_run_takes_a_preset_and_flags_override_it(tmp_path):
+    log_path = tmp_path / "walk.jsonl"
+    assert cli("simulate", "--steps", 20, "--seed", 3, "--out", log_path) == 0
+    recommended = topo_slam.presets["recommended"]
+    assert cli("run", log_path, "--out", tmp_path / "a", "--preset", "recommended") == 0
+    doc = json.loads((tmp_path / "a" / "best_map.json").read_text())
+    for keyword in ("gate", "posterior_threshold", "max_hypotheses"):
+        assert doc["tracker"][keyword] == recommended[keyword], keyword
+    argv = ["run", log_path, "--out", tmp_path / "b", "--preset", "recommended", "--gate", "16"]
+    assert cli(*argv) == 0
+    doc = json.loads((tmp_path / "b" / "best_map.json").read_text())
+    assert doc["tracker"]["gate"] == 16.0
+    assert doc["tracker"]["max_hypotheses"] == recommended["max_hypotheses"]
+    with pytest.raises(SystemExit) as bad:
+        cli("run", log_path, "--out", tmp_path / "c", "--preset", "best")
+    assert bad.value.code == 2

@@ -12,7 +12,15 @@ from typing import Any
 from topo_slam import argtypes
 from topo_slam.io.files import one_line
 from topo_slam.io.logs import SUFFIXES
-from topo_slam.options import DEFAULTS, OPTIONS, Option, TrackerOptions, by_keyword, onoff
+from topo_slam.options import (
+    DEFAULTS,
+    OPTIONS,
+    PRESETS,
+    Option,
+    TrackerOptions,
+    by_keyword,
+    onoff,
+)
 
 __all__ = [
     "PROG",
@@ -144,6 +152,11 @@ def add_tracker_flags(parser: argparse.ArgumentParser, *, grid: bool = False) ->
     under its ``TopoSlam`` keyword; with ``grid`` the options marked ``grid`` take several
     values (a list)."""
     group = parser.add_argument_group("tracker options (TopoSlam keywords)")
+    group.add_argument(
+        "--preset",
+        choices=list(PRESETS),
+        help="start from a named option set of topo_slam.presets (flags given override it)",
+    )
     for o in OPTIONS:
         if o.flag is not None:
             _add_option(group, o, grid)
@@ -159,8 +172,9 @@ def tracker_options(
 ) -> dict[str, Any]:
     """The parsed tracker flags as ``TopoSlam`` keywords. ``defaults`` (``TopoSlam``
     keywords, e.g. a log's recommended options) take the place of the table's default of
-    every flag not given, and add the keywords that have no flag."""
-    defaults = defaults or {}
+    every flag not given, and add the keywords that have no flag; a ``--preset`` given
+    overrides them."""
+    defaults = {**(defaults or {}), **PRESETS.get(getattr(args, "preset", None) or "", {})}
     given = given_tracker_flags(args)
     out = {}
     for o in OPTIONS:
