@@ -33,10 +33,12 @@ pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
 /// log-posterior and verdict, in order; `Err((n, max))` when `n > max` items passed the
 /// posterior test and the limit says raise.
 ///
-/// A pass selects its children this way with its `on_limit`. The collapse revival
+/// The two callers differ on purpose, and only here. A pass selects its children with its
+/// `on_limit`, and what it removes become revival candidates. The collapse revival
 /// (`revival`) selects the step's leaves merged with the replayed ones without a posterior
-/// test (each passed its own pass's) and always keeps the best: it adds to a step that
-/// already completed, so it never fails it.
+/// test (each passed its own pass's), always keeps the best (it adds to a step that already
+/// completed, so it never fails it), and releases the leaves it cuts rather than keeping
+/// them dormant.
 pub(super) fn select<T: Copy>(
     items: impl Iterator<Item = (T, f64)>,
     complete: bool,
