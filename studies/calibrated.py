@@ -51,7 +51,10 @@ class Case:
 
 
 # Sites chosen so that the median world has 14, 28 and 56 places (seeds 0-39).
-CASES = {c.name: c for c in (Case("p14", 13, 500, 40), Case("p28", 24, 300, 40), Case("p56", 43, 500, 20))}
+CASES = {
+    c.name: c
+    for c in (Case("p14", 13, 500, 40), Case("p28", 24, 300, 40), Case("p56", 43, 500, 20))
+}
 
 # TopoSlam keywords over the paper's defaults; "world priors" marks configurations whose
 # predictive priors are fitted to the run's own world (topo_slam.priors.fit_priors).
@@ -112,7 +115,19 @@ def run_one(job: tuple[Case, str, int]) -> dict:
         record, slam = run_tracker(world, walk, **noise, options=options, track_truth="until_lost")
     s = record.summary()
     row = {"case": case.name, "config": config, "seed": seed, "places": world.num_vertices}
-    row.update({k: s[k] for k in ("best_is_truth", "truth_survived", "truth_lost_step", "truth_lost_by", "peak_leaves", "wall_time")})
+    row.update(
+        {
+            k: s[k]
+            for k in (
+                "best_is_truth",
+                "truth_survived",
+                "truth_lost_step",
+                "truth_lost_by",
+                "peak_leaves",
+                "wall_time",
+            )
+        }
+    )
     row["failure"] = ""
     if not s["best_is_truth"]:
         done = s["steps_done"]
@@ -125,20 +140,25 @@ def run_one(job: tuple[Case, str, int]) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    keys = sorted({(r["case"], r["config"]) for r in rows}, key=lambda k: (k[0], list(CONFIGS).index(k[1])))
+    keys = sorted(
+        {(r["case"], r["config"]) for r in rows}, key=lambda k: (k[0], list(CONFIGS).index(k[1]))
+    )
     out = [
-        "| case | configuration | truth most probable | truth survived | search errors | model errors | peak leaves (median / max) | time per run (median, s) |",
+        "| case | configuration | truth most probable | truth survived | search errors"
+        " | model errors | peak leaves (median / max) | time per run (median, s) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for case, config in keys:
         rs = [r for r in rows if r["case"] == case and r["config"] == config]
         n = len(rs)
         peaks = [r["peak_leaves"] for r in rs]
+        search = sum(r["failure"] == "search" for r in rs)
+        model = sum(r["failure"] == "model" for r in rs)
+        seconds = np.median([r["wall_time"] for r in rs])
         out.append(
             f"| {case} | {config} | {sum(r['best_is_truth'] for r in rs)}/{n} "
-            f"| {sum(r['truth_survived'] for r in rs)}/{n} "
-            f"| {sum(r['failure'] == 'search' for r in rs)} | {sum(r['failure'] == 'model' for r in rs)} "
-            f"| {int(np.median(peaks))} / {max(peaks)} | {np.median([r['wall_time'] for r in rs]):.2f} |"
+            f"| {sum(r['truth_survived'] for r in rs)}/{n} | {search} | {model} "
+            f"| {int(np.median(peaks))} / {max(peaks)} | {seconds:.2f} |"
         )
     return "\n".join(out)
 

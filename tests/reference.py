@@ -758,9 +758,7 @@ class Reference:
         unnormalised = [h.log_likelihood + self.log_prior(h, m) for h in survivors]
         lse = _log_sum_exp(unnormalised)
         log_post = [v - lse for v in unnormalised]
-        dropped = [
-            (index, h.log_likelihood + self.log_prior(h, m) - lse, h) for index, h in gated
-        ]
+        dropped = [(index, h.log_likelihood + self.log_prior(h, m) - lse, h) for index, h in gated]
         first_log_post = list(log_post)  # the scores of survivors cut later
         if self.posterior_threshold > 0:
             log_tau = math.log(self.posterior_threshold)

@@ -4,6 +4,7 @@ with a clear error."""
 
 import copy
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import topo_slam
+from topo_slam import simulation
 from topo_slam.simulation import random_planar_world, random_walk
 
 OPTION_SETS = [
@@ -40,6 +42,18 @@ OPTION_SETS = [
         revival=2,
         gate=4.0,
     ),
+    # The map priors (the nodes' arrival log-priors) and bounded-mass pruning.
+    dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        likelihood="predictive",
+        prior="arrival",
+        new_place=(2.0, 3.0),
+        prune_mass=0.05,
+        revival=3,
+    ),
+    dict(edge_noise=0.04, vertex_noise=0.04, prior="arrival", new_place=0.4, gate=None),
+    dict(edge_noise=0.04, vertex_noise=0.04, prior="none", prune_mass=0.2),
 ]
 
 
@@ -185,6 +199,25 @@ def test_a_newer_version_is_refused_with_a_clear_message(saved):
     path.write_bytes(bytes(data))
     with pytest.raises(ValueError, match="newer"):
         topo_slam.TopoSlam.load(path)
+
+
+def test_a_version_2_checkpoint_loads_and_continues_like_never_stopping():
+    # tests/data/checkpoint-v2.tsc was saved by the version-2 engine (before the map prior)
+    # after 8 steps of this walk with these options; the rest is today's engine.
+    world = simulation.default_world()
+    walk = simulation.random_walk(world, 12, np.random.default_rng(7), edge_sd=0.1, vertex_sd=0.1)
+    options = dict(edge_noise=0.01, vertex_noise=0.01, revival=5)
+    old = topo_slam.TopoSlam.load(Path(__file__).parent / "data" / "checkpoint-v2.tsc")
+    assert old.k == 8 and old.options["prior"] == "bic" and old.options["prune_mass"] == 0.0
+    fresh = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    inputs = (walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    fresh.run(*(x[:8] for x in inputs))
+    for slam in (old, fresh):
+        slam.run(*(x[8:] for x in inputs))
+    assert [(h.key(), h.log_likelihood, h.log_posterior) for h in old.hypotheses()] == [
+        (h.key(), h.log_likelihood, h.log_posterior) for h in fresh.hypotheses()
+    ]
+    assert old.num_dormant == fresh.num_dormant
 
 
 def test_other_files_are_refused(tmp_path):

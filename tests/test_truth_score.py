@@ -60,7 +60,8 @@ def test_truth_score_is_the_engines_score_of_the_truth(
     leaves = [
         h
         for h in slam.hypotheses()
-        if h.key() == key and tuple(h.vertex_counts) == tuple(truth.vertex_counts)
+        if h.key() == key
+        and tuple(h.vertex_counts) == tuple(truth.vertex_counts)
         and tuple(h.edge_counts) == tuple(truth.edge_counts)
     ]
     assert leaves, "the truth is a leaf of an exhaustive run"

@@ -103,7 +103,9 @@ def truth_score(
         raise ValueError(f"steps must be in 0..{len(walk)}, got {steps}")
     predictive = opt["likelihood"] == "predictive"
     z0 = np.asarray(walk.initial_vertex_measurement, float)
-    edges = _Kind(_matrix(edge_noise, walk.edge_measurements.shape[1]), opt["edge_prior"], predictive)
+    edges = _Kind(
+        _matrix(edge_noise, walk.edge_measurements.shape[1]), opt["edge_prior"], predictive
+    )
     vertices = _Kind(_matrix(vertex_noise, z0.shape[0]), opt["vertex_prior"], predictive)
     v0 = int(walk.true_vertices[0])
     vertices.mean[v0], vertices.count[v0] = z0.copy(), 1
@@ -118,9 +120,12 @@ def truth_score(
         deg = world.degree(v)
         beta = (a + int(walk.us[i]) + int(slips[i])) % deg
         if (v, beta) not in explored and opt["prior"] == "arrival":
-            arrival += _arrival_term(world, opt, visited, explored, v, beta, int(walk.degrees[i]), w)
+            arrival += _arrival_term(
+                world, opt, visited, explored, v, beta, int(walk.degrees[i]), w
+            )
+        twin_vertex, twin_slot = world.rotation[v][beta]
         explored.add((v, beta))
-        explored.add(tuple(world.rotation[v][beta]))
+        explored.add((int(twin_vertex), int(twin_slot)))
         if w not in vertices.count:
             visited.append(w)
         z_e = np.asarray(walk.edge_measurements[i], float)

@@ -116,18 +116,17 @@ impl Keywords<'_> {
     }
 }
 
-/// The map prior: `new_place` only makes sense for the arrival prior.
+/// The map prior: `new_place` only makes sense for the arrival prior (its default is
+/// accepted with any prior, so that `TopoSlam(..., **slam.options)` always works).
 fn prior_model(name: &str, new_place: Option<core::NewPlace>) -> PyResult<core::Prior> {
-    match (name, new_place) {
-        ("arrival", new_place) => Ok(core::Prior::Arrival {
-            new_place: new_place.unwrap_or_default(),
-        }),
-        ("bic", None) => Ok(core::Prior::Bic),
-        ("none", None) => Ok(core::Prior::None),
-        (_, Some(_)) => Err(PyValueError::new_err(
+    let new_place = new_place.unwrap_or_default();
+    match name {
+        "arrival" => Ok(core::Prior::Arrival { new_place }),
+        _ if new_place != core::NewPlace::default() => Err(PyValueError::new_err(
             "new_place is used only with prior=\"arrival\"; pass it too, or drop new_place",
         )),
-        _ => unreachable!("convert::prior_name returns one of the three names"),
+        "bic" => Ok(core::Prior::Bic),
+        _ => Ok(core::Prior::None),
     }
 }
 

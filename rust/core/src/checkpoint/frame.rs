@@ -7,6 +7,9 @@ use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
 pub const VERSION: u32 = 3;
+/// The oldest version this build reads: version 2 lacks the map prior, bounded-mass pruning
+/// and the nodes' arrival log-priors (read as the paper's BIC, off and 0).
+pub const OLDEST: u32 = 2;
 
 fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
@@ -28,8 +31,8 @@ pub fn seal(payload: Vec<u8>) -> Vec<u8> {
     out
 }
 
-/// Check the frame and return the payload.
-pub(super) fn open(bytes: &[u8]) -> Result<&[u8]> {
+/// Check the frame and return the payload and its version.
+pub(super) fn open(bytes: &[u8]) -> Result<(&[u8], u32)> {
     if bytes.len() < 24 || &bytes[..8] != MAGIC {
         return Err(corrupt("it does not start with the topo_slam magic bytes"));
     }
@@ -40,10 +43,10 @@ pub(super) fn open(bytes: &[u8]) -> Result<&[u8]> {
             format!("has format version {version}, newer than this topo_slam reads ({VERSION}); upgrade topo_slam"),
         ));
     }
-    if version < VERSION {
+    if version < OLDEST {
         return Err(Error::invalid(
             "checkpoint",
-            format!("has format version {version}, written by a development build before the first release; this topo_slam reads version {VERSION} only, so re-create the checkpoint"),
+            format!("has format version {version}, written by a development build before the first release; this topo_slam reads versions {OLDEST} to {VERSION}, so re-create the checkpoint"),
         ));
     }
     if bytes[12..16] != [0; 4] {
@@ -61,7 +64,7 @@ pub(super) fn open(bytes: &[u8]) -> Result<&[u8]> {
     if fnv1a(payload) != u64::from_le_bytes(sum.try_into().expect("8 bytes")) {
         return Err(corrupt("its checksum does not match (the file is damaged)"));
     }
-    Ok(payload)
+    Ok((payload, version))
 }
 
 #[cfg(test)]
@@ -71,7 +74,7 @@ mod tests {
     #[test]
     fn frames_round_trip_and_detect_damage() {
         let sealed = seal(vec![1, 2, 3, 4]);
-        assert_eq!(open(&sealed).unwrap(), &[1, 2, 3, 4]);
+        assert_eq!(open(&sealed).unwrap(), (&[1u8, 2, 3, 4][..], VERSION));
         for cut in 0..sealed.len() {
             assert!(open(&sealed[..cut]).is_err(), "truncated at {cut}");
         }
@@ -85,8 +88,11 @@ mod tests {
         let err = open(&newer).unwrap_err().to_string();
         assert!(err.contains("newer"), "{err}");
         let mut older = sealed.clone();
-        older[8] = VERSION as u8 - 1;
+        older[8] = OLDEST as u8 - 1;
         let err = open(&older).unwrap_err().to_string();
         assert!(err.contains("re-create"), "{err}");
+        let mut old = sealed.clone();
+        old[8] = OLDEST as u8;
+        assert_eq!(open(&old).unwrap().1, OLDEST);
     }
 }

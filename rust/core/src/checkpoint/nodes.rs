@@ -97,7 +97,11 @@ fn encode_change<'a>(change: &Change, means: impl FnOnce() -> &'a [f64], out: &m
 /// Read a tree written by [`encode_tree`]; returns it with the ids in written order.
 /// Checks what can be checked locally (parents first, sizes, ids in range); the tracker's
 /// maps are checked once every node is in (`validate::check_maps`).
-pub(super) fn decode_tree(input: &mut Decoder<'_>, d_v: usize) -> Result<(Tree, Vec<NodeId>)> {
+pub(super) fn decode_tree(
+    input: &mut Decoder<'_>,
+    d_v: usize,
+    version: u32,
+) -> Result<(Tree, Vec<NodeId>)> {
     let d_e = input.u32()? as usize;
     let stride = d_e + d_v;
     let n = input.count(29)?;
@@ -124,7 +128,7 @@ pub(super) fn decode_tree(input: &mut Decoder<'_>, d_v: usize) -> Result<(Tree, 
             slots: f[4],
         };
         let log_lik = input.f64()?;
-        let log_arrival = input.f64()?;
+        let log_arrival = if version >= 3 { input.f64()? } else { 0.0 };
         let change = decode_change(input, extent, d_e, d_v)?;
         let mut fresh_means = None;
         if !matches!(change, Change::Merged(_)) {

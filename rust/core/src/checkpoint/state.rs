@@ -39,9 +39,9 @@ impl Tracker {
     /// is refused with an error naming `checkpoint`. Threads are not recorded: the
     /// tracker uses `threads` (0: one per core).
     pub fn from_bytes(bytes: &[u8], threads: usize) -> Result<Tracker> {
-        let payload = frame::open(bytes)?;
+        let (payload, version) = frame::open(bytes)?;
         let mut input = Decoder::new(payload);
-        let options = decode_options(&mut input, threads)?;
+        let options = decode_options(&mut input, threads, version)?;
         let d_e = match input.u32()? {
             u32::MAX => None,
             d => Some(d as usize),
@@ -58,7 +58,7 @@ impl Tracker {
         if !dims_ok {
             return Err(input.fail("its measurement dimensions disagree with its noise"));
         }
-        let (tree, ids) = decode_tree(&mut input, d_v)?;
+        let (tree, ids) = decode_tree(&mut input, d_v, version)?;
         if tree.d_e() != d_e.unwrap_or(0) {
             return Err(input.fail("its tree's edge dimension disagrees"));
         }
@@ -137,7 +137,7 @@ fn encode_options(out: &mut Encoder, o: &Options) {
 }
 
 /// Options from [`encode_options`], validated as [`crate::Tracker::new`] validates them.
-fn decode_options(input: &mut Decoder<'_>, threads: usize) -> Result<Options> {
+fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Result<Options> {
     let edge_noise = decode_noise(input, "edge_noise")?;
     let vertex_noise = decode_noise(input, "vertex_noise")?;
     let has_gate = input.u8()? != 0;
@@ -174,25 +174,11 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize) -> Result<Options> {
     let revival = input.u64()?;
     let has_collapse = input.u8()? != 0;
     let collapse = input.f64()?;
-    let prior = input.u8()?;
-    let new_place = match input.u8()? {
-        0 => NewPlace::Fixed(input.f64()?),
-        1 => NewPlace::Learned {
-            a: input.f64()?,
-            b: input.f64()?,
-        },
-        _ => return Err(input.fail("unknown new_place")),
+    let (prior, prune_mass) = if version >= 3 {
+        decode_prior_and_mass(input)?
+    } else {
+        (Prior::Bic, 0.0)
     };
-    if matches!(new_place, NewPlace::Fixed(_)) {
-        input.f64()?;
-    }
-    let prior = match prior {
-        0 => Prior::Bic,
-        1 => Prior::None,
-        2 => Prior::Arrival { new_place },
-        _ => return Err(input.fail("unknown prior")),
-    };
-    let prune_mass = input.f64()?;
     let options = Options {
         edge_noise,
         vertex_noise,
@@ -213,6 +199,29 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize) -> Result<Options> {
     };
     options.validate().map_err(|e| input.fail(&e.to_string()))?;
     Ok(options)
+}
+
+/// The map prior and bounded-mass pruning (version 3 on).
+fn decode_prior_and_mass(input: &mut Decoder<'_>) -> Result<(Prior, f64)> {
+    let prior = input.u8()?;
+    let new_place = match input.u8()? {
+        0 => NewPlace::Fixed(input.f64()?),
+        1 => NewPlace::Learned {
+            a: input.f64()?,
+            b: input.f64()?,
+        },
+        _ => return Err(input.fail("unknown new_place")),
+    };
+    if matches!(new_place, NewPlace::Fixed(_)) {
+        input.f64()?;
+    }
+    let prior = match prior {
+        0 => Prior::Bic,
+        1 => Prior::None,
+        2 => Prior::Arrival { new_place },
+        _ => return Err(input.fail("unknown prior")),
+    };
+    Ok((prior, input.f64()?))
 }
 
 fn encode_noise(out: &mut Encoder, noise: &Noise) {
