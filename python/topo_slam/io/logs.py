@@ -5,7 +5,9 @@ measurement, then per step ``k = 1..K`` the motion input ``u``, the degree seen 
 arrival place and the edge and vertex measurements ``z_e``, ``z_v``. It may also carry
 free-form metadata and, for simulated walks, the ground truth (the world vertex and the
 world slot the robot arrived by at every time ``0..K``, and per step the wrong turn taken,
-if any: ``slips``). ``docs/log-format.md`` specifies both file formats:
+if any: ``slips``), and what a robot senses beyond the paper's measurements: its odometry
+pose and distance counter and the junction angles at every place (docs/model.md 8.10,
+8.11). ``docs/log-format.md`` specifies both file formats:
 
 - ``.jsonl``: a start record on the first non-blank line, then one step record per line;
   easy to write from any robot stack, append-friendly, readable in a text editor.
@@ -35,10 +37,12 @@ import numpy as np
 
 from topo_slam._arrays import INT64_MAX, INT64_MIN
 from topo_slam.io.files import atomic_write, one_line, show
+from topo_slam.simulation.odometry import junction_offsets
 from topo_slam.simulation.walk import Steps, Walk
 
 __all__ = [
     "FORMAT_VERSION",
+    "GEOMETRY_FIELDS",
     "NPZ_FORMAT",
     "SUFFIXES",
     "MeasurementLog",
@@ -55,6 +59,8 @@ __all__ = [
 FORMAT_VERSION = 1
 NPZ_FORMAT = "topo_slam-log"
 SUFFIXES = (".jsonl", ".npz")
+# The optional geometry inputs (docs/model.md 8.10, 8.11), in the order of the fields.
+GEOMETRY_FIELDS = ("odometry", "distance", "junction_angles")
 
 # --------------------------------------------------------------------------------------
 # The log
@@ -85,13 +91,18 @@ class MeasurementLog(Steps):
     docs/beyond-the-paper.md). With the truth it is always an array (None or omitted: no
     wrong turns, all zeros); without the truth it is None (an all-zero array is accepted
     and dropped, anything else raises). A log with no steps has ``edge_measurements`` of
-    shape ``(0, d_e)``; ``d_e`` is 0 when unknown. Invalid content raises ``ValueError``.
+    shape ``(0, d_e)``; ``d_e`` is 0 when unknown. ``odometry``, ``distance`` and
+    ``junction_angles`` are the optional geometry inputs, as in ``simulation.Walk``
+    (``Steps._checked_geometry``); None without. Invalid content raises ``ValueError``.
     """
 
     meta: dict = field(default_factory=dict)
     true_vertices: np.ndarray | None = None
     true_slots: np.ndarray | None = None
     slips: np.ndarray | None = None
+    odometry: np.ndarray | None = None
+    distance: np.ndarray | None = None
+    junction_angles: np.ndarray | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -101,6 +112,9 @@ class MeasurementLog(Steps):
         object.__setattr__(self, "meta", _json_copy(meta, "meta"))
         truth = self._checked_truth(self.true_vertices, self.true_slots, self.slips)
         for name, value in zip(("true_vertices", "true_slots", "slips"), truth):
+            object.__setattr__(self, name, value)
+        geometry = self._checked_geometry(self.odometry, self.distance, self.junction_angles)
+        for name, value in zip(GEOMETRY_FIELDS, geometry):
             object.__setattr__(self, name, value)
 
     @property
@@ -132,17 +146,25 @@ class MeasurementLog(Steps):
         inputs = self.inputs()
         if not self.edge_dim:
             inputs["edge_measurements"] = np.zeros((0, 1))
-        return Walk(**inputs, true_vertices=tv, true_slots=ts, slips=self._slips())
+        return Walk(
+            **inputs,
+            true_vertices=tv,
+            true_slots=ts,
+            slips=self._slips(),
+            **{name: getattr(self, name) for name in GEOMETRY_FIELDS},
+        )
 
 
 def from_walk(walk: Walk, meta: dict | None = None) -> MeasurementLog:
-    """A log of a simulated walk, with its ground truth (wrong turns included)."""
+    """A log of a simulated walk, with its ground truth (wrong turns included) and its
+    odometry and junction angles, if it has them."""
     return MeasurementLog(
         **walk.inputs(),
         meta={} if meta is None else meta,
         true_vertices=walk.true_vertices,
         true_slots=walk.true_slots,
         slips=walk.slips,
+        **{name: getattr(walk, name) for name in GEOMETRY_FIELDS},
     )
 
 
@@ -168,6 +190,8 @@ def _jsonl_lines(log: MeasurementLog):
     if truth is not None:
         start["true_vertex"] = int(truth[0][0])
         start["true_slot"] = int(truth[1][0])
+    geometry = _geometry_per_time(log)
+    start.update(geometry[0])
     start["meta"] = log.meta
     yield _dumps(start)
     us, degrees = log.us.tolist(), log.degrees.tolist()
@@ -181,7 +205,23 @@ def _jsonl_lines(log: MeasurementLog):
             rec["true_slot"] = ts[i + 1]
             if slips[i]:  # written only for a wrong turn; absent means 0
                 rec["slip"] = slips[i]
+        rec.update(geometry[i + 1])
         yield _dumps(rec)
+
+
+def _geometry_per_time(log: MeasurementLog) -> list[dict]:
+    """The keys ``odometry``, ``distance`` and ``junction_angles`` of each record (times
+    ``0..K``), only those the log has (so a log without them is written as before)."""
+    out: list[dict] = [{} for _ in range(len(log) + 1)]
+    if log.odometry is not None and log.distance is not None:
+        for rec, pose, s in zip(out, log.odometry.tolist(), log.distance.tolist()):
+            rec["odometry"], rec["distance"] = pose, s
+    if log.junction_angles is not None:
+        angles = log.junction_angles.tolist()
+        offsets = junction_offsets(log.initial_degree, log.degrees).tolist()
+        for k, rec in enumerate(out):
+            rec["junction_angles"] = angles[offsets[k] : offsets[k + 1]]
+    return out
 
 
 def write_jsonl(path, log: MeasurementLog) -> None:
@@ -281,6 +321,80 @@ def _truth_pair(rec: dict, what: str, expected: bool | None):
     )
 
 
+def _json_real(value, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _LineError(f"{key!r} must be a number, got {show(value)}")
+    try:
+        x = float(value)
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
+        raise _LineError(f"{key!r} must be a finite number")
+    return x
+
+
+class _GeometryLines:
+    """The optional keys ``odometry``/``distance`` and ``junction_angles`` of a JSON Lines
+    log, read line by line: the start record decides which a log has, every step must
+    then have the same."""
+
+    def __init__(self):
+        self.has = {"odometry": False, "junction_angles": False}
+        self.poses: list[list[float]] = []
+        self.distances: list[float] = []
+        self.angles: list[float] = []
+
+    def read(self, rec: dict, what: str, degree: int, start: bool) -> None:
+        if ("odometry" in rec) != ("distance" in rec):
+            given, missing = (
+                ("odometry", "distance") if "odometry" in rec else ("distance", "odometry")
+            )
+            raise _LineError(f"{what} has {given!r} but no {missing!r}")
+        for key in self.has:
+            if start:
+                self.has[key] = key in rec
+            elif (key in rec) != self.has[key]:
+                where = "does" if self.has[key] else "does not"
+                raise _LineError(
+                    f"{what} {'lacks' if self.has[key] else 'has'} {key!r}, but the start record"
+                    f" {where} ({key!r} must be on every line or on none)"
+                )
+        if self.has["odometry"]:
+            pose = _json_vector(rec["odometry"], "odometry")
+            if len(pose) != 3:
+                raise _LineError(
+                    f"'odometry' must be a pose [x, y, theta], got {len(pose)} numbers"
+                )
+            s = _json_real(rec["distance"], "distance")
+            if self.distances and not s > self.distances[-1]:
+                raise _LineError(
+                    f"'distance' must increase strictly (every step drives a corridor), got {s!r}"
+                    f" after {self.distances[-1]!r}"
+                )
+            self.poses.append(pose)
+            self.distances.append(s)
+        if self.has["junction_angles"]:
+            angles = _json_vector(rec["junction_angles"], "junction_angles")
+            if len(angles) != degree:
+                raise _LineError(
+                    f"'junction_angles' has {len(angles)} angles, but the place has degree {degree}"
+                )
+            if abs(math.fsum(angles) - 2.0 * math.pi) > 1e-6:
+                raise _LineError(f"'junction_angles' sum to {math.fsum(angles)!r}, not 2 pi")
+            self.angles.extend(angles)
+
+    def fields(self) -> dict:
+        """The MeasurementLog fields (None for what the log does not have)."""
+        odometry = self.has["odometry"]
+        return {
+            "odometry": np.array(self.poses, dtype=np.float64) if odometry else None,
+            "distance": np.array(self.distances, dtype=np.float64) if odometry else None,
+            "junction_angles": (
+                np.array(self.angles, dtype=np.float64) if self.has["junction_angles"] else None
+            ),
+        }
+
+
 def read_jsonl(path) -> MeasurementLog:
     """Read a JSON Lines log (``docs/log-format.md``).
 
@@ -289,7 +403,9 @@ def read_jsonl(path) -> MeasurementLog:
     ``2.0`` where an integer belongs, a non-finite or out-of-range number, dimensions that
     differ from earlier lines, a step before the start record, a second start record, an
     unknown record type, a newer version, a ``slip`` other than -1, 0 or 1 or in a log
-    without ground truth), ``OSError`` if the file cannot be read.
+    without ground truth, ``odometry``/``distance``/``junction_angles`` on some lines but
+    not on others or not as docs/log-format.md says), ``OSError`` if the file cannot be
+    read.
     """
     path = Path(path)
     data = path.read_bytes()
@@ -307,6 +423,7 @@ def read_jsonl(path) -> MeasurementLog:
     tv: list[int] = []
     ts: list[int] = []
     slips: list[int] = []
+    geometry = _GeometryLines()
     for lineno, raw in enumerate(data.split(b"\n"), start=1):
         if not raw.strip():
             continue
@@ -357,6 +474,7 @@ def read_jsonl(path) -> MeasurementLog:
                 if not isinstance(meta, dict):
                     raise _LineError(f"'meta' must be a JSON object, got {show(meta)}")
                 truth0 = _truth_pair(rec, "the start record", None)
+                geometry.read(rec, "the start record", d0, start=True)
                 if truth0 is not None:
                     tv.append(truth0[0])
                     ts.append(truth0[1])
@@ -393,6 +511,7 @@ def read_jsonl(path) -> MeasurementLog:
                             " the ground truth: 'true_vertex'/'true_slot')"
                         )
                     slip = _json_int(rec["slip"], "slip", -1, 1)
+                geometry.read(rec, what, degree, start=False)
                 us.append(u)
                 degrees.append(degree)
                 ze.append(z_e)
@@ -422,6 +541,7 @@ def read_jsonl(path) -> MeasurementLog:
             true_vertices=None if truth0 is None else np.array(tv, dtype=np.int64),
             true_slots=None if truth0 is None else np.array(ts, dtype=np.int64),
             slips=None if truth0 is None else np.array(slips, dtype=np.int64),
+            **geometry.fields(),
         )
     except ValueError as exc:  # every field was checked line by line; kept as a guard
         raise ValueError(f"{path}: {exc}") from None
@@ -443,7 +563,7 @@ _NPZ_REQUIRED = (
 )
 
 
-_NPZ_OPTIONAL = ("meta", "true_vertices", "true_slots", "slips")
+_NPZ_OPTIONAL = ("meta", "true_vertices", "true_slots", "slips") + GEOMETRY_FIELDS
 _NPZ_FIELDS = frozenset(_NPZ_REQUIRED) | frozenset(_NPZ_OPTIONAL)
 
 
@@ -465,6 +585,9 @@ def write_npz(path, log: MeasurementLog) -> None:
         arrays["true_vertices"], arrays["true_slots"] = log._truth()
         if log.num_slips:  # written only when there is a wrong turn; absent means zeros
             arrays["slips"] = log._slips()
+    for name in GEOMETRY_FIELDS:  # written only when the log has them
+        if getattr(log, name) is not None:
+            arrays[name] = getattr(log, name)
     atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
@@ -487,7 +610,8 @@ def read_npz(path) -> MeasurementLog:
 
     Raises ``ValueError`` ``"PATH: ..."`` naming the array for bad content (not an NPZ
     archive, truncated or damaged, a missing array, a wrong dtype or shape, non-finite
-    values, a newer version), ``OSError`` if the file cannot be opened.
+    values, a newer version, only one of ``odometry``/``distance``), ``OSError`` if the
+    file cannot be opened.
     """
     path = Path(path)
     with open(path, "rb") as f:
@@ -543,11 +667,17 @@ def read_npz(path) -> MeasurementLog:
                 "array 'slips' belongs to the ground truth: 'true_vertices' and 'true_slots'"
                 " are missing"
             )
+        if ("odometry" in arrays) != ("distance" in arrays):
+            raise ValueError("arrays 'odometry' and 'distance' must be present together")
         for name in ("us", "degrees", "true_vertices", "true_slots", "slips"):
             if name in arrays and arrays[name].dtype.kind == "b":
                 raise ValueError(f"array {name!r} must hold integers, got dtype bool")
-        for name in ("initial_vertex_measurement", "edge_measurements", "vertex_measurements"):
-            if arrays[name].dtype.kind not in "fiu":
+        for name in (
+            "initial_vertex_measurement",
+            "edge_measurements",
+            "vertex_measurements",
+        ) + GEOMETRY_FIELDS:
+            if name in arrays and arrays[name].dtype.kind not in "fiu":
                 raise ValueError(f"array {name!r} must hold real numbers, got {arrays[name].dtype}")
         return MeasurementLog(
             initial_degree=_npz_scalar_int(arrays["initial_degree"], "initial_degree"),
@@ -560,6 +690,7 @@ def read_npz(path) -> MeasurementLog:
             true_vertices=arrays.get("true_vertices"),
             true_slots=arrays.get("true_slots"),
             slips=arrays.get("slips"),
+            **{name: arrays.get(name) for name in GEOMETRY_FIELDS},
         )
     except ValueError as exc:
         msg = str(exc)

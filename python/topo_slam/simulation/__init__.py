@@ -5,7 +5,10 @@
 - ``walk``: ``Walk`` (what the robot senses, with its true states, MODEL.md section 2),
   ``random_walk``, ``scripted_walk``; ``Steps``, the tracker's inputs shared with
   ``topo_slam.io.MeasurementLog``.
-- ``generators``: placed worlds drawn in the plane (Voronoi, office floors, aliased copies).
+- ``generators``: placed worlds drawn in the plane (Voronoi, office floors, aliased copies,
+  the default world with its drawing).
+- ``odometry``: odometry with drift and junction angles simulated along a drawing
+  (docs/model.md 8.10, 8.11).
 - ``library``: recorded measurement libraries and exploring walks (paper section VI).
 - ``truth``: the true hypothesis of a walk (MODEL.md section 6), all at once or step by
   step, with or without the world.
@@ -19,10 +22,12 @@ from topo_slam.simulation.generators import (
     OFFICE_CLEARANCE,
     PlacedWorld,
     aliased_world,
+    default_placed_world,
     office_world,
     voronoi_world,
 )
 from topo_slam.simulation.library import POLICIES, MeasurementLibrary, explore_walk, make_walk
+from topo_slam.simulation.odometry import junction_angles_at
 from topo_slam.simulation.replay import (
     hypothesis_correspondence,
     hypothesis_layout,
@@ -54,12 +59,14 @@ __all__ = [
     "Walk",
     "World",
     "aliased_world",
+    "default_placed_world",
     "default_world",
     "default_world_layout",
     "explore_walk",
     "hypothesis_correspondence",
     "hypothesis_layout",
     "hypothesis_slips",
+    "junction_angles_at",
     "make_walk",
     "office_world",
     "random_planar_world",

@@ -31,13 +31,14 @@ from typing import Any
 import numpy as np
 
 from topo_slam._arrays import readonly
-from topo_slam.simulation.world import World
+from topo_slam.simulation.world import World, default_world, default_world_layout
 
 __all__ = [
     "OFFICE_CLEARANCE",
     "PlacedWorld",
     "aliased_world",
     "as_rng",
+    "default_placed_world",
     "office_world",
     "voronoi_world",
 ]
@@ -91,6 +92,23 @@ class PlacedWorld:
         pts = np.vstack([self.positions, *self.polylines])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def default_placed_world() -> PlacedWorld:
+    """``default_world()`` (the demo's office floor) with its drawing: the positions of
+    ``default_world_layout()`` and straight corridors between them."""
+    world = default_world()
+    pos = default_world_layout()
+    rooms = set(range(7, world.num_vertices))  # vertices 7-13 are its rooms
+    return PlacedWorld(
+        world=world,
+        positions=readonly(pos),
+        polylines=tuple(readonly(pos[[x, w]]) for x, _, w, _ in world.edges()),
+        vertex_source=readonly(np.arange(world.num_vertices)),
+        edge_source=readonly(np.arange(world.num_edges)),
+        vertex_kind=tuple("room" if x in rooms else "junction" for x in range(world.num_vertices)),
+        name="default",
+    )
 
 
 # --------------------------------------------------------------------------------------

@@ -165,7 +165,8 @@ class MeasurementLibrary:
         return self._record(1, vertex, visit)
 
     def replay(self, world: World, walk: Walk) -> Walk:
-        """``walk`` with its measurements replaced by library records (motions kept).
+        """``walk`` with its measurements replaced by library records (motions, odometry and
+        junction angles kept).
 
         The records follow the path actually driven: step ``i`` traverses the world edge
         at slot ``(true_slots[i] + us[i] + slips[i]) mod deg`` (``Walk.slips``, wrong
@@ -205,6 +206,9 @@ class MeasurementLibrary:
             true_vertices=walk.true_vertices,
             true_slots=walk.true_slots,
             slips=slips,
+            odometry=walk.odometry,
+            distance=walk.distance,
+            junction_angles=walk.junction_angles,
         )
 
     # --- statistics -------------------------------------------------------------------
@@ -336,6 +340,10 @@ def explore_walk(
     edge_sd=0.1,
     vertex_sd=0.1,
     library: MeasurementLibrary | None = None,
+    geometry=None,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ) -> Walk:
     """A walk that prefers unexplored corridors.
 
@@ -344,7 +352,9 @@ def explore_walk(
     path to the nearest place with an untraversed corridor; once everything is
     traversed it walks at random without immediate reversal. It knows the world, as a
     simulation may; the tracker does not. Measurements: Gaussian noise as in
-    ``simulation.random_walk`` or, with ``library``, replayed records.
+    ``simulation.random_walk`` or, with ``library``, replayed records. ``geometry``,
+    ``drift``, ``heading_drift``, ``junction_sd``: odometry and junction angles, as in
+    ``simulation.random_walk``.
     """
     rng = as_rng(rng)
     steps, start, start_slot = int(steps), int(start), int(start_slot)
@@ -354,7 +364,17 @@ def explore_walk(
         raise ValueError("start/start_slot out of range")
     us = _explore_us(world, steps, rng, start, start_slot)
     walk = scripted_walk(
-        world, us, rng, start=start, start_slot=start_slot, edge_sd=edge_sd, vertex_sd=vertex_sd
+        world,
+        us,
+        rng,
+        start=start,
+        start_slot=start_slot,
+        edge_sd=edge_sd,
+        vertex_sd=vertex_sd,
+        geometry=geometry,
+        drift=drift,
+        heading_drift=heading_drift,
+        junction_sd=junction_sd,
     )
     return library.replay(world, walk) if library is not None else walk
 
@@ -371,6 +391,10 @@ def make_walk(
     vertex_sd=0.1,
     library: MeasurementLibrary | None = None,
     p_slip: float = 0.0,
+    geometry=None,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ) -> Walk:
     """A walk with any of ``POLICIES``; measurements from noise or from ``library``.
 
@@ -379,10 +403,24 @@ def make_walk(
     records (``MeasurementLibrary.replay``, which follows the path actually driven).
     ``p_slip``: wrong turns as in ``simulation.random_walk`` (``"uniform"`` and
     ``"no_reversal"`` only; ``"explore"`` plans every turn and refuses ``p_slip > 0``).
+    ``drift``, ``heading_drift``, ``junction_sd``: odometry and junction angles along the
+    drawing ``geometry`` (default: ``world`` itself when it is a ``PlacedWorld``), as in
+    ``simulation.random_walk``; the walk is otherwise the same as without them.
     """
     rng = as_rng(rng)
     w = world.world if isinstance(world, PlacedWorld) else world
-    kwargs = dict(start=start, start_slot=start_slot, edge_sd=edge_sd, vertex_sd=vertex_sd)
+    if geometry is None and isinstance(world, PlacedWorld):
+        geometry = world
+    kwargs = dict(
+        start=start,
+        start_slot=start_slot,
+        edge_sd=edge_sd,
+        vertex_sd=vertex_sd,
+        geometry=geometry,
+        drift=drift,
+        heading_drift=heading_drift,
+        junction_sd=junction_sd,
+    )
     if policy == "explore":
         if slip_probability(p_slip) > 0.0:
             raise ValueError("policy 'explore' does not simulate wrong turns; use p_slip=0")

@@ -3,7 +3,11 @@
 :class:`Steps` holds the tracker's inputs over ``K`` steps and checks them once, for both
 kinds that carry them: a simulated :class:`Walk` (with its true states, always) and a
 recorded ``topo_slam.io.MeasurementLog`` (with metadata, and true states when known).
-:func:`random_walk` and :func:`scripted_walk` drive a robot through a ``World``.
+Both may also carry the optional odometry and junction angles (docs/model.md 8.10,
+8.11), checked by ``Steps._checked_geometry``.
+:func:`random_walk` and :func:`scripted_walk` drive a robot through a ``World``; with a
+drawing of it (``geometry``) they can simulate odometry with drift and junction angles
+(``topo_slam.simulation.odometry``).
 
 All randomness comes from a caller-supplied ``numpy.random.Generator``.
 """
@@ -15,6 +19,13 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from topo_slam._arrays import array_key, fields_equal, float_array, int_array, scalar_int
+from topo_slam.simulation.odometry import (
+    check_drift,
+    drawing_of,
+    junction_offsets,
+    simulate_junction_angles,
+    simulate_odometry,
+)
 from topo_slam.simulation.world import World
 
 __all__ = ["Steps", "Walk", "random_walk", "scripted_walk"]
@@ -83,6 +94,38 @@ class Steps:
             slips = None
         return true_vertices, true_slots, slips
 
+    def _checked_geometry(self, odometry, distance, junction_angles):
+        """The optional geometry inputs (docs/model.md 8.10, 8.11) checked against ``K``:
+        ``odometry`` ``(K + 1, 3)`` poses ``(x, y, theta)`` on arrival at times ``0..K``
+        and ``distance`` ``(K + 1,)``, the odometer at those times, strictly increasing,
+        both or neither; ``junction_angles`` the angles of times ``0..K`` one after the
+        other, ``initial_degree`` then ``degrees[k - 1]`` of them per time, each time's
+        summing to ``2 pi`` (within 1e-6). None (absent) stays None."""
+        k = len(self.us)
+        if (odometry is None) != (distance is None):
+            raise ValueError("odometry and distance must be given together")
+        if odometry is not None:
+            odometry = float_array(odometry, "odometry", (k + 1, 3))
+            distance = float_array(distance, "distance", (k + 1,))
+            steps = np.diff(distance)
+            if steps.size and not np.all(steps > 0):
+                i = int(np.argmin(steps > 0))
+                raise ValueError(
+                    f"distance must increase strictly (every step drives a corridor), got"
+                    f" {distance[i + 1]!r} after {distance[i]!r} at index {i + 1}"
+                )
+        if junction_angles is not None:
+            offsets = junction_offsets(self.initial_degree, self.degrees)
+            junction_angles = float_array(junction_angles, "junction_angles", (int(offsets[-1]),))
+            sums = np.add.reduceat(junction_angles, offsets[:-1])
+            bad = np.flatnonzero(np.abs(sums - 2.0 * np.pi) > 1e-6)
+            if bad.size:
+                raise ValueError(
+                    f"junction_angles of time {int(bad[0])} sum to {float(sums[bad[0]])!r},"
+                    " not 2 pi"
+                )
+        return odometry, distance, junction_angles
+
     def inputs(self) -> dict:
         """The six tracker inputs by field name (to build another kind from them)."""
         return {f.name: getattr(self, f.name) for f in fields(Steps)}
@@ -122,11 +165,17 @@ class Walk(Steps):
     ``slips[k - 1]`` is the offset (0, +1 or -1) of the slot the robot actually left by at
     step ``k`` relative to the intended ``(arrival slot + u) mod deg``
     (docs/beyond-the-paper.md); None (the default) means no slip at any step.
+
+    ``odometry``, ``distance`` and ``junction_angles`` are the optional geometry inputs
+    (``Steps._checked_geometry``, docs/model.md 8.10, 8.11); None (the default) without.
     """
 
     true_vertices: np.ndarray
     true_slots: np.ndarray
     slips: np.ndarray | None = None
+    odometry: np.ndarray | None = None
+    distance: np.ndarray | None = None
+    junction_angles: np.ndarray | None = None
 
     def __post_init__(self):
         super().__post_init__()
@@ -135,13 +184,14 @@ class Walk(Steps):
         truth = self._checked_truth(self.true_vertices, self.true_slots, self.slips)
         for name, value in zip(("true_vertices", "true_slots", "slips"), truth):
             object.__setattr__(self, name, value)
+        geometry = self._checked_geometry(self.odometry, self.distance, self.junction_angles)
+        for name, value in zip(("odometry", "distance", "junction_angles"), geometry):
+            object.__setattr__(self, name, value)
 
     def __hash__(self):
+        values = (getattr(self, f.name) for f in fields(self) if f.name != "initial_degree")
         return hash(
-            (self.initial_degree,)
-            + tuple(
-                array_key(getattr(self, f.name)) for f in fields(self) if f.name != "initial_degree"
-            )
+            (self.initial_degree,) + tuple(v if v is None else array_key(v) for v in values)
         )
 
 
@@ -166,16 +216,36 @@ def slip_probability(p_slip) -> float:
     return p
 
 
-def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip=0.0):
+def _drive(
+    world: World,
+    us_source,
+    steps,
+    rng,
+    start,
+    start_slot,
+    edge_sd,
+    vertex_sd,
+    p_slip=0.0,
+    sensors=(None, None, None, None),
+):
     """Shared walk simulation: ``us_source(i, deg)`` gives each motion input.
 
     With ``p_slip > 0`` every step draws one uniform ``r`` after its ``u``: the robot
     leaves by ``beta + 1`` if ``r < p_slip / 2`` and by ``beta - 1`` if
     ``p_slip / 2 <= r < p_slip`` (degree >= 3), by ``beta + 1`` if ``r < p_slip``
     (degree 2), never slips at degree 1. With ``p_slip == 0`` nothing extra is drawn.
+
+    ``sensors`` is ``(geometry, drift, heading_drift, junction_sd)`` (``random_walk``):
+    the odometry and then the junction angles are drawn after every other random number,
+    so the motions and measurements are the same with and without them.
     """
     start, start_slot, steps = int(start), int(start_slot), int(steps)
     p = slip_probability(p_slip)
+    geometry, drift, heading_drift, junction_sd = sensors
+    drift, heading_drift, junction_sd = check_drift(drift, heading_drift, junction_sd)
+    drawing = None
+    if drift is not None or junction_sd is not None:
+        drawing = drawing_of(geometry, world)
     if steps < 0:
         raise ValueError("steps must be >= 0")
     if not 0 <= start < world.num_vertices:
@@ -189,6 +259,7 @@ def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vert
     us = np.empty(steps, dtype=np.int64)
     slips = np.zeros(steps, dtype=np.int64)
     edges = np.empty(steps, dtype=np.int64)
+    departures = np.empty(steps, dtype=np.int64)
     v, a = start, start_slot
     vertices[0], slots[0] = v, a
     for i in range(steps):
@@ -202,7 +273,7 @@ def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vert
             elif deg >= 3 and r < p:
                 slip = 1 if r < p / 2.0 else -1
         beta = (a + u + slip) % deg
-        edges[i] = world.edge_id(v, beta)
+        edges[i], departures[i] = world.edge_id(v, beta), beta
         v, a = world.rotation[v][beta]
         us[i], slips[i], vertices[i + 1], slots[i + 1] = u, slip, v, a
     # Noise drawn after the motions, in one block per kind: z_v0 and the vertex noise
@@ -211,6 +282,14 @@ def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vert
     enoise = rng.standard_normal((steps, world.edge_dim)) * esd
     zv = world.vertex_features[vertices] + vnoise
     ze = world.edge_features[edges] + enoise
+    odometry = distance = junction_angles = None
+    if drawing is not None and drift is not None:
+        assert heading_drift is not None  # check_drift defaults it to drift
+        odometry, distance = simulate_odometry(
+            drawing, vertices, start_slot, departures, rng, drift, heading_drift
+        )
+    if drawing is not None and junction_sd is not None:
+        junction_angles = simulate_junction_angles(drawing, vertices, slots, rng, junction_sd)
     return Walk(
         initial_degree=world.degree(start),
         initial_vertex_measurement=zv[0],
@@ -221,6 +300,9 @@ def _drive(world: World, us_source, steps, rng, start, start_slot, edge_sd, vert
         true_vertices=vertices,
         true_slots=slots,
         slips=slips,
+        odometry=odometry,
+        distance=distance,
+        junction_angles=junction_angles,
     )
 
 
@@ -235,6 +317,10 @@ def random_walk(
     vertex_sd=0.1,
     policy: str = "uniform",
     p_slip: float = 0.0,
+    geometry=None,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ) -> Walk:
     """Simulate ``steps`` edge traversals from ``(start, start_slot)``.
 
@@ -251,6 +337,16 @@ def random_walk(
     degree 1). ``us`` keeps the intended inputs, ``slips`` the offsets taken, and the
     true states follow the path actually driven. With ``p_slip == 0`` (the default) no
     extra random numbers are drawn, so walks are as without the option.
+
+    Odometry and junction angles (docs/model.md 8.10, 8.11) need ``geometry``, a drawing
+    of the world (a ``PlacedWorld``, a ``GvgMap``: ``positions`` and ``polylines``):
+    ``drift`` (m per sqrt(m); e.g. 0.02 for a good odometry, 0.10 for a poor one: the sd
+    of the error of a 1 m drive, per axis, as a fraction of it) and ``heading_drift``
+    (rad per sqrt(m), default ``drift``) fill ``Walk.odometry`` and ``Walk.distance``
+    (``simulation.odometry.simulate_odometry``), ``junction_sd`` (rad) fills
+    ``Walk.junction_angles`` (``simulate_junction_angles``). Each is off with None (the
+    default); 0 gives exact values. Their random numbers are drawn after all others, so
+    the rest of the walk is the same with and without them.
     """
     if policy == "uniform":
 
@@ -264,7 +360,8 @@ def random_walk(
 
     else:
         raise ValueError(f"unknown policy {policy!r}; use 'uniform' or 'no_reversal'")
-    return _drive(world, pick, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip)
+    sensors = (geometry, drift, heading_drift, junction_sd)
+    return _drive(world, pick, steps, rng, start, start_slot, edge_sd, vertex_sd, p_slip, sensors)
 
 
 def scripted_walk(
@@ -276,10 +373,16 @@ def scripted_walk(
     start_slot: int = 0,
     edge_sd=0.0,
     vertex_sd=0.0,
+    geometry=None,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ) -> Walk:
     """A walk with the given motion inputs ``us``; noise-free unless sds are given.
 
-    ``us`` are stored reduced modulo the degree at which each is applied.
+    ``us`` are stored reduced modulo the degree at which each is applied. ``geometry``,
+    ``drift``, ``heading_drift``, ``junction_sd``: odometry and junction angles, as in
+    ``random_walk``.
     """
     us = [int(u) for u in us]
     if rng is None:
@@ -293,4 +396,5 @@ def scripted_walk(
         start_slot,
         edge_sd,
         vertex_sd,
+        sensors=(geometry, drift, heading_drift, junction_sd),
     )
