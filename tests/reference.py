@@ -141,6 +141,10 @@ class RefHypothesis:
         # The log-likelihood of the leaf this one was expanded from (set by a pass; not
         # copied): the collapse test reads it (BEYOND, "Revival when the fit collapses").
         self.parent_log_likelihood = None
+        # docs/model.md 8.10 / 8.11, None when off: per vertex the step of its last visit,
+        # and its mean junction angles in the frame of its slot 0.
+        self.last_visit = None
+        self.junction_means = None
 
     @property
     def degrees(self):
@@ -160,7 +164,7 @@ class RefHypothesis:
         return (graph, self.vertex, self.arrival_edge)
 
     def copy(self):
-        return RefHypothesis(
+        clone = RefHypothesis(
             self.slots,
             self.vertex,
             self.arrival_edge,
@@ -172,6 +176,8 @@ class RefHypothesis:
             self.log_likelihood,
             self.log_posterior,
         )
+        copy_geometry(self, clone)
+        return clone
 
     def edge_of_slot(self, x, s):
         """Index of the edge that holds slot (x, s) at either end (linear search)."""
@@ -269,6 +275,12 @@ class Reference:
         vertex_prior=None,
         revival=None,
         collapse=None,
+        odometry_drift=None,
+        layout_radius=None,
+        junction_sd=None,
+        initial_odometry=None,
+        initial_distance=0.0,
+        initial_junction_angles=None,
     ):
         if not 0.0 <= p_slip < 1.0:
             raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
@@ -328,6 +340,15 @@ class Reference:
             log_posterior=0.0,
         )
         self.leaves = [root]
+        self._init_geometry(
+            odometry_drift,
+            layout_radius,
+            junction_sd,
+            initial_degree,
+            initial_odometry,
+            initial_distance,
+            initial_junction_angles,
+        )
 
     def sorted_leaves(self):
         """MODEL §6: most probable first; ties keep Algorithm-1 order (stable sort)."""
@@ -429,7 +450,17 @@ class Reference:
 
     # --- One step ----------------------------------------------------------------
 
-    def step(self, u, degree, edge_measurement, vertex_measurement):
+    def step(
+        self,
+        u,
+        degree,
+        edge_measurement,
+        vertex_measurement,
+        *,
+        odometry=None,
+        distance=None,
+        junction_angles=None,
+    ):
         """Step k + 1. Returns the report: the counts of the final, successful pass of
         this step, plus ``revivals`` (dormant branches revived in this call) and
         ``replayed`` (passes re-run after a revival: every replayed step, counting step
@@ -460,9 +491,9 @@ class Reference:
         it is abandoned: the step's result and report stand as with ``collapse`` off.
         """
         big_k = self.k + 1
-        history = self.history + [
-            (u, degree, as_vector(edge_measurement), as_vector(vertex_measurement))
-        ]
+        entry = StepInputs((u, degree, as_vector(edge_measurement), as_vector(vertex_measurement)))
+        entry.geometry = self._step_geometry(degree, odometry, distance, junction_angles)
+        history = self.history + [entry]
         dormant = list(self.dormant)
         serial = self.next_serial
         leaves, m = self.leaves, big_k  # the pass to run is step m from `leaves`
@@ -651,6 +682,12 @@ class Reference:
                     child.vertex_means[old_vertex] = mu + (z_v - mu) / (c + 1)
                     child.vertex_counts[old_vertex] = c + 1
 
+                # docs/model.md 8.10, 8.11: odometry, then junction shape.
+                if self.geometric:
+                    more, more_d2s = self._geometry_terms(parent, child, old_vertex, m, history)
+                    increments += more
+                    d2s += more_d2s
+
                 # Eq. 4-5, MODEL §5: child = parent + the increments (edge, then vertex;
                 # the paper's new elements add nothing), then + log P(departure) (BEYOND),
                 # one addition each, left to right.
@@ -731,3 +768,254 @@ class Reference:
         if not revival:
             dropped = []
         return survivors, counts, [(score, h) for _, score, h in dropped]
+
+    # --- Odometry and junction shape (docs/model.md 8.10, 8.11) -------------------------
+
+    def _init_geometry(
+        self,
+        odometry_drift,
+        layout_radius,
+        junction_sd,
+        initial_degree,
+        initial_odometry,
+        initial_distance,
+        initial_junction_angles,
+    ):
+        """Check the geometry options and the start's inputs; give the root its last visit
+        (step 0) and junction angles."""
+        if odometry_drift is not None:
+            sigma_t, sigma_theta = (float(v) for v in odometry_drift)
+            if not (math.isfinite(sigma_t) and sigma_t > 0):
+                raise ValueError(f"odometry_drift translation must be > 0, got {sigma_t!r}")
+            if not (math.isfinite(sigma_theta) and sigma_theta >= 0):
+                raise ValueError(f"odometry_drift heading must be >= 0, got {sigma_theta!r}")
+            odometry_drift = (sigma_t, sigma_theta)
+        if layout_radius is not None:
+            layout_radius = float(layout_radius)
+            if not (math.isfinite(layout_radius) and layout_radius > 0):
+                raise ValueError(f"layout_radius must be > 0, got {layout_radius!r}")
+            if odometry_drift is None:
+                raise ValueError("layout_radius needs odometry_drift")
+        if junction_sd is not None:
+            junction_sd = float(junction_sd)
+            if not (math.isfinite(junction_sd) and junction_sd > 0):
+                raise ValueError(f"junction_sd must be > 0, got {junction_sd!r}")
+        self.odometry_drift = odometry_drift
+        self.layout_radius = layout_radius
+        self.junction_sd = junction_sd
+        self.geometric = odometry_drift is not None or junction_sd is not None
+        self.initial_geometry = geometry_record(
+            None, initial_degree, initial_odometry, initial_distance, initial_junction_angles
+        )
+        self._require_geometry(self.initial_geometry, "the start")
+        root = self.leaves[0]
+        if odometry_drift is not None:
+            root.last_visit = [0]
+        if junction_sd is not None:
+            root.junction_means = [self.initial_geometry.gaps.copy()]
+
+    def _require_geometry(self, record, when):
+        if self.odometry_drift is not None and record.position is None:
+            raise ValueError(f"odometry_drift needs the odometry and distance of {when}")
+        if self.junction_sd is not None and record.gaps is None:
+            raise ValueError(f"junction_sd needs the junction angles of {when}")
+
+    def _step_geometry(self, degree, odometry, distance, junction_angles):
+        """The geometry record of step k + 1 (checked; nothing changes on error)."""
+        if not self.history:
+            previous = self.initial_geometry
+        else:  # an entry set by hand (a plain tuple) has no geometry
+            previous = getattr(self.history[-1], "geometry", None) or GeometryRecord()
+        record = geometry_record(previous, degree, odometry, distance, junction_angles)
+        self._require_geometry(record, f"step {self.k + 1}")
+        return record
+
+    def _geometry_at(self, history, j):
+        """The geometry record of time j (0: the start)."""
+        return self.initial_geometry if j == 0 else history[j - 1].geometry
+
+    def _geometry_terms(self, parent, child, old_vertex, m, history):
+        """docs/model.md 8.10, 8.11 for one child of step m: its increments (odometry, then
+        junction shape) and the d^2 of what it revisits (for the gate). Updates the
+        child's last visits and junction means."""
+        now = self._geometry_at(history, m)
+        predictive = self.likelihood == "predictive"
+        increments, d2s = [], []
+        if self.odometry_drift is not None:
+            if old_vertex is None:
+                if predictive:
+                    increments.append(new_place_log_density(self._geometry_at(history, m - 1), now))
+                if self.layout_radius is not None:
+                    total = 0.0
+                    for x in range(parent.num_vertices):
+                        then = self._geometry_at(history, parent.last_visit[x])
+                        total += layout_term(then, now, self.odometry_drift, self.layout_radius)
+                    increments.append(total)
+                child.last_visit.append(m)
+            else:
+                then = self._geometry_at(history, parent.last_visit[old_vertex])
+                residual, cov = odometry_residual(then, now, self.odometry_drift)
+                d2 = float(residual @ np.linalg.solve(cov, residual))
+                d2s.append(d2)
+                increments.append(-0.5 * d2 - (0.5 * log_det_2pi(cov) if predictive else 0.0))
+                child.last_visit[old_vertex] = m
+        if self.junction_sd is not None:
+            gaps = now.gaps
+            if old_vertex is None:
+                if predictive:
+                    increments.append(junction_new_log_density(len(gaps)))
+                child.junction_means.append(gaps.copy())
+            else:
+                mu = parent.junction_means[old_vertex]
+                count = parent.vertex_counts[old_vertex]
+                if len(mu) != len(gaps):  # only without the degree test: cannot be this place
+                    d2s.append(math.inf)
+                    increments.append(-math.inf)
+                else:
+                    rotated = rotate_junction(gaps, child.arrival_edge)
+                    d2 = junction_d2(rotated, mu, count, self.junction_sd)
+                    d2s.append(d2)
+                    inc = -0.5 * d2
+                    if predictive:
+                        inc -= 0.5 * junction_log_det(len(gaps), count, self.junction_sd)
+                    increments.append(inc)
+                    child.junction_means[old_vertex] = mu + (rotated - mu) / (count + 1)
+        return increments, d2s
+
+
+# --------------------------------------------------------------------------------------
+# Odometry and junction shape (docs/model.md 8.10, 8.11), written from the model page
+# --------------------------------------------------------------------------------------
+
+TWO_PI = 2.0 * math.pi
+
+
+class StepInputs(tuple):
+    """A history entry ``(u, degree, z_e, z_v)`` that also carries the step's geometry
+    record (``geometry``; None for entries made by hand)."""
+
+    geometry = None
+
+
+class GeometryRecord:
+    """What the robot sensed beyond the paper at one time (8.10, 8.11): its odometry
+    position (2,) and heading, the distance counter, the path moments S1 (2,) and S2
+    (2, 2) of the odometry path since time 0 (each step a straight chord), and the
+    junction angles (deg,). Fields the robot did not report are None."""
+
+    def __init__(self, position=None, heading=None, distance=None, s1=None, s2=None, gaps=None):
+        self.position = position
+        self.heading = heading
+        self.distance = distance
+        self.s1 = s1
+        self.s2 = s2
+        self.gaps = gaps
+
+
+def geometry_record(previous, degree, odometry, distance, junction_angles):
+    """The record of a time from its inputs and the previous time's record (None for the
+    start). 8.10: the step's chord from a = previous position to b = this one, driven for
+    l = distance - previous distance, adds l (a + b) / 2 to S1 and
+    l ((a a^T + b b^T) / 3 + (a b^T + b a^T) / 6) to S2."""
+    record = GeometryRecord()
+    if odometry is not None:
+        pose = as_vector(odometry)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError("odometry must be a finite pose (x, y, theta)")
+        if distance is None:
+            raise ValueError("distance must be given with odometry")
+        s = float(distance)
+        if not math.isfinite(s):
+            raise ValueError("distance must be finite")
+        record.position, record.heading, record.distance = pose[:2].copy(), float(pose[2]), s
+        if previous is None:
+            record.s1, record.s2 = np.zeros(2), np.zeros((2, 2))
+        else:
+            if previous.position is None:
+                raise ValueError("odometry must be given from the start on")
+            length = s - previous.distance
+            if not length > 0:
+                raise ValueError(f"distance must increase strictly, got {s!r}")
+            a, b = previous.position, record.position
+            record.s1 = previous.s1 + length * (a + b) / 2.0
+            record.s2 = previous.s2 + length * (
+                (np.outer(a, a) + np.outer(b, b)) / 3.0 + (np.outer(a, b) + np.outer(b, a)) / 6.0
+            )
+    if junction_angles is not None:
+        gaps = as_vector(junction_angles)
+        if len(gaps) != degree or not np.all(np.isfinite(gaps)):
+            raise ValueError(f"junction_angles must be {degree} finite angles")
+        if abs(float(gaps.sum()) - TWO_PI) > 1e-6:
+            raise ValueError("junction_angles must sum to 2 pi")
+        record.gaps = gaps
+    return record
+
+
+def copy_geometry(source, clone):
+    """RefHypothesis.copy: the geometry statistics are owned copies too."""
+    if source.last_visit is not None:
+        clone.last_visit = list(source.last_visit)
+    if source.junction_means is not None:
+        clone.junction_means = [m.copy() for m in source.junction_means]
+
+
+def odometry_residual(then, now, drift):
+    """8.10: the residual r = p_k - p_j of a revisit at time k (``now``) of a place last
+    visited at time j (``then``) and its covariance
+    Sigma = sigma_t^2 D I + sigma_theta^2 (tr(M) I - M), D the distance driven between,
+    M = dS2 - dS1 c^T - c dS1^T + D c c^T the second moment of the path about c = p_j."""
+    sigma_t, sigma_theta = drift
+    d = now.distance - then.distance
+    c = then.position
+    ds1 = now.s1 - then.s1
+    m = now.s2 - then.s2 - np.outer(ds1, c) - np.outer(c, ds1) + d * np.outer(c, c)
+    cov = sigma_t**2 * d * np.eye(2) + sigma_theta**2 * (np.trace(m) * np.eye(2) - m)
+    return now.position - then.position, cov
+
+
+def odometry_d2(then, now, drift):
+    """8.10: the squared Mahalanobis distance r^T Sigma^-1 r of a revisit (chi^2_2)."""
+    r, cov = odometry_residual(then, now, drift)
+    return float(r @ np.linalg.solve(cov, r))
+
+
+def layout_term(then, now, drift, radius):
+    """8.10, layout: log(1 - rho^2 / sqrt(det S) exp(-1/2 r^T S^-1 r)), S = Sigma + rho^2 I,
+    for a new place at ``now`` and a known place last visited at ``then``."""
+    r, cov = odometry_residual(then, now, drift)
+    s = cov + radius**2 * np.eye(2)
+    q = float(r @ np.linalg.solve(s, r))
+    return math.log1p(-(radius**2) / math.sqrt(np.linalg.det(s)) * math.exp(-0.5 * q))
+
+
+def new_place_log_density(previous, now):
+    """8.10, predictive: a new place lies uniformly in the disc the step's corridor can
+    reach, log(1 / (pi l^2)), l the distance driven in the step."""
+    length = now.distance - previous.distance
+    return -math.log(math.pi * length**2)
+
+
+def rotate_junction(gaps, slot):
+    """8.11: angles measured on arrival by slot a, in the frame of slot 0: entry
+    (a + i) mod deg is measured angle i."""
+    return np.roll(gaps, slot)
+
+
+def junction_d2(rotated, mean, count, sd):
+    """8.11: d^2 = sum_i (e_i - mean(e))^2 / ((1 + 1/M) sd^2), e_i the cumulative sum of
+    the residual angles before slot i (e_0 = 0): chi^2 with deg - 1 degrees of freedom."""
+    r = rotated - mean
+    e = np.concatenate([[0.0], np.cumsum(r)[:-1]])
+    return float(np.sum((e - e.mean()) ** 2) / ((1.0 + 1.0 / count) * sd**2))
+
+
+def junction_log_det(deg, count, sd):
+    """8.11, predictive: log det(2 pi C) of the deg - 1 relative directions,
+    C = (1 + 1/M) sd^2 (I + 1 1^T), det(I + 1 1^T) = deg."""
+    return (deg - 1) * math.log(TWO_PI * (1.0 + 1.0 / count) * sd**2) + math.log(deg)
+
+
+def junction_new_log_density(deg):
+    """8.11, predictive: the deg - 1 ordered relative directions of a new place uniform on
+    their simplex: log((deg - 1)!) - (deg - 1) log(2 pi)."""
+    return math.lgamma(deg) - (deg - 1) * math.log(TWO_PI)

@@ -28,6 +28,7 @@ from topo_slam._arrays import readonly
 from topo_slam.simulation.world import World
 
 __all__ = [
+    "HEADING_PER_DRIFT",
     "INTEGRATION_STEP",
     "Drawing",
     "check_drift",
@@ -43,6 +44,11 @@ TWO_PI = 2.0 * math.pi
 # approaches the continuous model of docs/model.md 8.10 as it shrinks (an O(h / D) effect
 # on the heading term of a loop of D metres).
 INTEGRATION_STEP = 0.1
+# The default heading drift (rad per sqrt(m)) per unit of translation drift (m per
+# sqrt(m)): a gyro-aided odometry's, for which the model's linearisation holds (docs/model.md
+# 8.10, "Accuracy": with heading drift as large as the translation drift the tails of the
+# revisit distances grow heavy).
+HEADING_PER_DRIFT = 0.25
 # How far (m) a polyline may start or end from its vertex's position.
 _END_TOLERANCE = 1e-6
 
@@ -59,15 +65,16 @@ def _nonnegative(value, name: str) -> float:
 
 def check_drift(drift, heading_drift, junction_sd):
     """``(drift, heading_drift, junction_sd)`` checked: each None (off) or a finite number
-    ``>= 0``; ``heading_drift`` defaults to ``drift`` and needs it."""
+    ``>= 0``; ``heading_drift`` needs ``drift`` and defaults to ``drift * HEADING_PER_DRIFT``."""
     if drift is None:
         if heading_drift is not None:
             raise ValueError("heading_drift needs drift (the odometry is off without it)")
     else:
         drift = _nonnegative(drift, "drift")
-        heading_drift = (
-            drift if heading_drift is None else _nonnegative(heading_drift, "heading_drift")
-        )
+        if heading_drift is None:
+            heading_drift = drift * HEADING_PER_DRIFT
+        else:
+            heading_drift = _nonnegative(heading_drift, "heading_drift")
     if junction_sd is not None:
         junction_sd = _nonnegative(junction_sd, "junction_sd")
     return drift, heading_drift, junction_sd

@@ -284,7 +284,7 @@ def _drive(
     ze = world.edge_features[edges] + enoise
     odometry = distance = junction_angles = None
     if drawing is not None and drift is not None:
-        assert heading_drift is not None  # check_drift defaults it to drift
+        assert heading_drift is not None  # check_drift gives it a default
         odometry, distance = simulate_odometry(
             drawing, vertices, start_slot, departures, rng, drift, heading_drift
         )
@@ -342,7 +342,7 @@ def random_walk(
     of the world (a ``PlacedWorld``, a ``GvgMap``: ``positions`` and ``polylines``):
     ``drift`` (m per sqrt(m); e.g. 0.02 for a good odometry, 0.10 for a poor one: the sd
     of the error of a 1 m drive, per axis, as a fraction of it) and ``heading_drift``
-    (rad per sqrt(m), default ``drift``) fill ``Walk.odometry`` and ``Walk.distance``
+    (rad per sqrt(m), default ``drift / 4``) fill ``Walk.odometry`` and ``Walk.distance``
     (``simulation.odometry.simulate_odometry``), ``junction_sd`` (rad) fills
     ``Walk.junction_angles`` (``simulate_junction_angles``). Each is off with None (the
     default); 0 gives exact values. Their random numbers are drawn after all others, so
