@@ -161,8 +161,11 @@ def add_walk_flags(
     edge_sd: float = 0.1,
     vertex_sd: float = 0.1,
     sd_help: str = "noise sd of the {} (m)",
+    sensors: bool = False,
 ) -> None:
-    """``--steps``, ``--policy``, ``--edge-sd`` and ``--vertex-sd`` of a simulated walk."""
+    """``--steps``, ``--policy``, ``--edge-sd`` and ``--vertex-sd`` of a simulated walk;
+    with ``sensors`` also ``--drift``, ``--heading-drift`` and ``--junction-sd`` (odometry
+    and junction angles, docs/model.md 8.10, 8.11; each off by default)."""
     parser.add_argument(
         "--steps",
         type=argtypes.int_at_least(min_steps),
@@ -186,6 +189,30 @@ def add_walk_flags(
         type=argtypes.positive_float,
         default=vertex_sd,
         help=sd_help.format("clearances"),
+    )
+    if not sensors:
+        return
+    parser.add_argument(
+        "--drift",
+        type=argtypes.nonnegative_float,
+        default=None,
+        metavar="FRACTION",
+        help="simulate odometry with this translation drift (m per sqrt(m): the sd of the"
+        " error of a 1 m drive, per axis, as a fraction of it; e.g. 0.02 good, 0.10 poor)",
+    )
+    parser.add_argument(
+        "--heading-drift",
+        type=argtypes.nonnegative_float,
+        default=None,
+        metavar="RAD",
+        help="the odometry's heading drift (rad per sqrt(m); default a quarter of --drift)",
+    )
+    parser.add_argument(
+        "--junction-sd",
+        type=argtypes.nonnegative_float,
+        default=None,
+        metavar="RAD",
+        help="simulate junction angles, each corridor direction measured with this sd (rad)",
     )
 
 
