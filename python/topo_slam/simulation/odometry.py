@@ -54,6 +54,8 @@ _END_TOLERANCE = 1e-6
 
 
 def _nonnegative(value, name: str) -> float:
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
