@@ -253,6 +253,10 @@ class Reference:
     - ``collapse=c`` (needs ``revival``): a step that completed without reviving and
       whose best leaf gained less than ``-c`` in log-likelihood also revives the whole
       dormant set, replayed alongside the step's own leaves.
+    - ``odometry_drift=(sigma_t, sigma_theta)``, ``layout_radius=rho`` and
+      ``junction_sd=sd`` (docs/model.md 8.10, 8.11): odometry revisits, the layout of new
+      places and junction shape, from ``initial_odometry``/``initial_distance``/
+      ``initial_junction_angles`` and ``step(..., odometry=, distance=, junction_angles=)``.
     """
 
     def __init__(
