@@ -38,6 +38,9 @@ PAPER = {
     "vertex_prior": None,
     "revival": None,
     "collapse": None,
+    "prior": "bic",
+    "new_place": (1.0, 1.0),
+    "prune_mass": 0.0,
     "threads": None,
 }
 KEYWORDS = ["edge_noise", "vertex_noise", *PAPER]
@@ -189,6 +192,7 @@ def option_sets(draw, d_e: int, d_v: int) -> dict:
     """A valid keyword set: the noises, and any subset of the other keywords."""
     revival = draw(st.one_of(st.none(), st.integers(1, 5)))
     predictive = draw(st.booleans())
+    prior = draw(st.sampled_from(["bic", "none", "arrival"]))
     candidates = {
         "gate": st.one_of(st.none(), st.floats(0.0, 50.0)),
         "posterior_threshold": st.one_of(st.just(0.0), st.floats(1e-9, 0.05)),
@@ -201,6 +205,13 @@ def option_sets(draw, d_e: int, d_v: int) -> dict:
         "likelihood": st.just("predictive" if predictive else "paper"),
         "revival": st.just(revival),
         "collapse": st.one_of(st.none(), st.floats(0.1, 10.0)) if revival else st.none(),
+        "prior": st.just(prior),
+        "new_place": st.one_of(
+            st.floats(0.01, 0.99), st.tuples(st.floats(0.1, 5.0), st.floats(0.1, 5.0))
+        )
+        if prior == "arrival"
+        else st.just((1.0, 1.0)),
+        "prune_mass": st.one_of(st.just(0.0), st.floats(0.0, 0.3)),
         "threads": st.one_of(st.none(), st.integers(1, 2)),
     }
     if predictive:
@@ -211,6 +222,8 @@ def option_sets(draw, d_e: int, d_v: int) -> dict:
         chosen.add("likelihood")  # the priors need it
     if "collapse" in chosen:
         chosen.add("revival")  # and collapse needs revival
+    if "new_place" in chosen:
+        chosen.add("prior")  # a new_place other than the default needs the arrival prior
     options = {k: draw(candidates[k]) for k in sorted(chosen)}
     return {"edge_noise": draw(noises(d_e)), "vertex_noise": draw(noises(d_v)), **options}
 
@@ -223,8 +236,10 @@ def expected_options(passed: dict) -> dict:
             v = canonical_noise(v)
         elif k in ("edge_prior", "vertex_prior") and v is not None:
             v = (np.asarray(v[0], dtype=np.float64), canonical_noise(v[1]))
-        elif k in ("gate", "posterior_threshold", "p_slip", "collapse") and v is not None:
-            v = float(v)
+        elif k in ("gate", "posterior_threshold", "p_slip", "collapse", "prune_mass"):
+            v = None if v is None else float(v)
+        elif k == "new_place":
+            v = float(v) if isinstance(v, float) else tuple(float(x) for x in v)
         out[k] = v
     return out
 

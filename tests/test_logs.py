@@ -714,6 +714,9 @@ def test_run_options_reach_the_tracker(tmp_path):
         "likelihood": "paper",
         "revival": 20,
         "collapse": 3.0,
+        "prior": "bic",
+        "new_place": [1.0, 1.0],
+        "prune_mass": 0.0,
     }
     assert sum(r.pruned_limit for r in reports) > 0
 

@@ -203,8 +203,8 @@ def test_public_names_match():
     stub_all = ast.literal_eval(STUB_TOP["__all__"].value)
     assert sorted(stub_all) == sorted(_core.__all__)
     assert set(stub_all) == RUNTIME_PUBLIC
-    # The package re-exports exactly the engine's names.
-    assert set(topo_slam.__all__) == RUNTIME_PUBLIC
+    # The package re-exports exactly the engine's names, and adds the presets.
+    assert set(topo_slam.__all__) == RUNTIME_PUBLIC | {"presets"}
 
 
 def _documented():

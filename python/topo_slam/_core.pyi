@@ -307,6 +307,9 @@ class TopoSlam:
     def prior(self) -> Literal["bic", "none", "arrival"]:
         """The map prior: ``"bic"``, ``"none"`` or ``"arrival"``."""
     @property
+    def new_place(self) -> float | tuple[float, float]:
+        """The arrival prior's chance of a new place: ``p``, or ``(a, b)`` Beta pseudo-counts."""
+    @property
     def prune_mass(self) -> float:
         """Leaves dropped per step while their posterior mass stays at most this (0: off)."""
     @property

@@ -200,14 +200,7 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     d.set_item("revival", revival)?;
     d.set_item("collapse", collapse)?;
     d.set_item("prior", prior_name(map_prior))?;
-    let new_place = match map_prior {
-        core::Prior::Arrival { new_place } => *new_place,
-        _ => core::NewPlace::default(),
-    };
-    match new_place {
-        core::NewPlace::Fixed(p) => d.set_item("new_place", p)?,
-        core::NewPlace::Learned { a, b } => d.set_item("new_place", (a, b))?,
-    }
+    d.set_item("new_place", new_place_value(py, map_prior)?)?;
     d.set_item("prune_mass", prune_mass)?;
     d.set_item("threads", threads_value(*threads))?;
     Ok(d)
@@ -250,6 +243,18 @@ pub fn on_limit_name(on_limit: core::OnLimit) -> &'static str {
         core::OnLimit::KeepBest => "keep_best",
         core::OnLimit::Raise => "raise",
     }
+}
+
+/// `new_place` as the constructor takes it: `p` or `(a, b)` (the default for another prior).
+pub fn new_place_value<'py>(py: Python<'py>, prior: &core::Prior) -> PyResult<Bound<'py, PyAny>> {
+    let new_place = match prior {
+        core::Prior::Arrival { new_place } => *new_place,
+        _ => core::NewPlace::default(),
+    };
+    Ok(match new_place {
+        core::NewPlace::Fixed(p) => p.into_pyobject(py)?.into_any(),
+        core::NewPlace::Learned { a, b } => (a, b).into_pyobject(py)?.into_any(),
+    })
 }
 
 pub fn prior_name(prior: &core::Prior) -> &'static str {

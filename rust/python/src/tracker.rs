@@ -328,6 +328,11 @@ impl TopoSlam {
     fn prior(&self) -> &'static str {
         options::prior_name(&self.tracker.options().prior)
     }
+    /// The arrival prior's chance of a new place: ``p``, or ``(a, b)`` Beta pseudo-counts.
+    #[getter]
+    fn new_place<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        options::new_place_value(py, &self.tracker.options().prior)
+    }
     /// Leaves dropped per step while their posterior mass stays at most this (0: off).
     #[getter]
     fn prune_mass(&self) -> f64 {
