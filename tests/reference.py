@@ -290,6 +290,8 @@ class Reference:
         prior="bic",
         new_place=(1.0, 1.0),
         prune_mass=0.0,
+        outlier_rate=0.0,
+        outlier_scale=10.0,
         odometry_drift=None,
         layout_radius=None,
         junction_sd=None,
@@ -310,6 +312,10 @@ class Reference:
             new_place = (float(a), float(b))
         if not 0.0 <= prune_mass < 1.0:
             raise ValueError(f"prune_mass must be in [0, 1), got {prune_mass!r}")
+        if not 0.0 <= outlier_rate < 1.0:
+            raise ValueError(f"outlier_rate must be in [0, 1), got {outlier_rate!r}")
+        if not (math.isfinite(outlier_scale) and outlier_scale > 1.0):
+            raise ValueError(f"outlier_scale must be finite and > 1, got {outlier_scale!r}")
         if not 0.0 <= p_slip < 1.0:
             raise ValueError(f"p_slip must be in [0, 1), got {p_slip!r}")
         if likelihood not in ("paper", "predictive"):
@@ -347,6 +353,9 @@ class Reference:
         self.prior = prior
         self.new_place = new_place
         self.prune_mass = float(prune_mass)
+        self.outlier_rate = float(outlier_rate)
+        self.outlier_scale = float(outlier_scale)
+        self._gate_scale = self.outlier_scale**2 if self.outlier_rate > 0 else 1.0
         self.k = 0
         self.initial_vertex_measurement = as_vector(initial_vertex_measurement)
         # The inputs (u, degree, z_e, z_v) of steps 1..k: the fitted priors and replays
@@ -519,10 +528,19 @@ class Reference:
 
     def _revisit_increment(self, d2, count, noise):
         """A revisited element: -1/2 d^2 (paper), or log N(z; mu, C) =
-        -1/2 d^2 - 1/2 log det(2 pi C) with C = (1 + 1/M) R (predictive)."""
+        -1/2 d^2 - 1/2 log det(2 pi C) with C = (1 + 1/M) R (predictive). With outliers
+        (docs/model.md 8.12) -1/2 d^2 becomes the mixture's density over the inlier's
+        normaliser, log((1 - w) e^{-d^2/2} + w s^-d e^{-d^2/(2 s^2)})."""
+        if self.outlier_rate > 0:
+            w, s, d = self.outlier_rate, self.outlier_scale, len(noise)
+            fit = _log_sum_exp(
+                [math.log1p(-w) - 0.5 * d2, math.log(w) - d * math.log(s) - 0.5 * d2 / s**2]
+            )
+        else:
+            fit = -0.5 * d2
         if self.likelihood == "paper":
-            return -0.5 * d2
-        return -0.5 * d2 - 0.5 * log_det_2pi((1.0 + 1.0 / count) * noise)
+            return fit
+        return fit - 0.5 * log_det_2pi((1.0 + 1.0 / count) * noise)
 
     # --- One step ----------------------------------------------------------------
 
@@ -725,7 +743,7 @@ class Reference:
                 child.parent_log_likelihood = parent.log_likelihood
                 index = counts["created"]
                 counts["created"] += 1
-                d2s = []  # d^2 of the revisited elements (MODEL §4.2, §5)
+                d2s = []  # d^2 of the revisited edge and vertex (MODEL §4.2, §5)
                 increments = []  # log-likelihood increments, edge first, then vertex
 
                 # Edge statistics (MODEL §5): new edge starts at (z_e, 1).
@@ -759,10 +777,10 @@ class Reference:
                     child.vertex_counts[old_vertex] = c + 1
 
                 # docs/model.md 8.10, 8.11: odometry, then junction shape.
+                geometry_d2s = []
                 if self.geometric:
-                    more, more_d2s = self._geometry_terms(parent, child, old_vertex, m, history)
+                    more, geometry_d2s = self._geometry_terms(parent, child, old_vertex, m, history)
                     increments += more
-                    d2s += more_d2s
 
                 # Eq. 4-5, MODEL §5: child = parent + the increments (edge, then vertex;
                 # the paper's new elements add nothing), then + log P(departure) (BEYOND),
@@ -776,8 +794,13 @@ class Reference:
                 if self.degree_test and len(child.slots[child.vertex]) != degree:
                     counts["pruned_degree"] += 1
                     continue
-                # Test 2, gate (MODEL §4.2): strictly greater is pruned.
-                if self.gate is not None and any(d2 > self.gate for d2 in d2s):
+                # Test 2, gate (MODEL §4.2): strictly greater is pruned. With outliers
+                # (docs/model.md 8.12) the edge and vertex are gated by the outliers'
+                # component, at gate * s^2; the geometry's terms stay Gaussian.
+                if self.gate is not None and (
+                    any(d2 > self.gate * self._gate_scale for d2 in d2s)
+                    or any(d2 > self.gate for d2 in geometry_d2s)
+                ):
                     counts["pruned_gate"] += 1
                     # BEYOND: a revival candidate unless planarity would also drop it.
                     if revival and (not self.planarity or is_planar(child.slots)):

@@ -323,6 +323,31 @@ def test_collapse_bad(value):
     assert_exception(call(make, revival=10, collapse=value), BAD_INPUT, "collapse")
 
 
+@pytest.mark.parametrize(
+    "value",
+    [-0.1, 1.0, math.inf, math.nan, True, "0.1"],
+    ids=["negative", "one", "inf", "nan", "bool", "str"],
+)
+def test_outlier_rate_bad(value):
+    assert_exception(call(make, outlier_rate=value), BAD_INPUT, "outlier_rate")
+
+
+@pytest.mark.parametrize(
+    "value",
+    [1.0, 0.5, -2.0, math.inf, math.nan, True, "10"],
+    ids=["one", "below-one", "negative", "inf", "nan", "bool", "str"],
+)
+def test_outlier_scale_bad(value):
+    assert_exception(call(make, outlier_scale=value), BAD_INPUT, "outlier_scale")
+
+
+def test_outlier_options_are_reported():
+    s = make(outlier_rate=0.05, outlier_scale=4.0)
+    assert (s.outlier_rate, s.outlier_scale) == (0.05, 4.0)
+    d = make()
+    assert (d.outlier_rate, d.outlier_scale) == (0.0, 10.0)
+
+
 def test_collapse_needs_revival():
     e = call(make, collapse=4.0)
     assert_exception(e, ValueError, "collapse")

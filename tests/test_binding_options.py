@@ -41,6 +41,8 @@ PAPER = {
     "prior": "bic",
     "new_place": (1.0, 1.0),
     "prune_mass": 0.0,
+    "outlier_rate": 0.0,
+    "outlier_scale": 10.0,
     "threads": None,
 }
 KEYWORDS = ["edge_noise", "vertex_noise", *PAPER]
@@ -212,6 +214,8 @@ def option_sets(draw, d_e: int, d_v: int) -> dict:
         if prior == "arrival"
         else st.just((1.0, 1.0)),
         "prune_mass": st.one_of(st.just(0.0), st.floats(0.0, 0.3)),
+        "outlier_rate": st.one_of(st.just(0.0), st.floats(0.0, 0.5)),
+        "outlier_scale": st.floats(1.01, 30.0),
         "threads": st.one_of(st.none(), st.integers(1, 2)),
     }
     if predictive:
@@ -236,7 +240,15 @@ def expected_options(passed: dict) -> dict:
             v = canonical_noise(v)
         elif k in ("edge_prior", "vertex_prior") and v is not None:
             v = (np.asarray(v[0], dtype=np.float64), canonical_noise(v[1]))
-        elif k in ("gate", "posterior_threshold", "p_slip", "collapse", "prune_mass"):
+        elif k in (
+            "gate",
+            "posterior_threshold",
+            "p_slip",
+            "collapse",
+            "prune_mass",
+            "outlier_rate",
+            "outlier_scale",
+        ):
             v = None if v is None else float(v)
         elif k == "new_place":
             v = float(v) if isinstance(v, float) else tuple(float(x) for x in v)

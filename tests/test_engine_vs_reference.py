@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 import topo_slam
 from tests.reference import LimitExceeded, Reference
 from tests.reference import TrackingLost as RefTrackingLost
+from topo_slam import simulation
 from topo_slam.simulation import random_walk, random_world
 
 # Stop a case before the exhaustive tree gets too big for the slow reference.
@@ -374,3 +375,127 @@ def test_priors_and_mass_pruning_agree_with_reference(
             event("mass pruned")
         if len(ref.leaves) > MAX_LEAVES:
             break
+
+
+def has_revisit(h):
+    """Whether some element of ``h`` was measured more than once (the root's vertex counts
+    its initial measurement)."""
+    return sum(h.vertex_counts) > len(h.vertex_counts) or sum(h.edge_counts) > len(h.edge_counts)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    num_vertices=st.integers(2, 7),
+    extra_edges=st.integers(0, 3),
+    steps=st.integers(3, 12),
+    noise=noises,
+    gate=st.sampled_from([None, 16.0, 2.0]),
+    tau=st.sampled_from([0.0, 1e-6]),
+    likelihood=st.sampled_from(["paper", "predictive"]),
+    outlier_rate=st.sampled_from([0.01, 0.1, 0.5]),
+    outlier_scale=st.sampled_from([1.5, 3.0, 10.0]),
+    revival=st.sampled_from([None, 4]),
+)
+def test_outliers_agree_with_reference(
+    seed,
+    num_vertices,
+    extra_edges,
+    steps,
+    noise,
+    gate,
+    tau,
+    likelihood,
+    outlier_rate,
+    outlier_scale,
+    revival,
+):
+    """The outlier mixture (docs/model.md 8.12) on walks with gross errors: the engine's
+    leaves, scores and counts are the reference's, and a leaf that revisited something
+    scores differently from the same leaf without the mixture."""
+    rng = np.random.default_rng(seed)
+    _, edge_noise, vertex_noise = noise
+    d_e = max(np.ndim(edge_noise) and len(edge_noise), 1)
+    d_v = max(np.ndim(vertex_noise) and len(vertex_noise), 1)
+    world = random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges,
+        edge_values=[np.full(d_e, v) for v in (1.0, 2.0)],
+        vertex_values=[np.full(d_v, v) for v in (1.0, 1.5)],
+    )
+    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+    options = dict(
+        edge_noise=edge_noise,
+        vertex_noise=vertex_noise,
+        gate=gate,
+        posterior_threshold=tau,
+        planarity=True,
+        likelihood=likelihood,
+        revival=revival,
+    )
+    robust = dict(options, outlier_rate=outlier_rate, outlier_scale=outlier_scale)
+    start = (walk.initial_degree, walk.initial_vertex_measurement)
+    slam = topo_slam.TopoSlam(*start, **robust)
+    ref = Reference(*start, **robust)
+    plain = topo_slam.TopoSlam(*start, **options)
+    for u, degree, z_e, z_v in walk.steps():
+        # A gross error on one corridor in five.
+        if rng.random() < 0.2:
+            z_e = z_e + 3.0
+        try:
+            expected = ref.step(int(u), int(degree), z_e, z_v)
+        except RefTrackingLost:
+            with pytest.raises(topo_slam.TrackingLost):
+                slam.step(int(u), int(degree), z_e, z_v)
+            break
+        report = slam.step(int(u), int(degree), z_e, z_v)
+        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+        assert slam.num_dormant == len(ref.dormant)
+        assert_same_leaves(slam, ref)
+        if plain is not None:
+            try:
+                plain.step(int(u), int(degree), z_e, z_v)
+            except topo_slam.TrackingLost:
+                plain = None
+                event("lost without the mixture")
+        if len(ref.leaves) > MAX_LEAVES:
+            break
+    if plain is not None:
+        without = {h.key(): h.log_likelihood for h in plain.hypotheses()}
+        for h in slam.hypotheses():
+            if h.key() in without and has_revisit(h):
+                event("a revisiting leaf in both")
+                assert abs(h.log_likelihood - without[h.key()]) > 1e-12
+
+
+def test_one_gross_outlier_keeps_the_truth_only_with_the_mixture():
+    """Five steps round the default world's loop of five places, then round again: step 7
+    revisits a corridor measured once before, 2 m off. Its d^2 is 2^2 / ((1 + 1) 0.04) =
+    50 > 16, so without the mixture the gate removes the truth; with w = 0.05, s = 10 the
+    gate is at 16 s^2 = 1600 and the truth stays, its log-likelihood the sum of the
+    mixture's increments: ten noise-free revisits at d^2 = 0 and the outlier at 50."""
+    world = simulation.default_world()
+    walk = simulation.scripted_walk(world, [1] * 10)
+    truth = simulation.true_hypothesis(world, walk)
+    assert walk.true_vertices.tolist() == [0, 4, 5, 2, 1, 0, 4, 5, 2, 1, 0]
+    assert truth.edge_counts.tolist() == [2] * 5
+    assert truth.vertex_counts.tolist() == [3, 2, 2, 2, 2]
+    start = (walk.initial_degree, walk.initial_vertex_measurement)
+    noise = dict(edge_noise=0.04, vertex_noise=0.04)
+    w, s = 0.05, 10.0
+    paper = topo_slam.TopoSlam(*start, **noise)
+    robust = topo_slam.TopoSlam(*start, **noise, outlier_rate=w, outlier_scale=s)
+    for k, (u, degree, z_e, z_v) in enumerate(walk.steps(), 1):
+        if k == 7:
+            z_e = z_e + 2.0
+        paper.step(int(u), int(degree), z_e, z_v)
+        robust.step(int(u), int(degree), z_e, z_v)
+        step_truth = simulation.true_hypothesis(world, walk, k).key()
+        assert (step_truth in {h.key() for h in paper.hypotheses()}) == (k < 7), k
+        assert step_truth in {h.key() for h in robust.hypotheses()}, k
+    (found,) = [h for h in robust.hypotheses() if h.key() == truth.key()]
+
+    def increment(d2):
+        return float(np.logaddexp(math.log(1 - w) - d2 / 2, math.log(w / s) - d2 / (2 * s * s)))
+
+    assert found.log_likelihood == pytest.approx(10 * increment(0.0) + increment(50.0), abs=1e-9)

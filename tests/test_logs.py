@@ -717,6 +717,8 @@ def test_run_options_reach_the_tracker(tmp_path):
         "prior": "bic",
         "new_place": [1.0, 1.0],
         "prune_mass": 0.0,
+        "outlier_rate": 0.0,
+        "outlier_scale": 10.0,
     }
     assert sum(r.pruned_limit for r in reports) > 0
 

@@ -40,6 +40,8 @@ class _DefaultOptions(TypedDict):
     prior: Literal["bic", "none", "arrival"]
     new_place: float | tuple[float, float]
     prune_mass: float
+    outlier_rate: float
+    outlier_scale: float
     threads: int | None
 
 class _Options(_DefaultOptions):
@@ -198,6 +200,8 @@ class TopoSlam:
         prior: Literal["bic", "none", "arrival"] = "bic",
         new_place: float | tuple[float, float] = (1.0, 1.0),
         prune_mass: float = 0.0,
+        outlier_rate: float = 0.0,
+        outlier_scale: float = 10.0,
         threads: int | None = None,
     ) -> TopoSlam:
         """Start at a place with ``initial_degree`` corridors and its measurement."""
@@ -312,6 +316,12 @@ class TopoSlam:
     @property
     def prune_mass(self) -> float:
         """Leaves dropped per step while their posterior mass stays at most this (0: off)."""
+    @property
+    def outlier_rate(self) -> float:
+        """Probability that a revisited element is measured as an outlier (0: off)."""
+    @property
+    def outlier_scale(self) -> float:
+        """The outliers' spread: their covariance is ``outlier_scale**2`` times the inliers'."""
     @property
     def likelihood(self) -> Literal["paper", "predictive"]:
         """The likelihood model."""

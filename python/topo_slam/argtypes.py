@@ -14,6 +14,7 @@ __all__ = [
     "positive_float",
     "probability",
     "real",
+    "spread",
     "threshold",
 ]
 
@@ -86,6 +87,14 @@ def threshold(text: str) -> float:
 def probability(text: str) -> float:
     """A probability in ``[0, 1)`` (of a wrong turn: 1 would leave no intended departure)."""
     return _unit(text)
+
+
+def spread(text: str) -> float:
+    """A finite number ``> 1``: how many times wider than the noise outliers spread."""
+    value = real(text)
+    if value <= 1:
+        raise argparse.ArgumentTypeError(f"must be > 1, got {text!r}")
+    return value
 
 
 def new_place(text: str) -> float | tuple[float, float]:

@@ -39,6 +39,11 @@ pub struct Options {
     /// Drop the least probable leaves while the posterior mass dropped in a step stays at
     /// most this; 0 disables it.
     pub prune_mass: f64,
+    /// Probability that a revisited element is measured as an outlier (docs/model.md
+    /// 8.12); 0 as in the paper.
+    pub outlier_rate: f64,
+    /// The outliers' spread: their covariance is `outlier_scale^2` times the inliers'.
+    pub outlier_scale: f64,
     /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
     /// on it, so checkpoints do not record it.
     pub threads: usize,
@@ -73,6 +78,8 @@ impl Options {
             collapse: None,
             prior: Prior::Bic,
             prune_mass: 0.0,
+            outlier_rate: 0.0,
+            outlier_scale: 10.0,
             threads: 0,
         }
     }
@@ -139,6 +146,20 @@ impl Options {
                     format!("is a probability in (0, 1), or (a, b) Beta pseudo-counts, finite and > 0; got {new_place:?}"),
                 ));
             }
+        }
+        let w = self.outlier_rate;
+        if !(0.0..1.0).contains(&w) {
+            return Err(Error::invalid(
+                "outlier_rate",
+                format!("is the probability of an outlier and must be in [0, 1) (0 disables the mixture); got {w}"),
+            ));
+        }
+        let s = self.outlier_scale;
+        if !s.is_finite() || s <= 1.0 {
+            return Err(Error::invalid(
+                "outlier_scale",
+                format!("is the outliers' spread in units of the noise and must be finite and > 1; got {s}"),
+            ));
         }
         let p = self.p_slip;
         if !(0.0..1.0).contains(&p) {

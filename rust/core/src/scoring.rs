@@ -99,6 +99,10 @@ pub(crate) struct StepModel {
     /// The predictive likelihood's terms; `None` for the paper's.
     edge: Option<Terms>,
     vertex: Option<Terms>,
+    /// The outlier mixture's terms of edges and vertices (docs/model.md 8.12); `None` when
+    /// `outlier_rate` is 0.
+    edge_mixture: Option<Mixture>,
+    vertex_mixture: Option<Mixture>,
     /// The departures from a vertex of one, two, and three or more slots.
     departures: [Departures; 3],
 }
@@ -126,6 +130,37 @@ fn departures(p: f64) -> [Departures; 3] {
     ]
 }
 
+/// A revisit's inlier-outlier mixture for one kind of element (docs/model.md 8.12): the
+/// logs of the two components' weights relative to the inlier's normaliser.
+struct Mixture {
+    /// `log(1 - w)`.
+    ln_inlier: f64,
+    /// `log w - d log s`: the outlier's weight times the ratio of its normaliser.
+    ln_outlier: f64,
+    /// `s^2`.
+    s2: f64,
+}
+
+impl Mixture {
+    fn new(options: &Options, d: usize) -> Option<Mixture> {
+        let (w, s) = (options.outlier_rate, options.outlier_scale);
+        (w > 0.0).then(|| Mixture {
+            ln_inlier: (-w).ln_1p(),
+            ln_outlier: w.ln() - d as f64 * s.ln(),
+            s2: s * s,
+        })
+    }
+
+    /// `log((1 - w) e^{-d2/2} + w s^-d e^{-d2/(2 s^2)})`, by log-sum-exp.
+    #[inline]
+    fn log_ratio(&self, d2: f64) -> f64 {
+        let a = self.ln_inlier - 0.5 * d2;
+        let b = self.ln_outlier - 0.5 * d2 / self.s2;
+        let (hi, lo) = if a >= b { (a, b) } else { (b, a) };
+        hi + (lo - hi).exp().ln_1p()
+    }
+}
+
 /// The predictive likelihood's terms of one kind of element (edges or vertices) at a step.
 struct Terms {
     /// `log N(z; mu_0, Sigma_0)` of this step's measurement: the same for every new element.
@@ -149,6 +184,8 @@ impl StepModel {
             prior: MapPrior::new(options.prior, k),
             edge: None,
             vertex: None,
+            edge_mixture: Mixture::new(options, z_e.len()),
+            vertex_mixture: Mixture::new(options, z_v.len()),
             departures: departures(options.p_slip),
         };
         if let Likelihood::Predictive {
@@ -189,13 +226,18 @@ impl StepModel {
     /// The increment of a revisited edge with `count` earlier measurements at `d2`.
     #[inline]
     pub fn revisit_edge(&self, d2: f64, count: u32) -> f64 {
-        revisit(self.edge.as_ref(), d2, count)
+        revisit(self.edge.as_ref(), self.edge_mixture.as_ref(), d2, count)
     }
 
     /// The increment of a revisited vertex with `count` earlier measurements at `d2`.
     #[inline]
     pub fn revisit_vertex(&self, d2: f64, count: u32) -> f64 {
-        revisit(self.vertex.as_ref(), d2, count)
+        revisit(
+            self.vertex.as_ref(),
+            self.vertex_mixture.as_ref(),
+            d2,
+            count,
+        )
     }
 
     /// The increment of a new edge.
@@ -209,13 +251,15 @@ impl StepModel {
     }
 }
 
-/// A revisit's increment: `-1/2 d^2`, and with the predictive likelihood the density's
-/// normalisation with the covariance `(1 + 1/M) R` of `M` earlier measurements.
+/// A revisit's increment: `-1/2 d^2` (or with outliers the mixture's log-ratio), and with
+/// the predictive likelihood the density's normalisation with the covariance `(1 + 1/M) R`
+/// of `M` earlier measurements.
 #[inline]
-fn revisit(terms: Option<&Terms>, d2: f64, count: u32) -> f64 {
+fn revisit(terms: Option<&Terms>, mixture: Option<&Mixture>, d2: f64, count: u32) -> f64 {
+    let fit = mixture.map_or(-0.5 * d2, |m| m.log_ratio(d2));
     match terms {
-        None => -0.5 * d2,
-        Some(t) => -0.5 * d2 - 0.5 * (t.norm + t.d * (1.0 / f64::from(count)).ln_1p()),
+        None => fit,
+        Some(t) => fit - 0.5 * (t.norm + t.d * (1.0 / f64::from(count)).ln_1p()),
     }
 }
 
@@ -396,6 +440,33 @@ mod tests {
                 assert_eq!(model.departures(4)[2].1, (p / 2.0).ln());
             }
         }
+    }
+
+    /// docs/model.md 8.12: the mixture's increment is the paper's when `w` is 0, tends to
+    /// `log(1 - w) - d2/2` near the mean and to the outliers' `log(w s^-d) - d2/(2 s^2)`
+    /// far out, finite however far.
+    #[test]
+    fn outlier_increments_follow_the_mixture() {
+        let noise = || Noise::isotropic("n", 1.0).unwrap();
+        let with = |w: f64| Options {
+            outlier_rate: w,
+            outlier_scale: 10.0,
+            ..Options::new(noise(), noise())
+        };
+        let paper = StepModel::new(&with(0.0), 2, &[1.0, 2.0], &[1.0], (&[], &[]));
+        assert_eq!(paper.revisit_edge(7.5, 1), -3.75);
+        let (w, s): (f64, f64) = (0.05, 10.0);
+        let model = StepModel::new(&with(w), 2, &[1.0, 2.0], &[1.0], (&[], &[]));
+        for d2 in [0.0f64, 1.0, 16.0, 50.0, 400.0] {
+            let mixture = (1.0 - w) * (-0.5 * d2).exp() + w / (s * s) * (-0.5 * d2 / (s * s)).exp();
+            let got = model.revisit_edge(d2, 3);
+            assert!((got - mixture.ln()).abs() < 1e-12, "d2 {d2}: {got}");
+            let one = (1.0 - w) * (-0.5 * d2).exp() + w / s * (-0.5 * d2 / (s * s)).exp();
+            assert!((model.revisit_vertex(d2, 3) - one.ln()).abs() < 1e-12);
+        }
+        let far = model.revisit_edge(1e6, 1);
+        let outlier = w.ln() - 2.0 * s.ln() - 0.5e6 / (s * s);
+        assert!((far - outlier).abs() < 1e-9, "{far} vs {outlier}");
     }
 
     #[test]

@@ -31,6 +31,8 @@ pub struct Keywords<'py> {
     pub prior: Given<'py>,
     pub new_place: Given<'py>,
     pub prune_mass: Given<'py>,
+    pub outlier_rate: Given<'py>,
+    pub outlier_scale: Given<'py>,
     pub threads: Given<'py>,
 }
 
@@ -92,6 +94,12 @@ impl Keywords<'_> {
         let prune_mass = self
             .prune_mass
             .or(paper.prune_mass, |v| convert::real(v, "prune_mass"))?;
+        let outlier_rate = self
+            .outlier_rate
+            .or(paper.outlier_rate, |v| convert::real(v, "outlier_rate"))?;
+        let outlier_scale = self
+            .outlier_scale
+            .or(paper.outlier_scale, |v| convert::real(v, "outlier_scale"))?;
         let threads = self
             .threads
             .or(paper.threads, |v| convert::threads(Some(v)))?;
@@ -111,6 +119,8 @@ impl Keywords<'_> {
             collapse,
             prior,
             prune_mass,
+            outlier_rate,
+            outlier_scale,
             threads,
         })
     }
@@ -171,6 +181,8 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
         collapse,
         prior: map_prior,
         prune_mass,
+        outlier_rate,
+        outlier_scale,
         threads,
     } = options;
     let (edge_prior, vertex_prior) = match likelihood {
@@ -202,6 +214,8 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     d.set_item("prior", prior_name(map_prior))?;
     d.set_item("new_place", new_place_value(py, map_prior)?)?;
     d.set_item("prune_mass", prune_mass)?;
+    d.set_item("outlier_rate", outlier_rate)?;
+    d.set_item("outlier_scale", outlier_scale)?;
     d.set_item("threads", threads_value(*threads))?;
     Ok(d)
 }

@@ -56,8 +56,9 @@ impl TopoSlam {
                         vertex_prior = Given::Default, revival = Given::Default,
                         collapse = Given::Default, prior = Given::Default,
                         new_place = Given::Default, prune_mass = Given::Default,
+                        outlier_rate = Given::Default, outlier_scale = Given::Default,
                         threads = Given::Default),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, threads=None)")]
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
         initial_degree: &Bound<'py, PyAny>,
@@ -80,6 +81,8 @@ impl TopoSlam {
         prior: Given<'py>,
         new_place: Given<'py>,
         prune_mass: Given<'py>,
+        outlier_rate: Given<'py>,
+        outlier_scale: Given<'py>,
         threads: Given<'py>,
     ) -> PyResult<Self> {
         let initial_degree = convert::int(initial_degree, "initial_degree")?;
@@ -103,6 +106,8 @@ impl TopoSlam {
             prior,
             new_place,
             prune_mass,
+            outlier_rate,
+            outlier_scale,
             threads,
         }
         .options()?;
@@ -337,6 +342,16 @@ impl TopoSlam {
     #[getter]
     fn prune_mass(&self) -> f64 {
         self.tracker.options().prune_mass
+    }
+    /// Probability that a revisited element is measured as an outlier (0: off).
+    #[getter]
+    fn outlier_rate(&self) -> f64 {
+        self.tracker.options().outlier_rate
+    }
+    /// The outliers' spread: their covariance is ``outlier_scale**2`` times the inliers'.
+    #[getter]
+    fn outlier_scale(&self) -> f64 {
+        self.tracker.options().outlier_scale
     }
     /// The likelihood model.
     #[getter]

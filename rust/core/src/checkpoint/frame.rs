@@ -7,8 +7,9 @@ use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
 pub const VERSION: u32 = 3;
-/// The oldest version this build reads: version 2 lacks the map prior, bounded-mass pruning
-/// and the nodes' arrival log-priors (read as the paper's BIC, off and 0).
+/// The oldest version this build reads: version 2 lacks the map prior, bounded-mass pruning,
+/// the outlier mixture and the nodes' arrival log-priors (read as the paper's BIC, off, off
+/// and 0).
 pub const OLDEST: u32 = 2;
 
 fn fnv1a(bytes: &[u8]) -> u64 {

@@ -134,6 +134,8 @@ fn encode_options(out: &mut Encoder, o: &Options) {
         }
     }
     out.f64(o.prune_mass);
+    out.f64(o.outlier_rate);
+    out.f64(o.outlier_scale);
 }
 
 /// Options from [`encode_options`], validated as [`crate::Tracker::new`] validates them.
@@ -174,10 +176,17 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Resu
     let revival = input.u64()?;
     let has_collapse = input.u8()? != 0;
     let collapse = input.f64()?;
-    let (prior, prune_mass) = if version >= 3 {
-        decode_prior_and_mass(input)?
+    let paper = Options::new(edge_noise.clone(), vertex_noise.clone());
+    let (prior, prune_mass, outlier_rate, outlier_scale) = if version >= 3 {
+        let (prior, mass) = decode_prior_and_mass(input)?;
+        (prior, mass, input.f64()?, input.f64()?)
     } else {
-        (Prior::Bic, 0.0)
+        (
+            paper.prior,
+            paper.prune_mass,
+            paper.outlier_rate,
+            paper.outlier_scale,
+        )
     };
     let options = Options {
         edge_noise,
@@ -195,6 +204,8 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Resu
         collapse: has_collapse.then_some(collapse),
         prior,
         prune_mass,
+        outlier_rate,
+        outlier_scale,
         threads,
     };
     options.validate().map_err(|e| input.fail(&e.to_string()))?;

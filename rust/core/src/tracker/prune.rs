@@ -85,7 +85,14 @@ impl Tests {
         let tau = options.posterior_threshold;
         Tests {
             degree: options.degree_test.then_some(degree),
-            gate: options.gate,
+            // With outliers the gate tests their wider component (docs/model.md 8.12).
+            gate: options.gate.map(|g| {
+                if options.outlier_rate > 0.0 {
+                    g * (options.outlier_scale * options.outlier_scale)
+                } else {
+                    g
+                }
+            }),
             planarity: options.planarity,
             revival: options.revival.is_some(),
             ln_tau: if tau > 0.0 {
