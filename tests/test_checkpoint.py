@@ -54,6 +54,17 @@ OPTION_SETS = [
     ),
     dict(edge_noise=0.04, vertex_noise=0.04, prior="arrival", new_place=0.4, gate=None),
     dict(edge_noise=0.04, vertex_noise=0.04, prior="none", prune_mass=0.2),
+    # The outlier mixture (docs/model.md 8.12), with its gate and the collapse test.
+    dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        outlier_rate=0.1,
+        outlier_scale=3.0,
+        gate=2.0,
+        revival=3,
+        collapse=2.0,
+    ),
+    dict(edge_noise=0.04, vertex_noise=0.04, likelihood="predictive", outlier_rate=0.02),
 ]
 
 
@@ -209,6 +220,7 @@ def test_a_version_2_checkpoint_loads_and_continues_like_never_stopping():
     options = dict(edge_noise=0.01, vertex_noise=0.01, revival=5)
     old = topo_slam.TopoSlam.load(Path(__file__).parent / "data" / "checkpoint-v2.tsc")
     assert old.k == 8 and old.options["prior"] == "bic" and old.options["prune_mass"] == 0.0
+    assert (old.outlier_rate, old.outlier_scale) == (0.0, 10.0)
     fresh = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
     inputs = (walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
     fresh.run(*(x[:8] for x in inputs))
