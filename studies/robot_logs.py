@@ -2,9 +2,10 @@
 
 For each CARMEN log in LOGS (default ../shared/logs): ``topo_slam.robot.process_log`` into
 OUT/NAME, then the tracker over the measurement log with the paper's settings, with loose
-options, and with the options the log's meta recommends, following the true map step by
-step (``topo_slam.robot.track.track_truth``). Prints two markdown tables (the route and
-noise figures; the tracking) as docs/robot-logs.md shows them.
+options, and with the options the log's meta recommends (the outlier mixture on),
+following the true map step by step (``topo_slam.robot.track.track_truth``). Prints two
+markdown tables (the route and noise figures; the tracking) as docs/robot-logs.md shows
+them.
 
     python studies/robot_logs.py [--logs DIR] [--out DIR]
 """
@@ -33,6 +34,15 @@ def configs(meta: dict) -> dict:
             "max_hypotheses": 20000,
             "revival": 256,
             **loops,
+        },
+        # The meta's recommendation: loose with the outlier mixture (docs/model.md 8.12).
+        "robust (meta)": dict(meta["tracker"]),
+        # The same with the robust (MAD) variances: the mixture, not the noise, takes the
+        # outliers.
+        "robust, MAD noise": {
+            **meta["tracker"],
+            "edge_noise": meta["noise"]["edge"]["robust_sd"] ** 2,
+            "vertex_noise": meta["noise"]["vertex"]["robust_sd"] ** 2,
         },
     }
 

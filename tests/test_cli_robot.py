@@ -149,7 +149,7 @@ def test_run_tracks_with_the_logs_recommended_options(fr101, tmp_path):
     assert {k: doc["tracker"][k] for k in recommended} == recommended
     assert line(text, "tracker options from the log's meta.tracker: ") == (
         "tracker options from the log's meta.tracker: gate, posterior_threshold,"
-        " allow_self_loops, max_hypotheses, on_limit"
+        " allow_self_loops, max_hypotheses, on_limit, outlier_rate, outlier_scale"
     )
     expected = track_truth(log, **recommended)
     assert expected["survived"] and expected["steps"] == len(log)  # freiburg-101 keeps it

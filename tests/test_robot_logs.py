@@ -29,6 +29,7 @@ pytest.importorskip("scipy")
 pytest.importorskip("skimage")
 pytest.importorskip("yaml")
 
+import topo_slam  # noqa: E402
 from topo_slam import logs, maps  # noqa: E402
 from topo_slam.robot import carmen, grid, measure, pipeline, route, track  # noqa: E402
 from topo_slam.robot.recording import Recording, between, compose  # noqa: E402
@@ -450,6 +451,29 @@ def test_noise_estimate_by_hand():
     assert e["bias_vs_map"] == pytest.approx((0.0 + 0.2 - 0.1 + 4.0) / 4)
     v = n["vertex"]  # place 0 read 1.0, 1.1, 0.9; place 1 read 2.0, 2.0
     assert v["revisits"] == 3 and v["readings"] == 5 and v["elements"] == 2
+
+
+def test_recommend_turns_the_outlier_mixture_on():
+    def noise(revisits, rate, sd, widest):
+        return {"revisits": revisits, "outlier_rate": rate, "sd": sd, "max_abs_innovation": widest}
+
+    # 3 of 100 corridor revisits and 10 of 50 place revisits beyond 4 robust sd: 13 / 150.
+    # The widest innovation, 30 sd, passes the gate 25 s^2 from s = 30 / 5 = 6 up: 10 stays.
+    got = pipeline.recommend(
+        {"edge": noise(100, 0.03, 0.5, 15.0), "vertex": noise(50, 0.2, 0.1, 1.0)}, False
+    )
+    assert got["outlier_rate"] == round(13 / 150, 4) and got["outlier_scale"] == 10.0
+    assert got["edge_noise"] == 0.25 and got["gate"] == 25.0
+    # 80 sd needs s >= 16; a rate of 0 is clipped up to 0.01, and 0.5 down to 0.2.
+    wide = pipeline.recommend(
+        {"edge": noise(10, 0.0, 0.5, 40.0), "vertex": noise(0, None, None, None)}, True
+    )
+    assert (wide["outlier_rate"], wide["outlier_scale"]) == (0.01, 16.0)
+    many = pipeline.recommend(
+        {"edge": noise(10, 0.5, 1.0, 2.0), "vertex": noise(10, 0.5, 1.0, 2.0)}, True
+    )
+    assert many["outlier_rate"] == 0.2
+    topo_slam.TopoSlam(1, [1.0], **wide)  # the engine takes them
 
 
 def test_tracker_finds_the_true_map_of_the_t(t_world):

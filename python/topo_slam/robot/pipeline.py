@@ -17,6 +17,7 @@ Writes, for a log named ``NAME`` (the file name without ``.gz`` and ``.log``/``.
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -64,21 +65,37 @@ def recommend(noise: dict, self_loops: bool) -> dict:
     """The tracker options recommended for a log with the estimated ``noise``: the
     variances of the innovations (root mean square, outliers included, so the Gaussian
     likelihood is not overconfident), a 5-sigma gate, a low posterior threshold with a
-    cap on the leaves, and loop closures onto the current place when the route drove a
-    self-loop (without them its true map cannot be represented)."""
+    cap on the leaves, loop closures onto the current place when the route drove a
+    self-loop (without them its true map cannot be represented), and the outlier mixture
+    (docs/model.md 8.12): ``outlier_rate`` the share of revisits beyond 4 robust sd over
+    both kinds, clipped to [0.01, 0.2], and ``outlier_scale`` 10, or wide enough that the
+    largest innovation seen passes the gate (``|innovation| <= 5 s sd``)."""
 
     def variance(kind: str) -> float:
         sd = noise[kind]["sd"]
         return float(sd) ** 2 if sd else 0.01
 
+    gate = 25.0
+    revisits = sum(noise[k]["revisits"] for k in ("edge", "vertex"))
+    outliers = sum(
+        noise[k]["revisits"] * (noise[k]["outlier_rate"] or 0.0) for k in ("edge", "vertex")
+    )
+    rate = outliers / revisits if revisits else 0.0
+    scale = 10.0
+    for kind in ("edge", "vertex"):
+        if noise[kind]["sd"]:
+            widest = noise[kind]["max_abs_innovation"] / noise[kind]["sd"] / math.sqrt(gate)
+            scale = max(scale, math.ceil(widest))
     return {
         "edge_noise": variance("edge"),
         "vertex_noise": variance("vertex"),
-        "gate": 25.0,
+        "gate": gate,
         "posterior_threshold": 1e-9,
         "max_hypotheses": 20000,
         "on_limit": "keep_best",
         "allow_self_loops": bool(self_loops),
+        "outlier_rate": round(min(max(rate, 0.01), 0.2), 4),
+        "outlier_scale": float(scale),
     }
 
 
