@@ -157,6 +157,10 @@ impl Mixture {
         let a = self.ln_inlier - 0.5 * d2;
         let b = self.ln_outlier - 0.5 * d2 / self.s2;
         let (hi, lo) = if a >= b { (a, b) } else { (b, a) };
+        if hi == f64::NEG_INFINITY {
+            // An infinite d2 (an overflowed distance): impossible, not NaN.
+            return hi;
+        }
         hi + (lo - hi).exp().ln_1p()
     }
 }
@@ -464,6 +468,7 @@ mod tests {
             let one = (1.0 - w) * (-0.5 * d2).exp() + w / s * (-0.5 * d2 / (s * s)).exp();
             assert!((model.revisit_vertex(d2, 3) - one.ln()).abs() < 1e-12);
         }
+        assert_eq!(model.revisit_edge(f64::INFINITY, 1), f64::NEG_INFINITY);
         let far = model.revisit_edge(1e6, 1);
         let outlier = w.ln() - 2.0 * s.ln() - 0.5e6 / (s * s);
         assert!((far - outlier).abs() < 1e-9, "{far} vs {outlier}");
