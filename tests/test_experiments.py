@@ -692,3 +692,18 @@ def test_hypothesis_layout_of_a_slipping_truth(seed, steps):
         world.edge_id(int(tv[i + 1]), int(ts[i + 1])) for i in range(steps)
     }
     assert all(len(e) == 1 for e in edge_world)
+
+
+def test_runner_blames_mass_pruning_and_rerun_without_it_keeps_the_truth():
+    # The p56 world of studies/calibrated.py, seed 0: with prune_mass the truth goes.
+    placed = ex.evidence_world(0, 43, (4.0, 3.0), 1.0, 2)
+    walk = ex.evidence_walk(placed.world, 0, 150)
+    noise = dict(edge_noise=0.01, vertex_noise=np.full(2, 0.01))
+    opts = dict(gate=25.0, posterior_threshold=0.0, prune_mass=0.05, max_hypotheses=20_000)
+    rec, _ = ex.run_tracker(placed.world, walk, **noise, options=opts)
+    k = rec.meta["truth_lost_step"]
+    assert k is not None and rec.meta["truth_lost_by"] == "mass"
+    again, _ = ex.run_tracker(
+        placed.world, walk, **noise, options={**opts, "prune_mass": 0.0}, steps=k
+    )
+    assert again.columns["truth_rank"][k - 1] > 0

@@ -302,27 +302,40 @@ def _blame(
     truth: TruthTracker, options: TrackerOptions, report, *, slam=None, truth_ll=None, k=None
 ) -> str:
     """Which test removed the truth this step (see the module docstring): ``"gate"``,
-    ``"posterior"``, ``"limit"`` (cut by ``max_hypotheses``), ``"posterior|limit"``
-    (one of the two; see :func:`_posterior_or_limit`) or ``"unknown"``."""
+    ``"posterior"``, ``"mass"`` (bounded-mass pruning), ``"limit"`` (cut by
+    ``max_hypotheses``), ``"posterior|limit"`` (one of the two; see
+    :func:`_posterior_or_limit`), another ``|``-joined set of the tests that removed
+    leaves this step, or ``"unknown"``."""
     d2 = [x for x in (truth.d2_edge, truth.d2_vertex) if not math.isnan(x)]
     tau = options.posterior_threshold
+    gate = options.gate
+    if gate is not None and options.get("outlier_rate", 0.0) > 0:
+        gate *= options.get("outlier_scale", 10.0) ** 2  # docs/model.md 8.12
     # A step that revived a dropped branch reports the counts of its last pass; its first
     # pass, the one that lost the truth, left no leaf: every child failed tests 1-3 or
     # the posterior test removed them all.
     revived = report is not None and report.revivals > 0
-    if options.gate is not None and d2 and max(d2) > options.gate:
+    if gate is not None and d2 and max(d2) > gate:
         if report is not None and report.pruned_gate == 0 and not revived:
             return "unknown"
         return "gate"
     if report is None or revived:  # the posterior test removed every leaf
         return "posterior" if tau > 0 else "unknown"
     post = report.pruned_posterior if tau > 0 else 0
-    cut = report.pruned_limit
-    if cut == 0:
-        return "posterior" if post > 0 else "unknown"
-    if post == 0:
-        return "limit"
-    return _posterior_or_limit(truth, options, report, slam, truth_ll, k)
+    removed = [
+        name
+        for name, n in (
+            ("posterior", post),
+            ("mass", report.pruned_mass),
+            ("limit", report.pruned_limit),
+        )
+        if n > 0
+    ]
+    if not removed:
+        return "unknown"
+    if removed == ["posterior", "limit"]:
+        return _posterior_or_limit(truth, options, report, slam, truth_ll, k)
+    return "|".join(removed)
 
 
 def _posterior_or_limit(truth, options, report, slam, truth_ll, k) -> str:
