@@ -232,7 +232,9 @@ DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
 
 # Named option sets for ``TopoSlam(..., **PRESETS[name])`` (``topo_slam.presets``, the
 # command line's ``--preset``). "recommended" is the best measured configuration for
-# worlds with look-alike places (docs/evidence-calibrated.md, studies/calibrated.py).
+# worlds with look-alike places (docs/evidence-calibrated.md, studies/calibrated.py): gate 25,
+# threshold 1e-9 and a 10^5-leaf bound were as good as any prior or pruning rule tried, and
+# the cheapest.
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         "paper": MappingProxyType(dict(DEFAULTS)),
