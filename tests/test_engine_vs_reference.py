@@ -73,6 +73,22 @@ def assert_same_leaves(slam, ref):
     assert math.fsum(math.exp(p) for p in lp) == pytest.approx(1.0, abs=1e-9)
 
 
+def step_both(slam, ref, u, degree, z_e, z_v):
+    """One step of the engine and the reference: the engine's report once the counts, the
+    dormant set and the leaves agree, or None when both lost the track."""
+    try:
+        expected = ref.step(int(u), int(degree), z_e, z_v)
+    except RefTrackingLost:
+        with pytest.raises(topo_slam.TrackingLost):
+            slam.step(int(u), int(degree), z_e, z_v)
+        return None
+    report = slam.step(int(u), int(degree), z_e, z_v)
+    assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
+    assert slam.num_dormant == len(ref.dormant)
+    assert_same_leaves(slam, ref)
+    return report
+
+
 noises = st.sampled_from(
     [
         ("scalar", 0.04, 0.04),
@@ -361,16 +377,9 @@ def test_priors_and_mass_pruning_agree_with_reference(
     slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
     ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
     for u, degree, z_e, z_v in walk.steps():
-        try:
-            expected = ref.step(int(u), int(degree), z_e, z_v)
-        except RefTrackingLost:
-            with pytest.raises(topo_slam.TrackingLost):
-                slam.step(int(u), int(degree), z_e, z_v)
+        report = step_both(slam, ref, u, degree, z_e, z_v)
+        if report is None:
             break
-        report = slam.step(int(u), int(degree), z_e, z_v)
-        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
-        assert slam.num_dormant == len(ref.dormant)
-        assert_same_leaves(slam, ref)
         if report.pruned_mass:
             event("mass pruned")
         if len(ref.leaves) > MAX_LEAVES:
@@ -442,16 +451,9 @@ def test_outliers_agree_with_reference(
         # A gross error on one corridor in five.
         if rng.random() < 0.2:
             z_e = z_e + 3.0
-        try:
-            expected = ref.step(int(u), int(degree), z_e, z_v)
-        except RefTrackingLost:
-            with pytest.raises(topo_slam.TrackingLost):
-                slam.step(int(u), int(degree), z_e, z_v)
+        report = step_both(slam, ref, u, degree, z_e, z_v)
+        if report is None:
             break
-        report = slam.step(int(u), int(degree), z_e, z_v)
-        assert {c: getattr(report, c) for c in COUNTS} == {c: expected[c] for c in COUNTS}
-        assert slam.num_dormant == len(ref.dormant)
-        assert_same_leaves(slam, ref)
         if plain is not None:
             try:
                 plain.step(int(u), int(degree), z_e, z_v)
