@@ -73,6 +73,18 @@ def assert_same_leaves(slam, ref):
     assert math.fsum(math.exp(p) for p in lp) == pytest.approx(1.0, abs=1e-9)
 
 
+def aliased_world(rng, num_vertices, extra_edges, d_e=1, d_v=1):
+    """A connected random world whose edges and vertices take two values each, so that
+    look-alikes (and revivals, ties, outliers) are common."""
+    return random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges,
+        edge_values=[np.full(d_e, v) for v in (1.0, 2.0)],
+        vertex_values=[np.full(d_v, v) for v in (1.0, 1.5)],
+    )
+
+
 def step_both(slam, ref, u, degree, z_e, z_v):
     """One step of the engine and the reference: the engine's report once the counts, the
     dormant set and the leaves agree, or None when both lost the track."""
@@ -290,13 +302,7 @@ def test_revival_agrees_with_reference(
     """Strict gates lose the track often, so revivals and replays happen; bad fits make
     `collapse` revive the whole dormant set."""
     rng = np.random.default_rng(seed)
-    world = random_world(
-        rng,
-        num_vertices,
-        num_vertices - 1 + extra_edges,
-        edge_values=[np.array([v]) for v in (1.0, 2.0)],
-        vertex_values=[np.array([v]) for v in (1.0, 1.5)],
-    )
+    world = aliased_world(rng, num_vertices, extra_edges)
     walk = random_walk(world, steps, rng, edge_sd=0.3, vertex_sd=0.3, p_slip=p_slip)
     options = dict(
         edge_noise=0.04,
@@ -351,13 +357,7 @@ def test_priors_and_mass_pruning_agree_with_reference(
     both act: the leaves' log-priors, what mass pruning drops, and its dropped leaves as
     revival candidates."""
     rng = np.random.default_rng(seed)
-    world = random_world(
-        rng,
-        num_vertices,
-        num_vertices - 1 + extra_edges,
-        edge_values=[np.array([v]) for v in (1.0, 2.0)],
-        vertex_values=[np.array([v]) for v in (1.0, 1.5)],
-    )
+    world = aliased_world(rng, num_vertices, extra_edges)
     walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
     name, *place = prior.split()
     options = dict(
@@ -425,13 +425,7 @@ def test_outliers_agree_with_reference(
     _, edge_noise, vertex_noise = noise
     d_e = max(np.ndim(edge_noise) and len(edge_noise), 1)
     d_v = max(np.ndim(vertex_noise) and len(vertex_noise), 1)
-    world = random_world(
-        rng,
-        num_vertices,
-        num_vertices - 1 + extra_edges,
-        edge_values=[np.full(d_e, v) for v in (1.0, 2.0)],
-        vertex_values=[np.full(d_v, v) for v in (1.0, 1.5)],
-    )
+    world = aliased_world(rng, num_vertices, extra_edges, d_e, d_v)
     walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
     options = dict(
         edge_noise=edge_noise,
