@@ -1,6 +1,11 @@
 """Ctrl-C during a long `run` returns promptly and leaves the tracker at its last completed
 step (the run releases the GIL and looks for signals between steps and within them), on
-one thread and when large steps run on the thread pool."""
+one thread and when large steps run on the thread pool.
+
+A step's write-back into the tree (after its children are chosen) is not interruptible, so
+the tree is held at 2e5 leaves (a step of about 0.15 s on one core), and the
+bound below measures the signal checks, not the size of the tree. That an expansion stops
+at its next check is `an_interrupted_step_or_run_changes_nothing` in rust/core/tests."""
 
 import os
 import signal
@@ -13,19 +18,23 @@ import pytest
 
 SCRIPT = textwrap.dedent(
     """
+    import signal
     import sys
     import numpy as np
     import topo_slam
     from topo_slam import simulation
 
-    # No gate and a tiny threshold on an aliased floor: the tree grows to hundreds of
-    # thousands of leaves within seconds, so single steps are long too.
+    # A shell starts background jobs with SIGINT ignored; Python then installs no handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    # No gate and a tiny threshold on an aliased floor: the tree grows to the limit of
+    # 2e5 leaves within a second, so every step expands hundreds of thousands of children.
     rng = np.random.default_rng(2)
     world = simulation.random_planar_world(rng, 60)
     walk = simulation.random_walk(world, 3000, rng, edge_sd=0.3, vertex_sd=0.3,
                                   policy="no_reversal")
     options = dict(edge_noise=0.09, vertex_noise=0.09, gate=None, posterior_threshold=1e-9,
-                   threads=int(sys.argv[1]))
+                   max_hypotheses=200_000, on_limit="keep_best", threads=int(sys.argv[1]))
     start = (walk.initial_degree, walk.initial_vertex_measurement)
     slam = topo_slam.TopoSlam(*start, **options)
     print("ready", flush=True)
