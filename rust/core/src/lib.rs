@@ -8,6 +8,7 @@
 mod arena;
 pub mod checkpoint;
 pub mod error;
+mod geometry;
 mod map;
 pub mod noise;
 mod options;
@@ -17,8 +18,9 @@ pub mod tracker;
 mod tree;
 
 pub use error::{Error, Result};
+pub use geometry::{Sensed, JUNCTION_DEGREE_LIMIT};
 pub use map::{Rotation, Snapshot, UNEXPLORED};
 pub use noise::Noise;
 pub use scoring::{Gaussian, Likelihood, NewPlace, Prior};
-pub use tracker::{Hypothesis, OnLimit, Options, StepReport, Tracker};
+pub use tracker::{Hypothesis, OnLimit, Options, SensedRows, StepReport, Tracker};
 pub use tree::Memory;

@@ -47,6 +47,13 @@ pub struct Options {
     /// Threads a large step's expansion uses; 0 for one per core. Results do not depend
     /// on it, so checkpoints do not record it.
     pub threads: usize,
+    /// `(sigma_t, sigma_theta)`: the odometry's translation and heading drift per square
+    /// root metre, scoring revisits by the odometry (docs/model.md 8.10); `None`: off.
+    pub odometry_drift: Option<(f64, f64)>,
+    /// `rho`: the layout term of new places (8.10; needs `odometry_drift`); `None`: off.
+    pub layout_radius: Option<f64>,
+    /// The sd of a measured corridor direction, scoring junction shape (8.11); `None`: off.
+    pub junction_sd: Option<f64>,
 }
 
 /// What a step does when it would leave more than `max_hypotheses` leaves.
@@ -81,6 +88,9 @@ impl Options {
             outlier_rate: 0.0,
             outlier_scale: 10.0,
             threads: 0,
+            odometry_drift: None,
+            layout_radius: None,
+            junction_sd: None,
         }
     }
 
@@ -167,6 +177,35 @@ impl Options {
                 "p_slip",
                 format!("is a probability of a wrong turn and must be in [0, 1); got {p}"),
             ));
+        }
+        self.validate_geometry()
+    }
+
+    /// The rules of docs/model.md 8.10 and 8.11.
+    fn validate_geometry(&self) -> Result<()> {
+        if let Some((t, h)) = self.odometry_drift {
+            if !(t.is_finite() && t > 0.0 && h.is_finite() && h >= 0.0) {
+                return Err(Error::invalid(
+                    "odometry_drift",
+                    format!("is (translation, heading) drift per square root metre, the translation finite and > 0 (0.02 for 2 %), the heading finite and >= 0; got ({t}, {h})"),
+                ));
+            }
+        }
+        if let Some(r) = self.layout_radius {
+            if !(r.is_finite() && r > 0.0) || self.odometry_drift.is_none() {
+                return Err(Error::invalid(
+                    "layout_radius",
+                    format!("is a radius in metres, finite and > 0, and needs odometry_drift (the positions it compares); got {r}{}", if self.odometry_drift.is_none() { " without odometry_drift" } else { "" }),
+                ));
+            }
+        }
+        if let Some(s) = self.junction_sd {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(Error::invalid(
+                    "junction_sd",
+                    format!("is the sd of a measured corridor direction in radians, finite and > 0; got {s}"),
+                ));
+            }
         }
         Ok(())
     }

@@ -6,7 +6,10 @@ use super::codec::corrupt;
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
+/// What a tracker without odometry and junction shape writes: version 3's bytes, which
+/// older builds read too (version 4 adds only those options and their inputs).
+pub const PLAIN_VERSION: u32 = 3;
 /// The oldest version this build reads: version 2 lacks the map prior, bounded-mass pruning,
 /// the outlier mixture and the nodes' arrival log-priors (read as the paper's BIC, off, off
 /// and 0).
@@ -18,12 +21,18 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-/// Frame a payload: header, payload, checksum. Public so that a fuzzer can reach the
+/// Frame a payload of the format a tracker without odometry and junction shape writes
+/// ([`PLAIN_VERSION`]): header, payload, checksum. Public so that a fuzzer can reach the
 /// payload checks behind the checksum.
 pub fn seal(payload: Vec<u8>) -> Vec<u8> {
+    seal_as(payload, PLAIN_VERSION)
+}
+
+/// Frame a payload of format `version` (see [`seal`]).
+pub fn seal_as(payload: Vec<u8>, version: u32) -> Vec<u8> {
     let mut out = Vec::with_capacity(payload.len() + 32);
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&version.to_le_bytes());
     out.extend_from_slice(&0u32.to_le_bytes());
     out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
     let sum = fnv1a(&payload);
@@ -74,8 +83,9 @@ mod tests {
 
     #[test]
     fn frames_round_trip_and_detect_damage() {
-        let sealed = seal(vec![1, 2, 3, 4]);
+        let sealed = seal_as(vec![1, 2, 3, 4], VERSION);
         assert_eq!(open(&sealed).unwrap(), (&[1u8, 2, 3, 4][..], VERSION));
+        assert_eq!(open(&seal(vec![1])).unwrap().1, PLAIN_VERSION);
         for cut in 0..sealed.len() {
             assert!(open(&sealed[..cut]).is_err(), "truncated at {cut}");
         }

@@ -13,4 +13,4 @@ mod nodes;
 mod state;
 mod validate;
 
-pub use frame::{seal, MAGIC, VERSION};
+pub use frame::{seal, seal_as, MAGIC, PLAIN_VERSION, VERSION};

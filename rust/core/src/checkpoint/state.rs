@@ -6,6 +6,7 @@ use super::frame;
 use super::nodes::{decode_tree, encode_tree};
 use super::validate::{check_history, check_tips};
 use crate::error::Result;
+use crate::geometry::Track;
 use crate::noise::Noise;
 use crate::scoring::{dormant_rank, Gaussian, Likelihood, NewPlace, Prior};
 use crate::tracker::{Dormant, History, OnLimit, Options, Tracker, Workers};
@@ -15,7 +16,15 @@ impl Tracker {
     /// The whole tracker as bytes; [`Tracker::from_bytes`] gives it back.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Encoder::default();
-        encode_options(&mut out, &self.options);
+        let o = &self.options;
+        let geometric =
+            o.odometry_drift.is_some() || o.layout_radius.is_some() || o.junction_sd.is_some();
+        let version = if geometric {
+            frame::VERSION
+        } else {
+            frame::PLAIN_VERSION
+        };
+        encode_options(&mut out, o, version);
         out.u32(self.d_e.map_or(u32::MAX, |d| d as u32));
         out.u32(self.d_v as u32);
         out.u64(self.k as u64);
@@ -32,7 +41,10 @@ impl Tracker {
             out.f64(d.score);
         }
         encode_history(&mut out, &self.history);
-        frame::seal(out.bytes)
+        if version >= 4 {
+            encode_track(&mut out, self.history.initial_degree, &self.history.track);
+        }
+        frame::seal_as(out.bytes, version)
     }
 
     /// A tracker from [`Tracker::to_bytes`]. A truncated, damaged or newer-version input
@@ -58,7 +70,8 @@ impl Tracker {
         if !dims_ok {
             return Err(input.fail("its measurement dimensions disagree with its noise"));
         }
-        let (tree, ids) = decode_tree(&mut input, d_v, version)?;
+        let width = crate::geometry::Layout::of(&options, d_v).width();
+        let (tree, ids) = decode_tree(&mut input, width, version)?;
         if tree.d_e() != d_e.unwrap_or(0) {
             return Err(input.fail("its tree's edge dimension disagrees"));
         }
@@ -66,6 +79,9 @@ impl Tracker {
         let dormant = decode_dormant(&mut input, &ids, k, options.revival)?;
         let d = d_e.unwrap_or(0);
         let mut history = decode_history(&mut input, k, d, d_v)?;
+        if version >= 4 {
+            (history.initial_degree, history.track) = decode_track(&mut input, &options, &history)?;
+        }
         input.finish()?;
         check_history(&history).map_err(|what| input.fail(what))?;
         check_tips(&tree, &ids, &leaves, &log_post, &dormant).map_err(|what| input.fail(what))?;
@@ -89,7 +105,7 @@ impl Tracker {
     }
 }
 
-fn encode_options(out: &mut Encoder, o: &Options) {
+fn encode_options(out: &mut Encoder, o: &Options, version: u32) {
     encode_noise(out, &o.edge_noise);
     encode_noise(out, &o.vertex_noise);
     out.u8(u8::from(o.gate.is_some()));
@@ -136,6 +152,23 @@ fn encode_options(out: &mut Encoder, o: &Options) {
     out.f64(o.prune_mass);
     out.f64(o.outlier_rate);
     out.f64(o.outlier_scale);
+    if version >= 4 {
+        let (t, h) = o.odometry_drift.unwrap_or((0.0, 0.0));
+        out.u8(u8::from(o.odometry_drift.is_some()));
+        out.f64(t);
+        out.f64(h);
+        out.u8(u8::from(o.layout_radius.is_some()));
+        out.f64(o.layout_radius.unwrap_or(0.0));
+        out.u8(u8::from(o.junction_sd.is_some()));
+        out.f64(o.junction_sd.unwrap_or(0.0));
+    }
+}
+
+/// An optional `f64` (version 4 on): `u8` present, `f64` value.
+fn decode_optional(input: &mut Decoder<'_>) -> Result<Option<f64>> {
+    let present = input.u8()? != 0;
+    let value = input.f64()?;
+    Ok(present.then_some(value))
 }
 
 /// Options from [`encode_options`], validated as [`crate::Tracker::new`] validates them.
@@ -188,7 +221,21 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Resu
             paper.outlier_scale,
         )
     };
+    let (odometry_drift, layout_radius, junction_sd) = if version >= 4 {
+        let present = input.u8()? != 0;
+        let drift = (input.f64()?, input.f64()?);
+        (
+            present.then_some(drift),
+            decode_optional(input)?,
+            decode_optional(input)?,
+        )
+    } else {
+        (None, None, None)
+    };
     let options = Options {
+        odometry_drift,
+        layout_radius,
+        junction_sd,
         edge_noise,
         vertex_noise,
         gate,
@@ -343,6 +390,49 @@ fn encode_history(out: &mut Encoder, h: &History) {
     }
     out.f64s(&h.z_e);
     out.f64s(&h.z_v);
+}
+
+/// What the times sensed for odometry and junction shape (version 4 on): `u32` the initial
+/// degree; with odometry, `f64` x, y, theta and distance per time `0..=k`; with junction
+/// shape, every time's angles one after another.
+fn encode_track(out: &mut Encoder, initial_degree: u32, track: &Track) {
+    out.u32(initial_degree);
+    for (pose, s) in track.poses.iter().zip(&track.distances) {
+        out.f64s(pose);
+        out.f64(*s);
+    }
+    out.f64s(&track.angles);
+}
+
+/// The track of [`encode_track`], checked as the steps checked it.
+fn decode_track(
+    input: &mut Decoder<'_>,
+    options: &Options,
+    history: &History,
+) -> Result<(u32, Track)> {
+    let initial_degree = input.u32()?;
+    let mut degrees = vec![initial_degree];
+    degrees.extend_from_slice(&history.degrees);
+    let times = degrees.len();
+    let (mut poses, mut distances) = (Vec::new(), Vec::new());
+    if options.odometry_drift.is_some() {
+        let values = input.f64s(times.saturating_mul(4))?;
+        for row in values.chunks(4) {
+            poses.push([row[0], row[1], row[2]]);
+            distances.push(row[3]);
+        }
+    }
+    let mut angles = Vec::new();
+    if options.junction_sd.is_some() {
+        let n = degrees.iter().map(|&d| d as usize).sum();
+        angles = input.f64s(n)?;
+    }
+    let track = Track::rebuild(options, &degrees, &poses, &distances, &angles).map_err(|e| {
+        input.fail(&format!(
+            "its odometry or junction angles are not a robot's: {e}"
+        ))
+    })?;
+    Ok((initial_degree, track))
 }
 
 /// The measurement rows of `k` steps (without the moments of fitted priors, which

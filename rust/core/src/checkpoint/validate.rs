@@ -156,6 +156,12 @@ impl Tracker {
                     .iter()
                     .chain(&h.map.edge_means)
                     .all(|m| m.is_finite())
+                && h.last_visits.iter().flatten().all(|&j| j <= k)
+                && h.junction_means
+                    .iter()
+                    .flatten()
+                    .flatten()
+                    .all(|m| m.is_finite())
                 && !h.log_likelihood.is_nan()
                 && h.log_likelihood < f64::INFINITY;
             if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {

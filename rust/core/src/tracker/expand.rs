@@ -13,6 +13,7 @@ use std::time::Duration;
 use super::prune::{Tests, Verdict};
 use super::{Inputs, StepReport, Tracker};
 use crate::error::{Error, Result};
+use crate::geometry::{StepGeometry, JUNCTION_DEGREE_LIMIT};
 use crate::map::{Extent, Map, UNEXPLORED};
 use crate::options::Options;
 use crate::planarity::Faces;
@@ -81,6 +82,7 @@ impl ChildBatch {
 /// nothing per child.
 struct Scratch {
     edge_mean: Vec<f64>,
+    /// A vertex's new statistics: its means, then the geometry's state (docs/model.md 8.10).
     vertex_mean: Vec<f64>,
     faces: Faces,
 }
@@ -94,12 +96,12 @@ pub(super) struct Shard {
 }
 
 impl Shard {
-    fn new(tree: &Tree, d_e: usize, d_v: usize) -> Self {
+    fn new(tree: &Tree, d_e: usize, width: usize) -> Self {
         Shard {
             cursor: Cursor::new(tree),
             scratch: Scratch {
                 edge_mean: vec![0.0; d_e],
-                vertex_mean: vec![0.0; d_v],
+                vertex_mean: vec![0.0; width],
                 faces: Faces::default(),
             },
             batch: ChildBatch::new(),
@@ -129,6 +131,10 @@ struct Expansion<'a> {
     tree: &'a Tree,
     options: &'a Options,
     model: &'a StepModel,
+    /// Odometry and junction shape (docs/model.md 8.10, 8.11), when either is on.
+    geometry: Option<&'a StepGeometry<'a>>,
+    /// A new vertex's statistics: `z_v`, then the geometry's state.
+    fresh_vertex: &'a [f64],
     tests: &'a Tests,
     inputs: &'a Inputs<'a>,
     leaves: &'a [NodeId],
@@ -365,7 +371,17 @@ impl Expansion<'_> {
         let edge = view.edge(e);
         let d2e = opts.edge_noise.d2(inp.z_e, edge.mean, edge.count);
         let d2v = opts.vertex_noise.d2(inp.z_v, there.mean, there.count);
-        let verdict = tests.gate(d2e).then(tests.gate(d2v));
+        let mut verdict = tests.gate(d2e).then(tests.gate(d2v));
+        let mut log_lik = ll
+            + self.model.revisit_edge(d2e, edge.count)
+            + self.model.revisit_vertex(d2v, there.count);
+        if let Some(g) = self.geometry {
+            let arrival = t - there.offset;
+            let (stats, count, degree) = (there.mean, there.count, there.degree);
+            let revisit = Revisit::at(g, stats, count, degree, arrival, None);
+            revisit.apply(tests, &mut verdict, &mut log_lik);
+            revisit.write(g, &mut scratch.vertex_mean);
+        }
         if !tests.worth_making(verdict) {
             sink.reject(verdict, 1);
             return;
@@ -377,10 +393,7 @@ impl Expansion<'_> {
             inp.z_v,
             there.count + 1,
         );
-        let log_lik = ll
-            + self.model.revisit_edge(d2e, edge.count)
-            + self.model.revisit_vertex(d2v, there.count)
-            + ln_p;
+        let log_lik = log_lik + ln_p;
         let change = Change::Move {
             edge: e,
             edge_count: edge.count + 1,
@@ -414,7 +427,7 @@ impl Expansion<'_> {
                 slots: ext.slots + inp.degree,
             },
             (
-                at.log_lik + model.new_edge() + model.new_vertex() + at.ln_p,
+                self.new_vertex_log_lik(map, at) + at.ln_p,
                 at.log_arrival + ln_new,
             ),
             Change::NewVertex {
@@ -422,7 +435,7 @@ impl Expansion<'_> {
                 degree: inp.degree,
             },
         );
-        sink.offer(Verdict::Kept, spec, inp.z_e, inp.z_v);
+        sink.offer(Verdict::Kept, spec, inp.z_e, self.fresh_vertex);
         let unexplored_v = (at.offset..at.offset + at.degree)
             .filter(|&a| map.twin(a) == UNEXPLORED)
             .count() as u64;
@@ -442,6 +455,16 @@ impl Expansion<'_> {
         // Test 1 removes a vertex of another degree whole, without looking at its slots:
         // its closures are the candidates not made.
         sink.reject(Verdict::Degree, candidates - made);
+    }
+
+    /// A new vertex child's log-likelihood before its departure's: the new edge's and
+    /// vertex's increments, then the geometry's over the leaf's vertices (`map`).
+    fn new_vertex_log_lik(&self, map: &Map, at: &Departure) -> f64 {
+        let ll = at.log_lik + self.model.new_edge() + self.model.new_vertex();
+        match self.geometry {
+            None => ll,
+            Some(g) => g.new_vertex(ll, (0..at.extent.vertices).map(|x| map.vertex_mean(x))),
+        }
     }
 
     /// The loop closures Algorithm 1 enumerates for a departure and the degree test keeps:
@@ -493,6 +516,7 @@ impl Expansion<'_> {
             // The vertex's fit and new mean are shared by all its slots.
             let vc = map.vertex_count(x);
             let mut fit: Option<f64> = None;
+            let mut odometry: Option<(f64, f64)> = None;
             for sa in off..off + dx {
                 if sa == s || map.twin(sa) != UNEXPLORED {
                     continue;
@@ -503,7 +527,15 @@ impl Expansion<'_> {
                     updated_mean(&mut scratch.vertex_mean, mean, inp.z_v, vc + 1);
                     opts.vertex_noise.d2(inp.z_v, mean, vc)
                 });
-                let verdict = tests.gate(d2v);
+                let mut verdict = tests.gate(d2v);
+                let mut log_lik = closure_ll + self.model.revisit_vertex(d2v, vc);
+                if let Some(g) = self.geometry {
+                    let stats = map.vertex_mean(x);
+                    let revisit = Revisit::at(g, stats, vc, dx, sa - off, odometry);
+                    odometry = revisit.odometry;
+                    revisit.apply(tests, &mut verdict, &mut log_lik);
+                    revisit.write(g, &mut scratch.vertex_mean);
+                }
                 if !tests.worth_making(verdict) {
                     sink.reject(verdict, 1);
                     continue;
@@ -523,12 +555,67 @@ impl Expansion<'_> {
                     twin: sa,
                     vertex_count: vc + 1,
                 };
-                let log_lik = closure_ll + self.model.revisit_vertex(d2v, vc) + ln_p;
+                let log_lik = log_lik + ln_p;
                 let spec = sink.spec(x, sa - off, extent, (log_lik, log_arrival), change);
                 sink.offer(verdict, spec, inp.z_e, &scratch.vertex_mean);
             }
         }
         made
+    }
+}
+
+/// The geometry of one revisit (docs/model.md 8.10, 8.11): `(d^2, increment)` of the
+/// odometry and of the junction shape, each when its option is on, and the vertex's new
+/// junction means.
+struct Revisit {
+    odometry: Option<(f64, f64)>,
+    junction: Option<(f64, f64)>,
+    means: [f64; JUNCTION_DEGREE_LIMIT as usize],
+}
+
+impl Revisit {
+    /// Arriving by local slot `arrival` at a vertex of `degree` slots whose statistics are
+    /// `stats` (`count` measurements); `odometry` is the vertex's odometry term when it is
+    /// known already (a closure onto another of its slots).
+    #[inline]
+    fn at(
+        g: &StepGeometry<'_>,
+        stats: &[f64],
+        count: u32,
+        degree: u32,
+        arrival: u32,
+        odometry: Option<(f64, f64)>,
+    ) -> Revisit {
+        let layout = g.layout();
+        let odometry = odometry.or_else(|| layout.last_visit(stats).map(|j| g.revisit(j)));
+        let mut means = [0.0; JUNCTION_DEGREE_LIMIT as usize];
+        let junction = layout
+            .junction
+            .then(|| g.junction(stats, count, arrival, degree, &mut means));
+        Revisit {
+            odometry,
+            junction,
+            means,
+        }
+    }
+
+    /// The gate on each `d^2` (unscaled: these terms are Gaussian), and the increments
+    /// added in order: odometry, then junction.
+    #[inline]
+    fn apply(&self, tests: &Tests, verdict: &mut Verdict, log_lik: &mut f64) {
+        for (d2, inc) in self.odometry.iter().chain(&self.junction) {
+            *verdict = verdict.then(tests.gate_geometry(*d2));
+            *log_lik += inc;
+        }
+    }
+
+    /// The vertex's new state after its means in `stats`: visited now, its junction means.
+    #[inline]
+    fn write(&self, g: &StepGeometry<'_>, stats: &mut [f64]) {
+        g.stamp(stats);
+        if self.junction.is_some() {
+            g.junction_part(stats).copy_from_slice(&self.means);
+        }
     }
 }
 
@@ -538,17 +625,27 @@ impl Tracker {
     pub(super) fn expand_all(
         &self,
         shards: &mut Vec<Shard>,
-        model: &StepModel,
+        (model, geometry): (&StepModel, Option<&StepGeometry<'_>>),
         tests: &Tests,
         inputs: &Inputs<'_>,
         interrupted: &mut dyn FnMut() -> bool,
     ) -> Result<()> {
         let n = self.leaves.len();
         let threads = self.threads();
+        let fresh_vertex = match geometry {
+            Some(g) => [inputs.z_v, g.fresh_tail()].concat(),
+            None => Vec::new(),
+        };
         let expansion = Expansion {
             tree: &self.tree,
             options: &self.options,
             model,
+            geometry,
+            fresh_vertex: if geometry.is_some() {
+                &fresh_vertex
+            } else {
+                inputs.z_v
+            },
             tests,
             inputs,
             leaves: &self.leaves,
@@ -560,7 +657,11 @@ impl Tracker {
         };
         shards.truncate(count);
         while shards.len() < count {
-            shards.push(Shard::new(&self.tree, inputs.z_e.len(), self.d_v));
+            shards.push(Shard::new(
+                &self.tree,
+                inputs.z_e.len(),
+                self.layout().width(),
+            ));
         }
         let done = if count == 1 {
             expansion.expand_shard(&mut shards[0], 0..n, &mut || interrupted())

@@ -1,5 +1,6 @@
 //! Every step's measurements: for replays after a revival, and for fitted priors.
 
+use crate::geometry::Track;
 use crate::scoring::Moments;
 
 /// Measurements of one step, validated.
@@ -24,6 +25,12 @@ pub(crate) struct History {
     /// `z_v` of steps `1..=k`. Kept only when a prior is fitted.
     pub(crate) edge_moments: Vec<Moments>,
     pub(crate) vertex_moments: Vec<Moments>,
+    /// The start's degree (0 when a version 3 checkpoint, which does not record it, was
+    /// read: only the geometry's checkpoints need it).
+    pub(crate) initial_degree: u32,
+    /// What times `0..=k` sensed for odometry and junction shape (docs/model.md 8.10,
+    /// 8.11); empty when both are off.
+    pub(crate) track: Track,
 }
 
 impl History {
@@ -48,7 +55,9 @@ impl History {
     /// Rebuild the moments of fitted priors from the rows (checkpoints do not hold them).
     pub(crate) fn refit(&mut self, d_e: usize, d_v: usize) {
         let fresh = History::new(&self.z_v0, true);
-        let rows = std::mem::replace(self, fresh);
+        let mut rows = std::mem::replace(self, fresh);
+        self.track = std::mem::take(&mut rows.track);
+        self.initial_degree = rows.initial_degree;
         for i in 1..=rows.len() {
             self.push(&rows.inputs(i, d_e, d_v), true);
         }
@@ -90,8 +99,9 @@ impl History {
         }
     }
 
-    /// Take the last step's inputs back (the step failed).
+    /// Take the last step's inputs back (the step failed), its sensed geometry too.
     pub(super) fn pop(&mut self, d_e: usize, d_v: usize) {
+        self.track.pop();
         self.us.pop();
         self.degrees.pop();
         self.z_e.truncate(self.z_e.len() - d_e);

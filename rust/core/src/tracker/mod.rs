@@ -18,6 +18,7 @@ mod revival;
 mod select;
 
 use crate::error::{Error, Result};
+use crate::geometry::{self, Layout, Sensed, StepGeometry};
 use crate::map::Snapshot;
 use crate::options::{check_degree, check_vector};
 pub use crate::options::{OnLimit, Options, MAX_DEGREE};
@@ -77,7 +78,23 @@ pub struct Hypothesis {
     /// `log p(G)` at the current step (docs/model.md 5.4, 8.7).
     pub log_prior: f64,
     pub log_posterior: f64,
+    /// The map, its vertex means those of the vertex measurements alone.
     pub map: Snapshot,
+    /// Per vertex, the step of its last visit (0: the start); with `odometry_drift` only.
+    pub last_visits: Option<Vec<usize>>,
+    /// Per vertex, its mean junction angles in the frame of its slot 0 (one per slot);
+    /// with `junction_sd` only.
+    pub junction_means: Option<Vec<Vec<f64>>>,
+}
+
+/// The odometry and junction angles of a sequence of steps ([`Tracker::run_sensed`]), each
+/// `None` or one row per step: poses `K x 3` and distances `K` row-major, junction angles
+/// of every step one after another.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SensedRows<'a> {
+    pub odometry: Option<&'a [f64]>,
+    pub distance: Option<&'a [f64]>,
+    pub junction_angles: Option<&'a [f64]>,
 }
 
 /// A completed pass: its report, and its best leaf's log-likelihood gain (for `collapse`).
@@ -125,14 +142,36 @@ impl Tracker {
         initial_vertex_measurement: &[f64],
         options: Options,
     ) -> Result<Self> {
+        Self::with_start(
+            initial_degree,
+            initial_vertex_measurement,
+            &Sensed::default(),
+            options,
+        )
+    }
+
+    /// [`Tracker::new`] with what the start sensed for odometry and junction shape
+    /// (docs/model.md 8.10, 8.11), read when their options are on.
+    pub fn with_start(
+        initial_degree: i64,
+        initial_vertex_measurement: &[f64],
+        start: &Sensed<'_>,
+        options: Options,
+    ) -> Result<Self> {
         let degree = check_degree("initial_degree", initial_degree)?;
         let z_v0 = initial_vertex_measurement;
         check_vector("initial_vertex_measurement", z_v0, None)?;
         options.vertex_dim_fits(z_v0.len())?;
         options.validate()?;
         let d_e = options.edge_dim()?;
-        let tree = Tree::new(degree, z_v0, d_e.unwrap_or(0));
-        let history = History::new(z_v0, options.fits_priors());
+        let mut history = History::new(z_v0, options.fits_priors());
+        history.initial_degree = degree;
+        history
+            .track
+            .push(&options, degree, start, geometry::START)?;
+        let layout = Layout::of(&options, z_v0.len());
+        let root = layout.fresh(z_v0, 0, layout.junction.then(|| history.track.angles_at(0)));
+        let tree = Tree::new(degree, &root, d_e.unwrap_or(0));
         Ok(Tracker {
             leaves: vec![tree.root()],
             log_post: vec![0.0],
@@ -145,6 +184,11 @@ impl Tracker {
             history,
             workers: Workers::default(),
         })
+    }
+
+    /// Where a vertex's statistics hold what (the tree's vertex "means").
+    pub(crate) fn layout(&self) -> Layout {
+        Layout::of(&self.options, self.d_v)
     }
 
     /// Check one step's inputs without changing anything.
@@ -169,7 +213,24 @@ impl Tracker {
         z_v: &[f64],
         interrupted: &mut dyn FnMut() -> bool,
     ) -> Result<StepReport> {
+        self.step_sensed(u, degree, z_e, z_v, &Sensed::default(), interrupted)
+    }
+
+    /// [`Tracker::step_interruptible`] with what the robot sensed for odometry and junction
+    /// shape (docs/model.md 8.10, 8.11), read when their options are on.
+    pub fn step_sensed(
+        &mut self,
+        u: i64,
+        degree: i64,
+        z_e: &[f64],
+        z_v: &[f64],
+        sensed: &Sensed<'_>,
+        interrupted: &mut dyn FnMut() -> bool,
+    ) -> Result<StepReport> {
         self.check_step(degree, z_e, z_v)?;
+        self.history
+            .track
+            .push(&self.options, degree as u32, sensed, geometry::STEP)?;
         let fixing_dim = self.d_e.is_none();
         if fixing_dim {
             self.d_e = Some(z_e.len());
@@ -210,25 +271,95 @@ impl Tracker {
         interrupted: &mut dyn FnMut() -> bool,
         reports: &mut Vec<StepReport>,
     ) -> Result<()> {
+        let rows = SensedRows::default();
+        self.run_sensed(us, degrees, z_e, z_v, &rows, interrupted, reports)
+    }
+
+    /// [`Tracker::run`] with what every step sensed for odometry and junction shape, each
+    /// row checked before the first step too.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_sensed(
+        &mut self,
+        us: &[i64],
+        degrees: &[i64],
+        z_e: &[f64],
+        z_v: &[f64],
+        sensed: &SensedRows<'_>,
+        interrupted: &mut dyn FnMut() -> bool,
+        reports: &mut Vec<StepReport>,
+    ) -> Result<()> {
         let k = us.len();
-        let Some((d_e, d_v)) = self.check_rows(us, degrees, z_e, z_v)? else {
+        let checked = self.check_rows(us, degrees, z_e, z_v)?;
+        let rows = self.sensed_rows(degrees, sensed)?;
+        let Some((d_e, d_v)) = checked else {
             return Ok(());
         };
         reports.reserve(k);
-        for i in 0..k {
+        for (i, row) in rows.iter().enumerate() {
             if interrupted() {
                 return Err(Error::Interrupted { step: self.k + 1 });
             }
-            let r = self.step_interruptible(
+            let r = self.step_sensed(
                 us[i],
                 degrees[i],
                 &z_e[i * d_e..(i + 1) * d_e],
                 &z_v[i * d_v..(i + 1) * d_v],
+                row,
                 interrupted,
             )?;
             reports.push(r);
         }
         Ok(())
+    }
+
+    /// Split a sequence's sensed geometry into one [`Sensed`] per step, each checked as
+    /// its step will check it (on a copy of the track), so a bad row changes nothing.
+    fn sensed_rows<'a>(&self, degrees: &[i64], rows: &SensedRows<'a>) -> Result<Vec<Sensed<'a>>> {
+        let k = degrees.len();
+        let SensedRows {
+            odometry,
+            distance,
+            junction_angles,
+        } = *rows;
+        for (name, given, per_row) in [("odometry", odometry, 3), ("distance", distance, 1)] {
+            if let Some(values) = given {
+                if values.len() != k * per_row {
+                    return Err(Error::invalid(
+                        name,
+                        format!(
+                            "must have one row per step ({k} rows of {per_row}), got {} values",
+                            values.len()
+                        ),
+                    ));
+                }
+            }
+        }
+        let needed: i64 = degrees.iter().sum();
+        if let Some(angles) = junction_angles {
+            if angles.len() as i64 != needed {
+                return Err(Error::invalid(
+                    "junction_angles",
+                    format!("must hold every step's angles one after another ({needed}, the sum of degrees), got {}", angles.len()),
+                ));
+            }
+        }
+        let mut track = self.history.track.clone();
+        let mut out = Vec::with_capacity(k);
+        let mut at = 0;
+        for (i, &degree) in degrees.iter().enumerate() {
+            let n = degree as usize;
+            let sensed = Sensed {
+                odometry: odometry.map(|o| [o[3 * i], o[3 * i + 1], o[3 * i + 2]]),
+                distance: distance.map(|d| d[i]),
+                junction_angles: junction_angles.map(|a| &a[at..at + n]),
+            };
+            at += n;
+            track
+                .push(&self.options, degree as u32, &sensed, geometry::STEP)
+                .map_err(|e| at_row(e, i))?;
+            out.push(sensed);
+        }
+        Ok(out)
     }
 
     /// Check every row of a sequence for [`Tracker::run`]; its measurements' dimensions,
@@ -330,10 +461,17 @@ impl Tracker {
             &self.history.vertex_moments[..],
         );
         let model = StepModel::new(&self.options, k, inputs.z_e, inputs.z_v, moments);
+        let geometry = StepGeometry::new(&self.options, &self.history.track, self.d_v, k);
         let tests = Tests::new(&self.options, inputs.degree);
         let mut shards = std::mem::take(&mut self.workers.shards);
         let result = self
-            .expand_all(&mut shards, &model, &tests, &inputs, interrupted)
+            .expand_all(
+                &mut shards,
+                (&model, geometry.as_ref()),
+                &tests,
+                &inputs,
+                interrupted,
+            )
             .map_err(Failure::Error)
             .and_then(|()| {
                 let batches: Vec<&ChildBatch> = shards.iter().map(|s| &s.batch).collect();
@@ -378,6 +516,26 @@ impl Tracker {
         cursor.goto_parent(&self.tree, tip);
         cursor.apply_leaf(&self.tree, tip);
         let node = self.tree.node(tip);
+        let mut map = cursor.map().snapshot();
+        let layout = self.layout();
+        let (mut last_visits, mut junction_means) = (None, None);
+        if layout.width() > self.d_v {
+            // The statistics beyond the measurement means are the geometry's state.
+            let stats = std::mem::take(&mut map.vertex_means);
+            let rows = stats.chunks(layout.width());
+            map.vertex_means = rows.clone().flat_map(|r| &r[..self.d_v]).copied().collect();
+            last_visits = layout
+                .visit
+                .then(|| rows.clone().filter_map(|r| layout.last_visit(r)).collect());
+            junction_means = layout.junction.then(|| {
+                rows.zip(&map.slots)
+                    .map(|(r, slots)| {
+                        let means = layout.junction_means(r).unwrap_or(&[]);
+                        means[..slots.len().min(means.len())].to_vec()
+                    })
+                    .collect()
+            });
+        }
         Hypothesis {
             vertex: node.vertex,
             arrival_edge: node.arrival,
@@ -386,7 +544,9 @@ impl Tracker {
             log_prior: MapPrior::new(self.options.prior, self.k.max(1))
                 .log_prior(node.extent.vertices, node.log_arrival),
             log_posterior,
-            map: cursor.map().snapshot(),
+            map,
+            last_visits,
+            junction_means,
         }
     }
 

@@ -70,6 +70,8 @@ pub(super) struct Tests {
     /// The measured degree, when the degree test is on.
     degree: Option<u32>,
     gate: Option<f64>,
+    /// The gate of the odometry and junction terms, never scaled (docs/model.md 8.12).
+    geometry_gate: Option<f64>,
     pub planarity: bool,
     /// Whether revival is on, so that a child a risky test removed is worth making in full.
     pub revival: bool,
@@ -93,6 +95,7 @@ impl Tests {
                     g
                 }
             }),
+            geometry_gate: options.gate,
             planarity: options.planarity,
             revival: options.revival.is_some(),
             ln_tau: if tau > 0.0 {
@@ -114,6 +117,16 @@ impl Tests {
     #[inline]
     pub fn gate(&self, d2: f64) -> Verdict {
         if self.gate.is_some_and(|g| d2 > g) {
+            Verdict::Gate
+        } else {
+            Verdict::Kept
+        }
+    }
+
+    /// Test 2 of an odometry or junction `d^2` (docs/model.md 8.10, 8.11).
+    #[inline]
+    pub fn gate_geometry(&self, d2: f64) -> Verdict {
+        if self.geometry_gate.is_some_and(|g| d2 > g) {
             Verdict::Gate
         } else {
             Verdict::Kept

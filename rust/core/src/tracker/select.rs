@@ -200,7 +200,7 @@ impl Tracker {
         report: &mut StepReport,
         candidates: &mut Vec<Candidate>,
     ) -> Result<Selected<(usize, usize)>, (usize, usize)> {
-        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        let stride = self.d_e.unwrap_or(0) + self.layout().width();
         let revival = self.options.revival.is_some();
         if revival {
             for (child, means) in batches.iter().flat_map(|b| &b.spare) {
@@ -244,7 +244,7 @@ impl Tracker {
         survivors: &[(usize, usize)],
         mut candidates: Vec<Candidate>,
     ) -> (Vec<NodeId>, f64) {
-        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        let stride = self.d_e.unwrap_or(0) + self.layout().width();
         let mut leaves = Vec::with_capacity(survivors.len());
         let mut best_gain = f64::NEG_INFINITY;
         for &(bi, i) in survivors {
