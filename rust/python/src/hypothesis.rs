@@ -111,6 +111,27 @@ impl Hypothesis {
     fn edge_counts<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u32>> {
         PyArray1::from_slice(py, &self.h.map.edge_counts)
     }
+    /// ``(num_vertices,)`` the step of every vertex's last visit (0: the start).
+    ///
+    /// ``None`` without ``odometry_drift`` (docs/model.md 8.10).
+    #[getter]
+    fn last_visits<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<usize>>> {
+        self.h
+            .last_visits
+            .as_ref()
+            .map(|v| PyArray1::from_slice(py, v))
+    }
+    /// Per vertex, its mean junction angles in the frame of its slot 0, one per slot.
+    ///
+    /// ``None`` without ``junction_sd`` (docs/model.md 8.11).
+    #[getter]
+    fn junction_means<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyTuple>>> {
+        self.h
+            .junction_means
+            .as_ref()
+            .map(|rows| PyTuple::new(py, rows.iter().map(|r| PyArray1::from_slice(py, r))))
+            .transpose()
+    }
     /// ``(slots, vertex, arrival_edge)``: the identity of map and state, hashable.
     fn key<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
         let py = slf.py();

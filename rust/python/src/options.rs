@@ -34,6 +34,9 @@ pub struct Keywords<'py> {
     pub outlier_rate: Given<'py>,
     pub outlier_scale: Given<'py>,
     pub threads: Given<'py>,
+    pub odometry_drift: Given<'py>,
+    pub layout_radius: Given<'py>,
+    pub junction_sd: Given<'py>,
 }
 
 impl Keywords<'_> {
@@ -103,6 +106,13 @@ impl Keywords<'_> {
         let threads = self
             .threads
             .or(paper.threads, |v| convert::threads(Some(v)))?;
+        let odometry_drift = self.odometry_drift.optional(drift)?;
+        let layout_radius = self
+            .layout_radius
+            .optional(|v| convert::real(v, "layout_radius"))?;
+        let junction_sd = self
+            .junction_sd
+            .optional(|v| convert::real(v, "junction_sd"))?;
         Ok(core::Options {
             edge_noise: paper.edge_noise,
             vertex_noise: paper.vertex_noise,
@@ -122,7 +132,22 @@ impl Keywords<'_> {
             outlier_rate,
             outlier_scale,
             threads,
+            odometry_drift,
+            layout_radius,
+            junction_sd,
         })
+    }
+}
+
+/// `odometry_drift`: `(translation, heading)`, two real numbers.
+fn drift(v: &Bound<'_, PyAny>) -> PyResult<(f64, f64)> {
+    let name = "odometry_drift";
+    match convert::vector(v, name)?.as_slice() {
+        &[t, h] => Ok((t, h)),
+        other => Err(PyValueError::new_err(format!(
+            "{name} must be (translation, heading) drift per square root metre, e.g. (0.02, 0.005); got {} numbers",
+            other.len()
+        ))),
     }
 }
 
@@ -184,6 +209,9 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
         outlier_rate,
         outlier_scale,
         threads,
+        odometry_drift,
+        layout_radius,
+        junction_sd,
     } = options;
     let (edge_prior, vertex_prior) = match likelihood {
         core::Likelihood::Paper => (None, None),
@@ -217,7 +245,30 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     d.set_item("outlier_rate", outlier_rate)?;
     d.set_item("outlier_scale", outlier_scale)?;
     d.set_item("threads", threads_value(*threads))?;
+    d.set_item("odometry_drift", odometry_drift)?;
+    d.set_item("layout_radius", layout_radius)?;
+    d.set_item("junction_sd", junction_sd)?;
     Ok(d)
+}
+
+/// The start's sensed geometry as the constructor takes it (`None` where not recorded,
+/// which is wherever its option is off), appended to `d` in signature order.
+pub fn add_start<'py>(
+    d: &Bound<'py, PyDict>,
+    start: Option<(&[f64; 3], f64)>,
+    angles: Option<&[f64]>,
+) -> PyResult<()> {
+    let py = d.py();
+    d.set_item(
+        "initial_odometry",
+        start.map(|(pose, _)| PyArray1::from_slice(py, pose)),
+    )?;
+    d.set_item("initial_distance", start.map(|(_, s)| s))?;
+    d.set_item(
+        "initial_junction_angles",
+        angles.map(|a| PyArray1::from_slice(py, a)),
+    )?;
+    Ok(())
 }
 
 /// `to_dict` of the defaults, without the noises (which have none).
@@ -226,6 +277,7 @@ pub fn defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     let d = to_dict(py, &core::Options::new(unit.clone(), unit))?;
     d.del_item("edge_noise")?;
     d.del_item("vertex_noise")?;
+    add_start(&d, None, None)?;
     Ok(d)
 }
 

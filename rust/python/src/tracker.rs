@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use numpy::PyArray1;
 use pyo3::exceptions::{PyRuntimeWarning, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -57,8 +58,11 @@ impl TopoSlam {
                         collapse = Given::Default, prior = Given::Default,
                         new_place = Given::Default, prune_mass = Given::Default,
                         outlier_rate = Given::Default, outlier_scale = Given::Default,
-                        threads = Given::Default),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None)")]
+                        threads = Given::Default, odometry_drift = Given::Default,
+                        layout_radius = Given::Default, junction_sd = Given::Default,
+                        initial_odometry = None, initial_distance = None,
+                        initial_junction_angles = None),
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None, odometry_drift=None, layout_radius=None, junction_sd=None, initial_odometry=None, initial_distance=None, initial_junction_angles=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
         initial_degree: &Bound<'py, PyAny>,
@@ -84,6 +88,12 @@ impl TopoSlam {
         outlier_rate: Given<'py>,
         outlier_scale: Given<'py>,
         threads: Given<'py>,
+        odometry_drift: Given<'py>,
+        layout_radius: Given<'py>,
+        junction_sd: Given<'py>,
+        initial_odometry: Option<&Bound<'py, PyAny>>,
+        initial_distance: Option<&Bound<'py, PyAny>>,
+        initial_junction_angles: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Self> {
         let initial_degree = convert::int(initial_degree, "initial_degree")?;
         let z_v0 = convert::vector(initial_vertex_measurement, "initial_vertex_measurement")?;
@@ -109,16 +119,34 @@ impl TopoSlam {
             outlier_rate,
             outlier_scale,
             threads,
+            odometry_drift,
+            layout_radius,
+            junction_sd,
         }
         .options()?;
-        let tracker = core::Tracker::new(initial_degree, &z_v0, options).map_err(crate::to_py)?;
+        let names = [
+            "initial_odometry",
+            "initial_distance",
+            "initial_junction_angles",
+        ];
+        let start = Sensed::of(
+            [initial_odometry, initial_distance, initial_junction_angles],
+            names,
+        )?;
+        let tracker = core::Tracker::with_start(initial_degree, &z_v0, &start.borrow(), options)
+            .map_err(crate::to_py)?;
         Ok(TopoSlam { tracker })
     }
 
     /// One step: leave by offset ``u``, arrive at a place of ``degree`` corridors.
     ///
     /// ``u`` counts slots from the one the robot arrived by; the edge and the place are
-    /// measured on the way.
+    /// measured on the way. ``odometry`` ``(x, y, theta)`` and ``distance`` on arrival are
+    /// read with ``odometry_drift``, ``junction_angles`` (``degree`` of them,
+    /// counter-clockwise from the corridor arrived by) with ``junction_sd``.
+    #[pyo3(signature = (u, degree, edge_measurement, vertex_measurement, *, odometry = None,
+                        distance = None, junction_angles = None))]
+    #[allow(clippy::too_many_arguments)]
     fn step(
         &mut self,
         py: Python<'_>,
@@ -126,14 +154,19 @@ impl TopoSlam {
         degree: &Bound<'_, PyAny>,
         edge_measurement: &Bound<'_, PyAny>,
         vertex_measurement: &Bound<'_, PyAny>,
+        odometry: Option<&Bound<'_, PyAny>>,
+        distance: Option<&Bound<'_, PyAny>>,
+        junction_angles: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<StepReport> {
         let u = convert::int(u, "u")?;
         let degree = convert::int(degree, "degree")?;
         let z_e = convert::vector(edge_measurement, "edge_measurement")?;
         let z_v = convert::vector(vertex_measurement, "vertex_measurement")?;
+        let names = ["odometry", "distance", "junction_angles"];
+        let sensed = Sensed::of([odometry, distance, junction_angles], names)?;
         let tracker = &mut self.tracker;
         let report = detached(py, |interrupted| {
-            tracker.step_interruptible(u, degree, &z_e, &z_v, interrupted)
+            tracker.step_sensed(u, degree, &z_e, &z_v, &sensed.borrow(), interrupted)
         })?;
         warn_if_cut(py, std::slice::from_ref(&report))?;
         Ok(report.into())
@@ -144,6 +177,11 @@ impl TopoSlam {
     /// Every row is checked first. Ctrl-C stops the run within a step, leaving the tracker
     /// at the last completed step. When a step fails (or Ctrl-C stops the run), the
     /// exception's ``reports`` attribute holds the reports of the steps that completed.
+    /// ``odometry`` ``(K, 3)``, ``distance`` ``(K,)`` and ``junction_angles`` (every step's,
+    /// one after another) are as in ``step``.
+    #[pyo3(signature = (us, degrees, edge_measurements, vertex_measurements, *, odometry = None,
+                        distance = None, junction_angles = None))]
+    #[allow(clippy::too_many_arguments)]
     fn run(
         &mut self,
         py: Python<'_>,
@@ -151,6 +189,9 @@ impl TopoSlam {
         degrees: &Bound<'_, PyAny>,
         edge_measurements: &Bound<'_, PyAny>,
         vertex_measurements: &Bound<'_, PyAny>,
+        odometry: Option<&Bound<'_, PyAny>>,
+        distance: Option<&Bound<'_, PyAny>>,
+        junction_angles: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Vec<StepReport>> {
         let us = convert::ints(us, "us")?;
         let degrees = convert::ints(degrees, "degrees")?;
@@ -164,10 +205,37 @@ impl TopoSlam {
                 )));
             }
         }
+        let odometry = odometry
+            .filter(|o| !o.is_none())
+            .map(|o| sequence(o, "odometry", Some(3)))
+            .transpose()?;
+        let distance = distance
+            .filter(|o| !o.is_none())
+            .map(|o| sequence(o, "distance", None))
+            .transpose()?;
+        let junction_angles = junction_angles
+            .filter(|o| !o.is_none())
+            .map(|o| convert::vector(o, "junction_angles"))
+            .transpose()?;
+        for (name, rows) in [("odometry", &odometry), ("distance", &distance)] {
+            if let Some((n, _)) = rows {
+                if *n != us.len() {
+                    return Err(PyValueError::new_err(format!(
+                        "{name} has {n} rows but us has {} entries; pass one per step",
+                        us.len()
+                    )));
+                }
+            }
+        }
+        let rows = core::SensedRows {
+            odometry: odometry.as_ref().map(|(_, v)| &v[..]),
+            distance: distance.as_ref().map(|(_, v)| &v[..]),
+            junction_angles: junction_angles.as_deref(),
+        };
         let tracker = &mut self.tracker;
         let mut done = Vec::new();
         let result = detached(py, |interrupted| {
-            tracker.run(&us, &degrees, &z_e, &z_v, interrupted, &mut done)
+            tracker.run_sensed(&us, &degrees, &z_e, &z_v, &rows, interrupted, &mut done)
         });
         let reports: Vec<StepReport> = done.iter().copied().map(StepReport::from).collect();
         if let Err(e) = result {
@@ -282,7 +350,10 @@ impl TopoSlam {
     /// mean an array, an unset option as ``None``.
     #[getter]
     fn options<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        options::to_dict(py, self.tracker.options())
+        let d = options::to_dict(py, self.tracker.options())?;
+        let t = &self.tracker;
+        options::add_start(&d, t.initial_odometry(), t.initial_junction_angles())?;
+        Ok(d)
     }
 
     /// The constructor's defaults: every keyword of ``options`` but the two noises.
@@ -385,6 +456,40 @@ impl TopoSlam {
     fn on_limit(&self) -> &'static str {
         options::on_limit_name(self.tracker.options().on_limit)
     }
+    /// ``(translation, heading)`` odometry drift per square root metre, or ``None`` (off).
+    #[getter]
+    fn odometry_drift(&self) -> Option<(f64, f64)> {
+        self.tracker.options().odometry_drift
+    }
+    /// The layout term's radius in metres, or ``None`` (off).
+    #[getter]
+    fn layout_radius(&self) -> Option<f64> {
+        self.tracker.options().layout_radius
+    }
+    /// The sd of a measured corridor direction in radians, or ``None`` (off).
+    #[getter]
+    fn junction_sd(&self) -> Option<f64> {
+        self.tracker.options().junction_sd
+    }
+    /// The start's odometry pose ``(x, y, theta)``, or ``None`` without ``odometry_drift``.
+    #[getter]
+    fn initial_odometry<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.tracker
+            .initial_odometry()
+            .map(|(pose, _)| PyArray1::from_slice(py, pose))
+    }
+    /// The start's distance counter, or ``None`` without ``odometry_drift``.
+    #[getter]
+    fn initial_distance(&self) -> Option<f64> {
+        self.tracker.initial_odometry().map(|(_, s)| s)
+    }
+    /// The start's junction angles, or ``None`` without ``junction_sd``.
+    #[getter]
+    fn initial_junction_angles<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.tracker
+            .initial_junction_angles()
+            .map(|a| PyArray1::from_slice(py, a))
+    }
     /// Dimension of edge measurements (``None`` until a noise, prior or first step fixes it).
     #[getter]
     fn edge_dim(&self) -> Option<usize> {
@@ -402,6 +507,62 @@ impl TopoSlam {
             self.tracker.k(),
             self.tracker.num_leaves()
         )
+    }
+}
+
+/// One time's sensed geometry as given: pose, distance, junction angles.
+struct Sensed {
+    odometry: Option<[f64; 3]>,
+    distance: Option<f64>,
+    junction_angles: Option<Vec<f64>>,
+}
+
+impl Sensed {
+    /// From the Python values (each `None` when not given) of the arguments `names`.
+    fn of(values: [Option<&Bound<'_, PyAny>>; 3], names: [&str; 3]) -> PyResult<Sensed> {
+        let [odometry, distance, angles] = values.map(|v| v.filter(|v| !v.is_none()));
+        let odometry = odometry
+            .map(|o| match convert::vector(o, names[0])?.as_slice() {
+                &[x, y, theta] => Ok([x, y, theta]),
+                other => Err(PyValueError::new_err(format!(
+                    "{} must be a pose (x, y, theta), 3 numbers; got {}",
+                    names[0],
+                    other.len()
+                ))),
+            })
+            .transpose()?;
+        Ok(Sensed {
+            odometry,
+            distance: distance.map(|d| convert::real(d, names[1])).transpose()?,
+            junction_angles: angles.map(|a| convert::vector(a, names[2])).transpose()?,
+        })
+    }
+
+    fn borrow(&self) -> core::Sensed<'_> {
+        core::Sensed {
+            odometry: self.odometry,
+            distance: self.distance,
+            junction_angles: self.junction_angles.as_deref(),
+        }
+    }
+}
+
+/// One row per step, `(K,)`, or `(K, width)` when `width` is given; returns `K`.
+fn sequence(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    width: Option<usize>,
+) -> PyResult<(usize, Vec<f64>)> {
+    let (shape, data) = convert::floats(obj, name)?;
+    match (shape.as_slice(), width) {
+        (&[k], None) => Ok((k, data)),
+        (&[k, w], Some(width)) if w == width => Ok((k, data)),
+        (_, None) => Err(PyValueError::new_err(format!(
+            "{name} must be 1-D, one value per step; got shape {shape:?}"
+        ))),
+        (_, Some(width)) => Err(PyValueError::new_err(format!(
+            "{name} must have shape (K, {width}), one row per step; got shape {shape:?}"
+        ))),
     }
 }
 

@@ -554,6 +554,21 @@ impl Tracker {
         &self.options
     }
 
+    /// The start's odometry pose and distance counter (with `odometry_drift` only).
+    pub fn initial_odometry(&self) -> Option<(&[f64; 3], f64)> {
+        let track = &self.history.track;
+        track.poses.first().zip(track.distances.first().copied())
+    }
+
+    /// The start's junction angles, in the frame of slot 0 (with `junction_sd` only).
+    pub fn initial_junction_angles(&self) -> Option<&[f64]> {
+        let track = &self.history.track;
+        self.options
+            .junction_sd
+            .is_some()
+            .then(|| track.angles_at(0))
+    }
+
     /// Steps taken.
     pub fn k(&self) -> usize {
         self.k
