@@ -44,6 +44,12 @@ PAPER = {
     "outlier_rate": 0.0,
     "outlier_scale": 10.0,
     "threads": None,
+    "odometry_drift": None,
+    "layout_radius": None,
+    "junction_sd": None,
+    "initial_odometry": None,
+    "initial_distance": None,
+    "initial_junction_angles": None,
 }
 KEYWORDS = ["edge_noise", "vertex_noise", *PAPER]
 

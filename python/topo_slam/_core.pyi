@@ -43,6 +43,12 @@ class _DefaultOptions(TypedDict):
     outlier_rate: float
     outlier_scale: float
     threads: int | None
+    odometry_drift: tuple[float, float] | None
+    layout_radius: float | None
+    junction_sd: float | None
+    initial_odometry: NDArray[np.float64] | None
+    initial_distance: float | None
+    initial_junction_angles: NDArray[np.float64] | None
 
 class _Options(_DefaultOptions):
     """Every keyword of ``TopoSlam`` after the start (``TopoSlam.options``)."""
@@ -159,6 +165,18 @@ class Hypothesis:
     @property
     def edge_counts(self) -> NDArray[np.uint32]:
         """``(num_edges,)`` numbers of measurements of every edge, in creation order."""
+    @property
+    def last_visits(self) -> NDArray[np.uintp] | None:
+        """``(num_vertices,)`` the step of every vertex's last visit (0: the start).
+
+        ``None`` without ``odometry_drift`` (docs/model.md 8.10).
+        """
+    @property
+    def junction_means(self) -> tuple[NDArray[np.float64], ...] | None:
+        """Per vertex, its mean junction angles in the frame of its slot 0, one per slot.
+
+        ``None`` without ``junction_sd`` (docs/model.md 8.11).
+        """
     def key(
         self,
     ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], int, int]:
@@ -203,6 +221,12 @@ class TopoSlam:
         outlier_rate: float = 0.0,
         outlier_scale: float = 10.0,
         threads: int | None = None,
+        odometry_drift: tuple[float, float] | None = None,
+        layout_radius: float | None = None,
+        junction_sd: float | None = None,
+        initial_odometry: ArrayLike | None = None,
+        initial_distance: float | None = None,
+        initial_junction_angles: ArrayLike | None = None,
     ) -> TopoSlam:
         """Start at a place with ``initial_degree`` corridors and its measurement."""
     def step(
@@ -211,11 +235,17 @@ class TopoSlam:
         degree: int,
         edge_measurement: ArrayLike,
         vertex_measurement: ArrayLike,
+        *,
+        odometry: ArrayLike | None = None,
+        distance: float | None = None,
+        junction_angles: ArrayLike | None = None,
     ) -> StepReport:
         """One step: leave by offset ``u``, arrive at a place of ``degree`` corridors.
 
         ``u`` counts slots from the one the robot arrived by; the edge and the place are
-        measured on the way.
+        measured on the way. ``odometry`` ``(x, y, theta)`` and ``distance`` on arrival are
+        read with ``odometry_drift``, ``junction_angles`` (``degree`` of them,
+        counter-clockwise from the corridor arrived by) with ``junction_sd``.
         """
     def run(
         self,
@@ -223,12 +253,18 @@ class TopoSlam:
         degrees: Sequence[int] | NDArray[np.integer[Any]],
         edge_measurements: ArrayLike,
         vertex_measurements: ArrayLike,
+        *,
+        odometry: ArrayLike | None = None,
+        distance: ArrayLike | None = None,
+        junction_angles: ArrayLike | None = None,
     ) -> list[StepReport]:
         """Whole sequences, one row per step, in one call with the GIL released.
 
         Every row is checked first. Ctrl-C stops the run within a step, leaving the tracker
         at the last completed step. When a step fails (or Ctrl-C stops the run), the
         exception's ``reports`` attribute holds the reports of the steps that completed.
+        ``odometry`` ``(K, 3)``, ``distance`` ``(K,)`` and ``junction_angles`` (every step's,
+        one after another) are as in ``step``.
         """
     def hypotheses(self, top: int | None = None) -> list[Hypothesis]:
         """Leaves, most probable first; ``top`` keeps only the first ``top``.
@@ -343,6 +379,24 @@ class TopoSlam:
     @property
     def on_limit(self) -> Literal["keep_best", "raise"]:
         """What a step that would exceed ``max_hypotheses`` does."""
+    @property
+    def odometry_drift(self) -> tuple[float, float] | None:
+        """``(translation, heading)`` odometry drift per square root metre, or ``None`` (off)."""
+    @property
+    def layout_radius(self) -> float | None:
+        """The layout term's radius in metres, or ``None`` (off)."""
+    @property
+    def junction_sd(self) -> float | None:
+        """The sd of a measured corridor direction in radians, or ``None`` (off)."""
+    @property
+    def initial_odometry(self) -> NDArray[np.float64] | None:
+        """The start's odometry pose ``(x, y, theta)``, or ``None`` without ``odometry_drift``."""
+    @property
+    def initial_distance(self) -> float | None:
+        """The start's distance counter, or ``None`` without ``odometry_drift``."""
+    @property
+    def initial_junction_angles(self) -> NDArray[np.float64] | None:
+        """The start's junction angles, or ``None`` without ``junction_sd``."""
     @property
     def edge_dim(self) -> int | None:
         """Dimension of edge measurements (``None`` until a noise, prior or first step fixes it)."""

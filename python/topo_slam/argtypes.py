@@ -7,6 +7,7 @@ import argparse
 import math
 
 __all__ = [
+    "drift",
     "gate",
     "int_at_least",
     "new_place",
@@ -111,3 +112,17 @@ def new_place(text: str) -> float | tuple[float, float]:
         if a > 0 and b > 0:
             return (a, b)
     raise argparse.ArgumentTypeError(f"expected P in (0, 1) or A,B with A, B > 0, got {text!r}")
+
+
+def drift(text: str) -> tuple[float, float]:
+    """Odometry drift ``T,H`` (docs/model.md 8.10): the translation drift per square root
+    metre, ``> 0`` (0.02 for 2 %), and the heading drift in rad per square root metre,
+    ``>= 0``."""
+    parts = text.split(",")
+    if len(parts) == 2:
+        t, h = (real(x) for x in parts)
+        if t > 0 and h >= 0:
+            return (t, h)
+    raise argparse.ArgumentTypeError(
+        f"expected T,H with translation T > 0 and heading H >= 0, got {text!r}"
+    )

@@ -226,6 +226,40 @@ OPTIONS: tuple[Option, ...] = (
         affects_results=False,
         label="threads",
     ),
+    Option(
+        "odometry_drift",
+        None,
+        "--odometry-drift",
+        argtypes.drift,
+        metavar="T,H",
+        help="score revisits by the odometry, drifting T (translation) and H (heading, rad) "
+        "per square root metre (docs/model.md 8.10; needs the inputs' odometry)",
+        label="odometry drift",
+    ),
+    Option(
+        "layout_radius",
+        None,
+        "--layout-radius",
+        argtypes.positive_float,
+        metavar="R",
+        help="with --odometry-drift: a new place within R m of a known one is unlikely",
+        label="layout radius",
+    ),
+    Option(
+        "junction_sd",
+        None,
+        "--junction-sd",
+        argtypes.positive_float,
+        metavar="SD",
+        help="score the shape of junctions, corridor directions measured with sd SD rad "
+        "(docs/model.md 8.11; needs the inputs' junction angles)",
+        label="junction sd",
+    ),
+    # The start's inputs for the options above (docs/model.md 8.10, 8.11): not options,
+    # but keywords of the constructor, so ``TopoSlam.options`` gives them back too.
+    Option("initial_odometry", None, label="initial odometry"),
+    Option("initial_distance", None, label="initial distance"),
+    Option("initial_junction_angles", None, label="initial junction angles"),
 )
 
 DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
