@@ -820,6 +820,10 @@ class Reference:
         # children that passed tests 1-3. This normaliser also scores every revival
         # candidate of the step (BEYOND).
         unnormalised = [h.log_likelihood + self.log_prior(h, m) for h in survivors]
+        if all(v == -math.inf for v in unnormalised):
+            # MODEL 5.6: nothing to normalise (only junction shapes of another degree
+            # with the degree test and the gate off give every child -inf).
+            raise _NoLeaf("every hypothesis has zero likelihood")
         lse = _log_sum_exp(unnormalised)
         log_post = [v - lse for v in unnormalised]
         dropped = [(index, h.log_likelihood + self.log_prior(h, m) - lse, h) for index, h in gated]
