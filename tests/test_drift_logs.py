@@ -199,3 +199,62 @@ def test_heading_drift_without_drift_is_an_error(tmp_path, capsys):
     argv = ["simulate", "--heading-drift", "0.1", "--out", str(tmp_path / "x.jsonl")]
     assert main(argv) == 1
     assert "heading_drift needs drift" in capsys.readouterr().err
+
+
+def test_run_tracks_a_logs_odometry_and_junction_angles(tmp_path, capsys):
+    """``topo-slam run --odometry-drift T,H --layout-radius R --junction-shape SD`` feeds
+    the log's odometry, distances and junction angles to the tracker: its best map is the
+    one ``TopoSlam`` driven by hand gives."""
+    import topo_slam
+
+    log, _ = sensed_log(20, 3, drift=0.05, junction_sd=0.05)
+    path = tmp_path / "drive.jsonl"
+    logs.write_log(path, log)
+    out = tmp_path / "run"
+    flags = ["--odometry-drift", "0.05,0.0125", "--layout-radius", "1", "--junction-shape", "0.05"]
+    argv = ["run", str(path), "--out", str(out), "--no-progress", *flags]
+    assert main([*argv, "--edge-noise", "0.01", "--vertex-noise", "0.01"]) == 0
+    best = json.loads((out / "best_map.json").read_text())
+    assert best["tracker"]["odometry_drift"] == [0.05, 0.0125]
+    assert best["tracker"]["junction_sd"] == 0.05 and best["complete"]
+    slam = topo_slam.TopoSlam(
+        log.initial_degree,
+        log.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        odometry_drift=(0.05, 0.0125),
+        layout_radius=1.0,
+        junction_sd=0.05,
+        initial_odometry=log.odometry[0],
+        initial_distance=log.distance[0],
+        initial_junction_angles=junction_angles_at(log, 0),
+    )
+    slam.run(
+        log.us,
+        log.degrees,
+        log.edge_measurements,
+        log.vertex_measurements,
+        odometry=log.odometry[1:],
+        distance=log.distance[1:],
+        junction_angles=log.junction_angles[log.initial_degree :],
+    )
+    assert best["log_posterior"] == pytest.approx(slam.best().log_posterior, abs=1e-12)
+    assert best["leaves"] == len(slam)
+
+
+@pytest.mark.parametrize(
+    "flags, field",
+    [
+        (["--odometry-drift", "0.05,0.01"], "'odometry' and 'distance'"),
+        (["--junction-shape", "0.05"], "'junction_angles'"),
+    ],
+)
+def test_run_says_in_one_line_which_field_an_option_needs(tmp_path, capsys, flags, field):
+    log, _ = sensed_log(5, 3)
+    plain = dataclasses.replace(log, odometry=None, distance=None, junction_angles=None)
+    path = tmp_path / "plain.jsonl"
+    logs.write_log(path, plain)
+    argv = ["run", str(path), "--out", str(tmp_path / "o"), "--no-progress", *flags]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"needs the log's {field}" in err, err

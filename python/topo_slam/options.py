@@ -248,7 +248,7 @@ OPTIONS: tuple[Option, ...] = (
     Option(
         "junction_sd",
         None,
-        "--junction-sd",
+        "--junction-shape",
         argtypes.positive_float,
         metavar="SD",
         help="score the shape of junctions, corridor directions measured with sd SD rad "

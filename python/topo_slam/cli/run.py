@@ -12,6 +12,7 @@ import io
 import json
 import math
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ from topo_slam.experiments.runner import find_truth, track
 from topo_slam.io.files import one_line, show, write_text
 from topo_slam.io.logs import read_log
 from topo_slam.options import DEFAULTS, NOISE_KEYWORDS, by_keyword
+from topo_slam.simulation.odometry import junction_angles_at
 from topo_slam.simulation.truth import TrueHypothesis, true_hypothesis_from_states
 
 __all__ = ["BEST_MAP_FORMAT", "DEFAULT_NOISE", "STEP_COLUMNS", "add_parser", "run"]
@@ -244,6 +246,46 @@ def _noise(args, meta: dict, recommended: dict) -> tuple[dict, dict]:
     return noise, source
 
 
+def _sensed(log, options: dict) -> tuple[dict, Iterable]:
+    """The start's keywords and the steps (with ``step``'s geometry keywords) for the
+    options that read a log's odometry or junction angles (docs/model.md 8.10, 8.11);
+    a ValueError naming the missing field when the log lacks it."""
+    odometry = options.get("odometry_drift") is not None
+    junction = options.get("junction_sd") is not None
+    for on, field, needs in (
+        (
+            odometry,
+            log.odometry,
+            "odometry_drift (--odometry-drift) needs the log's 'odometry' and 'distance'",
+        ),
+        (
+            junction,
+            log.junction_angles,
+            "junction_sd (--junction-shape) needs the log's 'junction_angles'",
+        ),
+    ):
+        if on and field is None:
+            raise ValueError(f"{needs} (docs/log-format.md), which it lacks")
+    start: dict = {}
+    if odometry:
+        start.update(initial_odometry=log.odometry[0], initial_distance=float(log.distance[0]))
+    if junction:
+        start["initial_junction_angles"] = junction_angles_at(log, 0)
+    if not start:
+        return start, log.steps()
+
+    def steps():
+        for k, (u, degree, z_e, z_v) in enumerate(log.steps(), start=1):
+            sensed: dict = {}
+            if odometry:
+                sensed.update(odometry=log.odometry[k], distance=float(log.distance[k]))
+            if junction:
+                sensed["junction_angles"] = junction_angles_at(log, k)
+            yield u, degree, z_e, z_v, sensed
+
+    return start, steps()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``topo-slam run``; returns the exit code (0 ok, 1 error)."""
     prog = f"{PROG} run"
@@ -264,8 +306,12 @@ def run(args: argparse.Namespace) -> int:
     options = tracker_options(args, recommended)
     from_log = [k for k in options if k in recommended and k not in given_tracker_flags(args)]
     try:
+        start, steps = _sensed(log, options)
+    except ValueError as exc:
+        return fail(prog, f"{args.log}: {exc}")
+    try:
         slam = topo_slam.TopoSlam(
-            log.initial_degree, log.initial_vertex_measurement, **noise, **options
+            log.initial_degree, log.initial_vertex_measurement, **noise, **options, **start
         )
     except (TypeError, ValueError) as exc:
         blame = f" (meta.tracker gave {', '.join(from_log)})" if from_log else ""
@@ -299,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
 
     tracked = track(
         slam,
-        log.steps(),
+        steps,
         total=len(log),
         observe=observe,
         stop_on=(

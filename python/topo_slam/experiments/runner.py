@@ -81,7 +81,9 @@ def track(
     progress: bool = False,
     desc: str = "tracking",
 ) -> Tracked:
-    """Feed ``steps`` (``(u, degree, z_e, z_v)`` each) to ``slam.step``, one at a time.
+    """Feed ``steps`` (``(u, degree, z_e, z_v)`` each, or with a fifth item, a dict of
+    ``step``'s keywords: ``odometry``, ``distance``, ``junction_angles``) to ``slam.step``,
+    one at a time.
 
     ``before(k)`` runs before step ``k`` (from 1); ``observe(k, report, seconds, write)``
     after it, where ``write(text)`` prints a line to stdout past the progress bar; a true
@@ -103,12 +105,12 @@ def track(
                 warnings.filterwarnings(
                     "ignore", message="max_hypotheses cut", category=RuntimeWarning
                 )
-            for k, (u, degree, z_e, z_v) in enumerate(steps, start=1):
+            for k, (u, degree, z_e, z_v, *sensed) in enumerate(steps, start=1):
                 if before is not None:
                     before(k)
                 t0 = time.perf_counter()
                 try:
-                    report = slam.step(u, degree, z_e, z_v)
+                    report = slam.step(u, degree, z_e, z_v, **(sensed[0] if sensed else {}))
                 except stop_on as exc:
                     engine += time.perf_counter() - t0
                     stopped = exc
