@@ -719,6 +719,9 @@ def test_run_options_reach_the_tracker(tmp_path):
         "prune_mass": 0.0,
         "outlier_rate": 0.0,
         "outlier_scale": 10.0,
+        "odometry_drift": None,
+        "layout_radius": None,
+        "junction_sd": None,
     }
     assert sum(r.pruned_limit for r in reports) > 0
 
