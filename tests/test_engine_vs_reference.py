@@ -322,7 +322,8 @@ def test_revival_agrees_with_reference(
             expected = ref.step(int(u), int(degree), z_e, z_v)
         except RefTrackingLost:
             before = [h.key() for h in slam.hypotheses()]
-            with pytest.raises(topo_slam.TrackingLost):
+            # The loss is of the step asked for, even when a replay failed last.
+            with pytest.raises(topo_slam.TrackingLost, match=rf"at step {ref.k + 1}:"):
                 slam.step(int(u), int(degree), z_e, z_v)
             assert [h.key() for h in slam.hypotheses()] == before
             assert slam.k == ref.k and slam.num_dormant == len(ref.dormant)

@@ -5,7 +5,7 @@
 use super::expand::Child;
 use super::select::select;
 use super::{Failure, Lost, Passed, StepReport, Tracker};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::options::OnLimit;
 use crate::scoring::{dormant_rank, log_normalise, MapPrior};
 use crate::tree::{ChildSpec, NodeId};
@@ -147,7 +147,7 @@ impl Tracker {
             let mut last = lost.report;
             self.abandon_leaves();
             if self.dormant.is_empty() || revivals == budget as u64 {
-                return Err(lost.error);
+                return Err(at_step(lost.error, target));
             }
             let d = self.dormant.remove(0);
             revivals += 1;
@@ -225,5 +225,17 @@ impl Tracker {
             self.tree.release(node, true);
         }
         self.dormant = kept;
+    }
+}
+
+/// The error of a revival that failed, as the loss of step `target` (the step the caller
+/// asked for; the tracker is left before it), naming the replayed step that failed last.
+fn at_step(error: Error, target: usize) -> Error {
+    match error {
+        Error::TrackingLost { step, reason } if step != target => Error::TrackingLost {
+            step: target,
+            reason: format!("replaying step {step}, {reason}"),
+        },
+        e => e,
     }
 }
