@@ -221,11 +221,8 @@ def add_walk_flags(
     edge_sd: float = 0.1,
     vertex_sd: float = 0.1,
     sd_help: str = "noise sd of the {} (m)",
-    sensors: bool = False,
 ) -> None:
-    """``--steps``, ``--policy``, ``--edge-sd`` and ``--vertex-sd`` of a simulated walk;
-    with ``sensors`` also ``--drift``, ``--heading-drift`` and ``--junction-sd`` (odometry
-    and junction angles, docs/model.md 8.10, 8.11; each off by default)."""
+    """``--steps``, ``--policy``, ``--edge-sd`` and ``--vertex-sd`` of a simulated walk."""
     parser.add_argument(
         "--steps",
         type=argtypes.int_at_least(min_steps),
@@ -250,15 +247,22 @@ def add_walk_flags(
         default=vertex_sd,
         help=sd_help.format("clearances"),
     )
-    if not sensors:
-        return
+
+
+def add_sensor_flags(parser: argparse.ArgumentParser, *, modelled: bool) -> None:
+    """``--drift``, ``--heading-drift`` and ``--junction-sd``: a simulated walk's odometry
+    and junction angles (docs/model.md 8.10, 8.11; each off by default). ``modelled``: the
+    command tracks the walk, and the tracker models what is simulated unless its own
+    flags say otherwise (:func:`sensor_options`)."""
+    also = "; the tracker models it unless given its own value" if modelled else ""
+    positive = argtypes.positive_float if modelled else argtypes.nonnegative_float
     parser.add_argument(
         "--drift",
-        type=argtypes.nonnegative_float,
+        type=positive,
         default=None,
         metavar="FRACTION",
         help="simulate odometry with this translation drift (m per sqrt(m): the sd of the"
-        " error of a 1 m drive, per axis, as a fraction of it; e.g. 0.02 good, 0.10 poor)",
+        f" error of a 1 m drive, per axis, as a fraction of it; e.g. 0.02 good, 0.10 poor){also}",
     )
     parser.add_argument(
         "--heading-drift",
@@ -269,11 +273,25 @@ def add_walk_flags(
     )
     parser.add_argument(
         "--junction-sd",
-        type=argtypes.nonnegative_float,
+        type=positive,
         default=None,
         metavar="RAD",
-        help="simulate junction angles, each corridor direction measured with this sd (rad)",
+        help=f"simulate junction angles, each corridor direction measured with this sd (rad){also}",
     )
+
+
+def sensor_options(options: TrackerOptions, args: argparse.Namespace) -> TrackerOptions:
+    """``options`` modelling the sensors the walk simulates (:func:`add_sensor_flags`):
+    ``odometry_drift`` = (``--drift``, heading drift) and ``junction_sd`` = ``--junction-sd``,
+    each unless the options already set it."""
+    from topo_slam.simulation.odometry import check_drift
+
+    kwargs = options.kwargs()
+    if args.drift is not None and kwargs.get("odometry_drift") is None:
+        kwargs["odometry_drift"] = check_drift(args.drift, args.heading_drift, None)[:2]
+    if args.junction_sd is not None and kwargs.get("junction_sd") is None:
+        kwargs["junction_sd"] = args.junction_sd
+    return TrackerOptions.from_kwargs(kwargs)
 
 
 def tracker_option_sets(args: argparse.Namespace) -> list[TrackerOptions]:

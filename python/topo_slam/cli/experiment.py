@@ -8,9 +8,11 @@ from pathlib import Path
 
 from topo_slam import argtypes
 from topo_slam.cli.common import (
+    add_sensor_flags,
     add_tracker_flags,
     add_walk_flags,
     command_parser,
+    sensor_options,
     tracker_option_sets,
 )
 from topo_slam.experiments.paper import EDGE_SD, TRIALS, VERTEX_SD, run_paper_experiment
@@ -62,6 +64,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         vertex_sd=VERTEX_SD,
         sd_help="sd of the {} records (m)",
     )
+    add_sensor_flags(p, modelled=True)
     add_measurement_flags(p)
     add_tracker_flags(p)
     p.set_defaults(run=run)
@@ -93,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)  # before the run: a bad --out fails at once
     (options,) = tracker_option_sets(args)
+    options = sensor_options(options, args)
     run = run_paper_experiment(
         args.number,
         args.seed,
@@ -104,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
         options=options,
         world_seed=args.world_seed,
         progress=not args.no_progress,
+        drift=args.drift,
+        heading_drift=args.heading_drift,
+        junction_sd=args.junction_sd,
     )
     rec_path = run.record.save(out / f"record.{args.format}")
     if run.library is not None:

@@ -15,7 +15,14 @@ import sys
 import numpy as np
 
 from topo_slam import argtypes
-from topo_slam.cli.common import PROG, add_walk_flags, command_parser, fail, log_path
+from topo_slam.cli.common import (
+    PROG,
+    add_sensor_flags,
+    add_walk_flags,
+    command_parser,
+    fail,
+    log_path,
+)
 from topo_slam.io.logs import MeasurementLog, from_walk, write_log
 from topo_slam.io.world_file import load_world
 from topo_slam.simulation import POLICIES, World, default_placed_world, make_walk
@@ -44,7 +51,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " without a drawing for --drift/--junction-sd, or cannot write, 2 bad arguments."
         ),
     )
-    add_walk_flags(p, steps=200, policies=POLICIES, sensors=True)
+    add_walk_flags(p, steps=200, policies=POLICIES)
+    add_sensor_flags(p, modelled=False)
     p.add_argument(
         "--seed", type=argtypes.int_at_least(0), default=0, help="seed of numpy.random.default_rng"
     )

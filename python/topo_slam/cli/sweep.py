@@ -7,7 +7,14 @@ import argparse
 from pathlib import Path
 
 from topo_slam import argtypes
-from topo_slam.cli.common import add_tracker_flags, command_parser, seeds, tracker_option_sets
+from topo_slam.cli.common import (
+    add_sensor_flags,
+    add_tracker_flags,
+    command_parser,
+    seeds,
+    sensor_options,
+    tracker_option_sets,
+)
 from topo_slam.cli.experiment import add_measurement_flags
 from topo_slam.experiments.sweep import WORLD_KINDS, SerialExecutor, sweep, sweep_specs, sweep_table
 from topo_slam.simulation import POLICIES
@@ -64,6 +71,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="stop a run whose leaves exceed this",
     )
+    add_sensor_flags(p, modelled=True)
     add_measurement_flags(p)
     add_tracker_flags(p, grid=True)
     p.set_defaults(run=run)
@@ -96,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         noise_levels=args.noise,
         sizes=args.sizes,
-        options=tracker_option_sets(args),
+        options=[sensor_options(o, args) for o in tracker_option_sets(args)],
         world=args.world,
         steps=steps,
         policy=args.policy or "uniform",
@@ -104,6 +112,9 @@ def run(args: argparse.Namespace) -> int:
         world_seed=args.world_seed,
         record_dir=(args.out / "records") if args.out else None,
         max_leaves=args.max_leaves,
+        drift=args.drift,
+        heading_drift=args.heading_drift,
+        junction_sd=args.junction_sd,
     )
     executor, client = _executor_for(args)
     try:

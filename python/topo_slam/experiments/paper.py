@@ -115,12 +115,18 @@ def simulate(
     vertex_sd: float = VERTEX_SD,
     trials: int | None = TRIALS,
     start: int | None = None,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ):
     """The measurement set-up and walk of one seeded run.
 
     Three independent streams come from ``seed``: the library recording, the start
     place (uniform; its slot 0 is the reference), and the walk. ``trials=None`` draws
-    fresh Gaussian noise per measurement instead of replaying a library. Returns
+    fresh Gaussian noise per measurement instead of replaying a library. ``drift``,
+    ``heading_drift`` and ``junction_sd`` add odometry and junction angles along the
+    floor's drawing (``simulation.random_walk``); the rest of the walk is the same with
+    and without them. Returns
     ``(library or None, walk, edge_noise, vertex_noise)``; the noise given to the
     tracker is the library's pooled variance (or ``sd^2`` without a library).
     """
@@ -134,7 +140,7 @@ def simulate(
     if start is None:
         start = int(r_start.integers(world.num_vertices))
     walk = make_walk(
-        world,
+        placed,
         steps,
         r_walk,
         policy=policy,
@@ -142,6 +148,9 @@ def simulate(
         edge_sd=edge_sd,
         vertex_sd=vertex_sd,
         library=library,
+        drift=drift,
+        heading_drift=heading_drift,
+        junction_sd=junction_sd,
     )
     if library is not None:
         edge_noise, vertex_noise = library.noise()
@@ -164,8 +173,13 @@ def run_paper_experiment(
     world_seed: int | None = None,
     progress: bool = False,
     track_truth: bool = True,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ) -> ExperimentRun:
-    """Run Experiment ``number`` (1 or 2) once; ``seed`` fixes library, start and walk."""
+    """Run Experiment ``number`` (1 or 2) once; ``seed`` fixes library, start and walk.
+    ``drift``, ``heading_drift``, ``junction_sd``: the walk's odometry and junction angles
+    (see :func:`simulate`); the tracker uses them as far as ``options`` model them."""
     spec = EXPERIMENTS[number]
     placed = experiment_world(number, world_seed)
     steps = spec.steps if steps is None else int(steps)
@@ -178,6 +192,9 @@ def run_paper_experiment(
         edge_sd=edge_sd,
         vertex_sd=vertex_sd,
         trials=trials,
+        drift=drift,
+        heading_drift=heading_drift,
+        junction_sd=junction_sd,
     )
     meta = {
         "title": f"{spec.title} (seed {seed})",
@@ -194,6 +211,9 @@ def run_paper_experiment(
             "library_trials": trials,
             "edge_sd": edge_sd,
             "vertex_sd": vertex_sd,
+            "drift": drift,
+            "heading_drift": heading_drift,
+            "junction_sd": junction_sd,
         },
     }
     record, slam = run_tracker(

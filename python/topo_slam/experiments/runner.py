@@ -31,6 +31,7 @@ import numpy as np
 import topo_slam
 from topo_slam.io.records import COLUMNS, Record, typed_columns
 from topo_slam.options import TrackerOptions
+from topo_slam.simulation.odometry import geometry_inputs
 from topo_slam.simulation.truth import TruthTracker
 from topo_slam.simulation.walk import Walk
 from topo_slam.simulation.world import World
@@ -80,8 +81,11 @@ def track(
     quiet_limit: bool = False,
     progress: bool = False,
     desc: str = "tracking",
+    geometry: list[dict] | None = None,
 ) -> Tracked:
-    """Feed ``steps`` (``(u, degree, z_e, z_v)`` each) to ``slam.step``, one at a time.
+    """Feed ``steps`` (``(u, degree, z_e, z_v)`` each) to ``slam.step``, one at a time,
+    with the keywords ``geometry[k - 1]`` at step ``k`` (odometry and junction angles:
+    ``simulation.odometry.geometry_inputs``) when given.
 
     ``before(k)`` runs before step ``k`` (from 1); ``observe(k, report, seconds, write)``
     after it, where ``write(text)`` prints a line to stdout past the progress bar; a true
@@ -106,9 +110,10 @@ def track(
             for k, (u, degree, z_e, z_v) in enumerate(steps, start=1):
                 if before is not None:
                     before(k)
+                sensed = geometry[k - 1] if geometry is not None else {}
                 t0 = time.perf_counter()
                 try:
-                    report = slam.step(u, degree, z_e, z_v)
+                    report = slam.step(u, degree, z_e, z_v, **sensed)
                 except stop_on as exc:
                     engine += time.perf_counter() - t0
                     stopped = exc
@@ -211,12 +216,18 @@ def run_tracker(
     if track_truth not in (True, False, "until_lost"):
         raise ValueError("track_truth must be True, False or 'until_lost'")
     n_steps = len(walk) if steps is None else min(int(steps), len(walk))
+    initial, sensed = geometry_inputs(
+        walk,
+        odometry=options.get("odometry_drift") is not None,
+        junctions=options.get("junction_sd") is not None,
+    )
     slam = topo_slam.TopoSlam(
         walk.initial_degree,
         walk.initial_vertex_measurement,
         edge_noise=edge_noise,
         vertex_noise=vertex_noise,
         **options.kwargs(),
+        **initial,
     )
     truth = TruthTracker(world, walk, edge_noise, vertex_noise)
     cols: dict[str, list] = {k: [] for k in COLUMNS}
@@ -258,6 +269,7 @@ def run_tracker(
         before=lambda _k: truth.advance(),
         progress=progress,
         desc=desc,
+        geometry=sensed if initial else None,
     )
     tracking_lost = None
     if tracked.stopped is not None:

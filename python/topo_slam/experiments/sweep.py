@@ -53,7 +53,9 @@ class RunSpec:
     ignored for the experiment worlds. ``noise`` multiplies the default sds
     (``EDGE_SD``, ``VERTEX_SD``). ``world_seed`` fixes the world, ``seed`` the library,
     start and walk. ``record_path``: where the worker saves the full record, if set.
-    ``max_leaves``: stop a run whose leaves exceed it (``aborted_step``).
+    ``max_leaves``: stop a run whose leaves exceed it (``aborted_step``). ``drift``,
+    ``heading_drift``, ``junction_sd``: the walk's odometry and junction angles
+    (``paper.simulate``); the tracker uses them as far as ``options`` model them.
     """
 
     world: str = "office"
@@ -67,6 +69,9 @@ class RunSpec:
     options: TrackerOptions = TrackerOptions()
     record_path: str | None = None
     max_leaves: int | None = None
+    drift: float | None = None
+    heading_drift: float | None = None
+    junction_sd: float | None = None
 
     def label(self) -> dict:
         return {
@@ -79,6 +84,9 @@ class RunSpec:
             "tau": self.options.posterior_threshold,
             "planarity": self.options.planarity,
             "degree_test": self.options.degree_test,
+            "drift": "none" if self.drift is None else self.drift,
+            "junction_sd": "none" if self.junction_sd is None else self.junction_sd,
+            "options": self.options.label(),
         }
 
 
@@ -116,6 +124,9 @@ def spec_setup(spec: RunSpec):
         edge_sd=EDGE_SD * spec.noise,
         vertex_sd=VERTEX_SD * spec.noise,
         trials=spec.trials,
+        drift=spec.drift,
+        heading_drift=spec.heading_drift,
+        junction_sd=spec.junction_sd,
     )
     return placed, library, walk, en, vn
 
@@ -199,8 +210,12 @@ def sweep_specs(
     world_seed: int | None = None,
     record_dir=None,
     max_leaves: int | None = None,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
 ) -> list[RunSpec]:
-    """The grid seeds x noise levels x world sizes x tracker options.
+    """The grid seeds x noise levels x world sizes x tracker options, every walk with
+    the odometry and junction angles of ``drift``, ``heading_drift``, ``junction_sd``.
 
     ``world_seed=None`` gives each seed its own world (``world_seed = seed``); the
     experiment worlds are fixed whatever it is. With ``record_dir`` every run saves its
@@ -226,6 +241,9 @@ def sweep_specs(
                             trials=trials,
                             options=opt,
                             max_leaves=max_leaves,
+                            drift=drift,
+                            heading_drift=heading_drift,
+                            junction_sd=junction_sd,
                         )
                     )
     if record_dir is not None:
@@ -296,6 +314,9 @@ GROUP_KEYS = (
     "tau",
     "planarity",
     "degree_test",
+    "drift",
+    "junction_sd",
+    "options",
 )
 
 

@@ -33,6 +33,7 @@ __all__ = [
     "Drawing",
     "check_drift",
     "drawing_of",
+    "geometry_inputs",
     "junction_angles_at",
     "junction_offsets",
     "simulate_junction_angles",
@@ -288,3 +289,37 @@ def simulate_junction_angles(
         at += d
         parts.append(np.roll(gaps[v], -int(a)) + np.roll(n, -1) - n)
     return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def geometry_inputs(steps, *, odometry: bool, junctions: bool) -> tuple[dict, list[dict]]:
+    """The geometry keywords a tracker needs from a ``Walk`` or ``MeasurementLog``: those
+    of ``TopoSlam`` (``initial_odometry``, ``initial_distance``,
+    ``initial_junction_angles``) and of each step (``odometry``, ``distance``,
+    ``junction_angles``), the odometry ones when ``odometry`` (the tracker models the
+    drift, docs/model.md 8.10), the junction ones when ``junctions`` (8.11). Raises
+    ``ValueError`` naming the field the steps lack."""
+    initial: dict = {}
+    per_step: list[dict] = [{} for _ in range(len(steps))]
+    if odometry:
+        if steps.odometry is None:
+            raise ValueError(
+                "odometry_drift needs the odometry and distance of every place; these steps"
+                " have none (simulate with a drift, or turn odometry_drift off)"
+            )
+        initial["initial_odometry"] = steps.odometry[0]
+        initial["initial_distance"] = float(steps.distance[0])
+        for k, kw in enumerate(per_step, start=1):
+            kw["odometry"] = steps.odometry[k]
+            kw["distance"] = float(steps.distance[k])
+    if junctions:
+        if steps.junction_angles is None:
+            raise ValueError(
+                "junction_sd needs the junction angles of every place; these steps have"
+                " none (simulate with a junction sd, or turn junction_sd off)"
+            )
+        offsets = junction_offsets(steps.initial_degree, steps.degrees)
+        angles = [steps.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+        initial["initial_junction_angles"] = angles[0]
+        for kw, g in zip(per_step, angles[1:]):
+            kw["junction_angles"] = g
+    return initial, per_step
