@@ -134,10 +134,21 @@ def evidence_world(
     return replace(placed, world=world, name="voronoi-2f", params=params)
 
 
-def evidence_walk(world: World, seed: int, steps: int) -> Walk:
+def evidence_walk(
+    world: World | PlacedWorld,
+    seed: int,
+    steps: int,
+    *,
+    drift: float | None = None,
+    heading_drift: float | None = None,
+    junction_sd: float | None = None,
+) -> Walk:
     """The walk of run ``seed``: start place uniform, then ``steps`` steps of policy
     ``"no_reversal"``, Gaussian noise of sd ``EVIDENCE_SD`` on every component (two
-    streams spawned from ``seed``, independent of the world's)."""
+    streams spawned from ``seed``, independent of the world's). ``drift``,
+    ``heading_drift``, ``junction_sd`` (a ``PlacedWorld`` only): odometry and junction
+    angles along its drawing, as ``simulation.random_walk``; the rest of the walk is the
+    same with and without them."""
     r_start, r_walk = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     start = int(r_start.integers(world.num_vertices))
     return make_walk(
@@ -148,6 +159,9 @@ def evidence_walk(world: World, seed: int, steps: int) -> Walk:
         start=start,
         edge_sd=EVIDENCE_SD,
         vertex_sd=EVIDENCE_SD,
+        drift=drift,
+        heading_drift=heading_drift,
+        junction_sd=junction_sd,
     )
 
 
