@@ -15,7 +15,14 @@ import sys
 import numpy as np
 
 from topo_slam import argtypes
-from topo_slam.cli.common import PROG, add_walk_flags, command_parser, fail, log_path
+from topo_slam.cli.common import (
+    PROG,
+    add_sensor_flags,
+    add_walk_flags,
+    command_parser,
+    fail,
+    log_path,
+)
 from topo_slam.io.logs import MeasurementLog, from_walk, write_log
 from topo_slam.io.world_file import load_world
 from topo_slam.simulation import POLICIES, World, default_placed_world, make_walk
@@ -44,7 +51,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
             " without a drawing for --drift/--junction-sd, or cannot write, 2 bad arguments."
         ),
     )
-    add_walk_flags(p, steps=200, policies=POLICIES, sensors=True)
+    add_walk_flags(p, steps=200, policies=POLICIES)
+    add_sensor_flags(p, modelled=False)
     p.add_argument(
         "--seed", type=argtypes.int_at_least(0), default=0, help="seed of numpy.random.default_rng"
     )
@@ -159,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
             geometry=geometry,
             drift=args.drift,
             heading_drift=args.heading_drift,
-            junction_sd=args.junction_sd,
+            junction_sd=args.walk_junction_sd,
         )
     except (OSError, ValueError) as exc:
         return fail(prog, exc)
@@ -172,8 +180,8 @@ def run(args: argparse.Namespace) -> int:
     if "odometry_drift" in log.meta:
         t, h = log.meta["odometry_drift"]
         sensed += f", odometry with drift {t:g} (heading {h:g})"
-    if args.junction_sd is not None:
-        sensed += f", junction angles (sd {args.junction_sd:g})"
+    if args.walk_junction_sd is not None:
+        sensed += f", junction angles (sd {args.walk_junction_sd:g})"
     print(
         f"wrote {args.out}: {len(log)} steps in {where} (seed {args.seed}, policy"
         f" {args.policy}{slipped}{sensed}), with ground truth",
