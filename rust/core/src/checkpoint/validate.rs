@@ -176,6 +176,41 @@ impl Tracker {
 mod tests {
     use crate::{Noise, Options, Tracker};
 
+    /// A version 4 checkpoint round-trips its odometry and junction angles, and one whose
+    /// odometry no robot could report (a distance counter going back) is refused.
+    #[test]
+    fn sensed_geometry_round_trips_and_is_checked() {
+        use crate::Sensed;
+        let noise = || Noise::isotropic("n", 1.0).unwrap();
+        let options = Options {
+            odometry_drift: Some((0.1, 0.02)),
+            junction_sd: Some(0.1),
+            ..Options::new(noise(), noise())
+        };
+        let tau = std::f64::consts::TAU;
+        let start = Sensed {
+            odometry: Some([0.0; 3]),
+            distance: None,
+            junction_angles: Some(&[1.0, 2.0, tau - 3.0]),
+        };
+        let mut t = Tracker::with_start(3, &[0.0], &start, options).unwrap();
+        let step = Sensed {
+            odometry: Some([2.0, 0.0, 0.0]),
+            distance: Some(2.0),
+            junction_angles: Some(&[tau]),
+        };
+        t.step_sensed(0, 1, &[1.0], &[0.0], &step, &mut || false)
+            .unwrap();
+        let back = Tracker::from_bytes(&t.to_bytes(), 1).unwrap();
+        assert_eq!(back.to_bytes(), t.to_bytes());
+        assert_eq!(back.history.track, t.history.track);
+        t.history.track.distances[1] = -1.0;
+        let err = Tracker::from_bytes(&t.to_bytes(), 1)
+            .err()
+            .expect("refused");
+        assert!(err.to_string().contains("distance: must increase"), "{err}");
+    }
+
     /// A checkpoint whose checksum is right but whose leaf records a larger map than its
     /// changes build (found in review: the next step indexed past the map) is refused.
     #[test]
