@@ -87,11 +87,6 @@ impl<T> Arena<T> {
         self.items.len()
     }
 
-    /// The items alive, in index order.
-    pub fn iter(&self) -> impl Iterator<Item = &T> {
-        self.items.iter().flatten()
-    }
-
     /// The ids alive, in index order.
     pub fn ids(&self) -> impl Iterator<Item = Id<T>> + '_ {
         self.items

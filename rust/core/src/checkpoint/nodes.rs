@@ -7,7 +7,7 @@ use super::codec::{Decoder, Encoder};
 use super::validate::{check_delta, check_fresh};
 use crate::error::Result;
 use crate::map::Extent;
-use crate::tree::{Change, Delta, EdgeEntry, Node, NodeId, SlotEntry, Tree, VertexEntry};
+use crate::tree::{Change, Delta, DeltaRef, EdgeEntry, Node, NodeId, SlotEntry, Tree, VertexEntry};
 
 /// Write the tree; returns each live node's position in the written order, by arena
 /// index, so that the leaves can be written as positions.
@@ -42,13 +42,18 @@ pub(super) fn encode_tree(tree: &Tree, out: &mut Encoder) -> HashMap<usize, u32>
         }
         out.f64(n.log_lik);
         out.f64(n.log_arrival);
-        encode_change(n.change(), || tree.fresh_means(id), out);
+        encode_change(n.change(), || tree.fresh_means(id), || tree.delta(id), out);
     }
     order
 }
 
-/// A node's change, with a fresh node's new means.
-fn encode_change<'a>(change: &Change, means: impl FnOnce() -> &'a [f64], out: &mut Encoder) {
+/// A node's change, with a fresh node's new means or a merged node's delta.
+fn encode_change<'a>(
+    change: &Change,
+    means: impl FnOnce() -> &'a [f64],
+    delta: impl FnOnce() -> DeltaRef<'a>,
+    out: &mut Encoder,
+) {
     let u32s = |out: &mut Encoder, xs: &[u32]| xs.iter().for_each(|&x| out.u32(x));
     match change {
         Change::Move {
@@ -74,22 +79,23 @@ fn encode_change<'a>(change: &Change, means: impl FnOnce() -> &'a [f64], out: &m
             u32s(out, &[*slot, *twin, *vertex_count]);
             out.f64s(means());
         }
-        Change::Merged(d) => {
+        Change::Merged(_) => {
+            let d = delta();
             out.u8(3);
-            out.u32(d.vertices.len() as u32);
-            for v in &d.vertices {
+            out.u32(d.vertices().count() as u32);
+            for v in d.vertices() {
                 u32s(out, &[v.x, v.degree, v.offset, v.count]);
             }
-            out.f64s(&d.vertex_means);
-            out.u32(d.slots.len() as u32);
-            for e in &d.slots {
+            out.f64s(d.vertex_means());
+            out.u32(d.slots().count() as u32);
+            for e in d.slots() {
                 u32s(out, &[e.s, e.twin, e.edge]);
             }
-            out.u32(d.edges.len() as u32);
-            for e in &d.edges {
+            out.u32(d.edges().count() as u32);
+            for e in d.edges() {
                 u32s(out, &[e.e, e.count, e.from_slot]);
             }
-            out.f64s(&d.edge_means);
+            out.f64s(d.edge_means());
         }
     }
 }
@@ -129,7 +135,7 @@ pub(super) fn decode_tree(
         };
         let log_lik = input.f64()?;
         let log_arrival = if version >= 3 { input.f64()? } else { 0.0 };
-        let change = decode_change(input, extent, d_e, d_v)?;
+        let change = decode_change(input, &mut tree, extent)?;
         let mut fresh_means = None;
         if !matches!(change, Change::Merged(_)) {
             fresh_means = Some(input.f64s(stride)?);
@@ -148,12 +154,8 @@ pub(super) fn decode_tree(
 }
 
 /// A node's change (without a fresh node's means, which follow it).
-fn decode_change(
-    input: &mut Decoder<'_>,
-    extent: Extent,
-    d_e: usize,
-    d_v: usize,
-) -> Result<Change> {
+/// A merged node's delta goes into `tree`'s pool.
+fn decode_change(input: &mut Decoder<'_>, tree: &mut Tree, extent: Extent) -> Result<Change> {
     Ok(match input.u8()? {
         0 => Change::Move {
             edge: input.u32()?,
@@ -170,9 +172,9 @@ fn decode_change(
             vertex_count: input.u32()?,
         },
         3 => {
-            let d = decode_delta(input, d_e, d_v)?;
-            check_delta(&d, extent).map_err(|what| input.fail(what))?;
-            Change::Merged(Box::new(d))
+            let d = decode_delta(input, tree.d_e(), tree.d_v())?;
+            check_delta(&d.as_ref(), extent).map_err(|what| input.fail(what))?;
+            tree.pool(&d)
         }
         _ => return Err(input.fail("a node has an unknown kind of change")),
     })
@@ -180,35 +182,38 @@ fn decode_change(
 
 fn decode_delta(input: &mut Decoder<'_>, d_e: usize, d_v: usize) -> Result<Delta> {
     let mut d = Delta::default();
-    for _ in 0..input.count(16)? {
+    let vertices = input.count(16)?;
+    for _ in 0..vertices {
         let mut v = [0u32; 4];
         for x in &mut v {
             *x = input.u32()?;
         }
-        d.vertices.push(VertexEntry {
+        d.push_vertex(VertexEntry {
             x: v[0],
             degree: v[1],
             offset: v[2],
             count: v[3],
         });
     }
-    d.vertex_means = input.f64s(d.vertices.len() * d_v)?;
+    let vertex_means = input.f64s(vertices * d_v)?;
     for _ in 0..input.count(12)? {
         let (a, b, c) = (input.u32()?, input.u32()?, input.u32()?);
-        d.slots.push(SlotEntry {
+        d.push_slot(SlotEntry {
             s: a,
             twin: b,
             edge: c,
         });
     }
-    for _ in 0..input.count(12)? {
+    let edges = input.count(12)?;
+    for _ in 0..edges {
         let (a, b, c) = (input.u32()?, input.u32()?, input.u32()?);
-        d.edges.push(EdgeEntry {
+        d.push_edge(EdgeEntry {
             e: a,
             count: b,
             from_slot: c,
         });
     }
-    d.edge_means = input.f64s(d.edges.len() * d_e)?;
+    let edge_means = input.f64s(edges * d_e)?;
+    d.set_means(vertex_means, edge_means);
     Ok(d)
 }

@@ -7,7 +7,7 @@
 use crate::map::{Extent, UNEXPLORED};
 use crate::options::MAX_DEGREE;
 use crate::tracker::{Dormant, History, Tracker};
-use crate::tree::{Change, Cursor, Delta, NodeId, Tree};
+use crate::tree::{Change, Cursor, DeltaRef, NodeId, Tree};
 
 type Check = std::result::Result<(), &'static str>;
 
@@ -46,8 +46,8 @@ pub(super) fn check_fresh(change: &Change, ext: Extent, parent: Extent) -> Check
 }
 
 /// A merged delta's ids must lie in its node's map.
-pub(super) fn check_delta(d: &Delta, ext: Extent) -> Check {
-    let vertices_ok = d.vertices.iter().all(|v| {
+pub(super) fn check_delta(d: &DeltaRef<'_>, ext: Extent) -> Check {
+    let vertices_ok = d.vertices().all(|v| {
         v.x < ext.vertices
             && v.count >= 1
             && ((v.degree == 0 && v.offset == 0)
@@ -56,10 +56,9 @@ pub(super) fn check_delta(d: &Delta, ext: Extent) -> Check {
                     .is_some_and(|end| end <= ext.slots))
     });
     let slots_ok = d
-        .slots
-        .iter()
+        .slots()
         .all(|s| s.s < ext.slots && s.twin < ext.slots && s.edge < ext.edges);
-    let edges_ok = d.edges.iter().all(|e| {
+    let edges_ok = d.edges().all(|e| {
         e.e < ext.edges && e.count >= 1 && (e.from_slot < ext.slots || e.from_slot == UNEXPLORED)
     });
     (vertices_ok && slots_ok && edges_ok)

@@ -6,7 +6,8 @@
 //! departure) is written in. Cursors only read the tree, so several walk it at once, one
 //! per thread.
 
-use super::{Change, Delta, NodeId, Tree};
+use super::delta::{DeltaRef, Entries};
+use super::{NodeId, Tree};
 use crate::map::{Map, Mark, UNEXPLORED};
 
 /// A vertex's record as a [`View`] sees it.
@@ -25,11 +26,11 @@ pub(crate) struct EdgeRef<'a> {
     pub mean: &'a [f64],
 }
 
-/// A node's map without writing it: its own delta over the working map positioned at its
-/// parent. Lookups scan the (short) delta first.
+/// A node's map without writing it: its own entries over the working map positioned at
+/// its parent. Lookups scan the (short) entries first.
 pub(crate) struct View<'a> {
     map: &'a Map,
-    over: &'a Delta,
+    over: Entries<'a>,
     d_e: usize,
     d_v: usize,
 }
@@ -37,9 +38,8 @@ pub(crate) struct View<'a> {
 impl<'a> View<'a> {
     #[inline]
     pub fn vertex(&self, x: u32) -> VertexRef<'a> {
-        match self.over.find_vertex(x) {
-            Some(i) => {
-                let v = self.over.vertices[i];
+        match self.over.vertex(x, self.d_v) {
+            Some((v, mean)) => {
                 let (degree, offset) = if v.degree == 0 {
                     (self.map.degree(x), self.map.offset(x))
                 } else {
@@ -49,7 +49,7 @@ impl<'a> View<'a> {
                     degree,
                     offset,
                     count: v.count,
-                    mean: &self.over.vertex_means[i * self.d_v..(i + 1) * self.d_v],
+                    mean,
                 }
             }
             None => VertexRef {
@@ -63,11 +63,8 @@ impl<'a> View<'a> {
 
     #[inline]
     pub fn edge(&self, e: u32) -> EdgeRef<'a> {
-        match self.over.find_edge(e) {
-            Some(i) => EdgeRef {
-                count: self.over.edges[i].count,
-                mean: &self.over.edge_means[i * self.d_e..(i + 1) * self.d_e],
-            },
+        match self.over.edge(e, self.d_e) {
+            Some((count, mean)) => EdgeRef { count, mean },
             None => EdgeRef {
                 count: self.map.edge_count(e),
                 mean: self.map.edge_mean(e),
@@ -78,8 +75,8 @@ impl<'a> View<'a> {
     /// `(twin, edge)` of global slot `s`, `UNEXPLORED` for both when unexplored.
     #[inline]
     pub fn slot(&self, s: u32) -> (u32, u32) {
-        match self.over.find_slot(s) {
-            Some(e) => (e.twin, e.edge),
+        match self.over.slot(s) {
+            Some(found) => found,
             None if s < self.map.num_slots() => (self.map.twin(s), self.map.slot_edge(s)),
             // A slot of a vertex the delta created and did not explore.
             None => (UNEXPLORED, UNEXPLORED),
@@ -93,10 +90,7 @@ impl<'a> View<'a> {
             return self.map.owner(s);
         }
         self.over
-            .vertices
-            .iter()
-            .find(|v| v.degree != 0 && v.offset <= s && s < v.offset + v.degree)
-            .map(|v| v.x)
+            .created_owner(s)
             .expect("a slot beyond the map belongs to a vertex the delta created")
     }
 }
@@ -115,9 +109,6 @@ pub(crate) struct Cursor {
     /// Stack index of each node while it is on the stack, by arena index (checked against
     /// the stack, never trusted).
     depth: Vec<u32>,
-    /// Entries of a fresh node, rebuilt where they are needed.
-    scratch: Delta,
-    empty: Delta,
 }
 
 impl Cursor {
@@ -129,8 +120,6 @@ impl Cursor {
             stack: Vec::new(),
             path: Vec::new(),
             depth: vec![u32::MAX; tree.nodes.capacity()],
-            scratch: Delta::default(),
-            empty: Delta::default(),
         }
     }
 
@@ -179,17 +168,10 @@ impl Cursor {
     }
 
     /// `leaf`'s map as its own changes over the map at its parent (after `goto_parent`).
-    pub fn view<'a>(&'a mut self, tree: &'a Tree, leaf: NodeId) -> View<'a> {
-        let over = match &tree.nodes[leaf].change {
-            Change::Merged(delta) => &**delta,
-            _ => {
-                tree.fresh_entries(leaf, &mut self.scratch);
-                &self.scratch
-            }
-        };
+    pub fn view<'a>(&'a self, tree: &'a Tree, leaf: NodeId) -> View<'a> {
         View {
             map: &self.map,
-            over,
+            over: tree.entries(leaf),
             d_e: tree.d_e,
             d_v: tree.d_v,
         }
@@ -199,7 +181,7 @@ impl Cursor {
     pub fn plain_view(&self) -> View<'_> {
         View {
             map: &self.map,
-            over: &self.empty,
+            over: Entries::Pooled(DeltaRef::default()),
             d_e: self.map.d_e(),
             d_v: self.map.d_v(),
         }
@@ -212,14 +194,7 @@ impl Cursor {
             node: id,
             mark: self.map.mark(),
         });
-        let (d_e, d_v) = (tree.d_e, tree.d_v);
-        match &tree.nodes[id].change {
-            Change::Merged(delta) => delta.apply(&mut self.map, d_e, d_v),
-            _ => {
-                tree.fresh_entries(id, &mut self.scratch);
-                self.scratch.apply(&mut self.map, d_e, d_v);
-            }
-        }
+        tree.entries(id).apply(&mut self.map, tree.d_e, tree.d_v);
         assert_eq!(
             self.map.extent(),
             tree.nodes[id].extent,

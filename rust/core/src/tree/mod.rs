@@ -11,9 +11,9 @@ mod cursor;
 mod delta;
 
 pub(crate) use cursor::{Cursor, View};
-pub(crate) use delta::{Change, Delta, EdgeEntry, SlotEntry, VertexEntry};
+pub(crate) use delta::{Change, Delta, DeltaRef, EdgeEntry, SlotEntry, VertexEntry};
 
-use delta::entries_of;
+use delta::{Entries, Fresh, Pool};
 
 use crate::arena::{Arena, Id};
 use crate::map::{copy_short, Extent};
@@ -73,16 +73,18 @@ impl Node {
     }
 }
 
-/// The tree: nodes and the pool of fresh nodes' new means.
+/// The tree: nodes, the pool of fresh nodes' new means and the pool of merged nodes'
+/// deltas.
 #[derive(Clone)]
 pub struct Tree {
     nodes: Arena<Node>,
     /// Fresh nodes' new means, `stride = d_e + d_v` values per node id: `[edge | vertex]`.
     means: Vec<f64>,
+    deltas: Pool,
     d_e: usize,
     d_v: usize,
     root: NodeId,
-    /// Entries of a fresh node while folding.
+    /// The delta a fold builds.
     scratch: Delta,
 }
 
@@ -114,30 +116,22 @@ impl Tree {
     /// A tree holding only the root: one vertex of `degree` unexplored slots, measured `z_v0`.
     pub fn new(degree: u32, z_v0: &[f64], d_e: usize) -> Self {
         let d_v = z_v0.len();
-        let delta = Delta {
-            vertices: vec![VertexEntry {
-                x: 0,
-                degree,
-                offset: 0,
-                count: 1,
-            }],
-            vertex_means: z_v0.to_vec(),
-            ..Delta::default()
-        };
+        let mut delta = Delta::default();
+        delta.push_vertex(VertexEntry {
+            x: 0,
+            degree,
+            offset: 0,
+            count: 1,
+        });
+        delta.set_means(z_v0.to_vec(), Vec::new());
         let extent = Extent {
             vertices: 1,
             edges: 0,
             slots: degree,
         };
         let mut tree = Tree::empty(d_e, d_v);
-        let root = Node::new(
-            None,
-            0,
-            0,
-            extent,
-            (0.0, 0.0),
-            Change::Merged(Box::new(delta)),
-        );
+        let change = tree.pool(&delta);
+        let root = Node::new(None, 0, 0, extent, (0.0, 0.0), change);
         tree.insert(root, None);
         tree
     }
@@ -147,6 +141,7 @@ impl Tree {
         Tree {
             nodes: Arena::default(),
             means: Vec::new(),
+            deltas: Pool::default(),
             d_e,
             d_v,
             root: Id::new(0),
@@ -154,11 +149,45 @@ impl Tree {
         }
     }
 
+    /// A merged change holding `delta`, for a node to [`Tree::insert`] (which records the
+    /// node as its owner).
+    pub(crate) fn pool(&mut self, delta: &Delta) -> Change {
+        Change::Merged(self.deltas.store(&delta.as_ref(), None))
+    }
+
+    /// A merged node's delta.
+    pub(crate) fn delta(&self, id: NodeId) -> DeltaRef<'_> {
+        match self.nodes[id].change {
+            Change::Merged(p) => self.deltas.get(p, self.d_e, self.d_v),
+            _ => panic!("a fresh node has no delta"),
+        }
+    }
+
+    /// A node's entries, read in place.
+    #[inline]
+    pub(crate) fn entries(&self, id: NodeId) -> Entries<'_> {
+        let node = &self.nodes[id];
+        match node.change {
+            Change::Merged(p) => Entries::Pooled(self.deltas.get(p, self.d_e, self.d_v)),
+            _ => {
+                let (em, vm) = self.fresh_means(id).split_at(self.d_e);
+                Entries::Fresh(Fresh::new(node, em, vm))
+            }
+        }
+    }
+
     /// Add a node whose parent (if any) is in the tree, with a fresh node's new means
     /// `[edge | vertex]`; a node without parent becomes the root.
     pub(crate) fn insert(&mut self, node: Node, fresh_means: Option<&[f64]>) -> NodeId {
         let parent = node.parent;
+        let merged = match node.change {
+            Change::Merged(p) => Some(p),
+            _ => None,
+        };
         let id = self.nodes.alloc(node);
+        if let Some(p) = merged {
+            self.deltas.set_owner(p, id.index());
+        }
         match parent {
             Some(p) => self.nodes[p].live_children += 1,
             None => self.root = id,
@@ -216,22 +245,21 @@ impl Tree {
         self.d_e
     }
 
+    pub(crate) fn d_v(&self) -> usize {
+        self.d_v
+    }
+
     /// What the tree holds. Walking all nodes is a query, not part of a step.
     pub fn memory(&self) -> Memory {
         use std::mem::size_of;
         let per_node = size_of::<Option<Node>>() + self.stride() * 8;
-        let mut m = Memory {
+        Memory {
             nodes: self.nodes.len(),
-            live_bytes: self.nodes.len() * per_node,
-            allocated_bytes: self.nodes.table_bytes() + self.means.capacity() * 8,
-        };
-        for n in self.nodes.iter() {
-            if let Change::Merged(d) = &n.change {
-                m.live_bytes += size_of::<Delta>() + d.live_bytes();
-                m.allocated_bytes += size_of::<Delta>() + d.heap_bytes();
-            }
+            live_bytes: self.nodes.len() * per_node + self.deltas.live_bytes(),
+            allocated_bytes: self.nodes.table_bytes()
+                + self.means.capacity() * 8
+                + self.deltas.allocated_bytes(),
         }
-        m
     }
 
     /// Add a child (a fresh node) with its new means `[edge | vertex]`.
@@ -254,6 +282,9 @@ impl Tree {
         loop {
             let node = self.nodes.free(id);
             debug_assert_eq!(node.live_children, 0);
+            if let Change::Merged(p) = node.change {
+                self.deltas.release(p, self.d_e, self.d_v);
+            }
             let Some(p) = node.parent else { return };
             let parent = &mut self.nodes[p];
             parent.live_children -= 1;
@@ -282,13 +313,7 @@ impl Tree {
                 n = p;
             }
         }
-    }
-
-    /// A fresh node's changes as absolute entries in `out`.
-    fn fresh_entries(&self, id: NodeId, out: &mut Delta) {
-        let (em, vm) = self.fresh_means(id).split_at(self.d_e);
-        out.clear();
-        entries_of(&self.nodes[id], em, vm, out);
+        self.compact();
     }
 
     /// Fold `parent`, which has `child` as its only live child, into `child`: the child
@@ -296,30 +321,23 @@ impl Tree {
     fn fold(&mut self, parent: NodeId, child: NodeId) {
         let (d_e, d_v) = (self.d_e, self.d_v);
         let mut scratch = std::mem::take(&mut self.scratch);
-        let mut delta = match std::mem::replace(
-            &mut self.nodes[parent].change,
-            Change::Merged(Box::default()),
-        ) {
-            Change::Merged(d) => d,
-            fresh => {
-                // Put the change back for a moment: the entries are read from the node.
-                self.nodes[parent].change = fresh;
-                self.fresh_entries(parent, &mut scratch);
-                Box::new(std::mem::take(&mut scratch))
-            }
-        };
-        match &self.nodes[child].change {
-            Change::Merged(later) => delta.absorb(later, d_e, d_v),
-            _ => {
-                self.fresh_entries(child, &mut scratch);
-                delta.absorb(&scratch, d_e, d_v);
+        scratch.clear();
+        match self.entries(parent) {
+            Entries::Pooled(d) => scratch.copy_from(&d),
+            fresh => fresh.fold_into(&mut scratch, d_e, d_v),
+        }
+        self.entries(child).fold_into(&mut scratch, d_e, d_v);
+        for id in [parent, child] {
+            if let Change::Merged(p) = self.nodes[id].change {
+                self.deltas.release(p, d_e, d_v);
             }
         }
+        let merged = Change::Merged(self.deltas.store(&scratch.as_ref(), Some(child.index())));
         self.scratch = scratch;
         let grandparent = self.nodes[parent].parent;
         {
             let c = &mut self.nodes[child];
-            c.change = Change::Merged(delta);
+            c.change = merged;
             c.parent = grandparent;
         }
         self.nodes[parent].live_children = 0;
@@ -327,5 +345,13 @@ impl Tree {
         if self.root == parent {
             self.root = child;
         }
+    }
+
+    /// Compact the pool of deltas once holes outweigh what is live.
+    fn compact(&mut self) {
+        let nodes = &mut self.nodes;
+        self.deltas.compact(self.d_e, self.d_v, |owner, at| {
+            nodes[Id::new(owner)].change = Change::Merged(at);
+        });
     }
 }
