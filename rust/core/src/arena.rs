@@ -82,11 +82,6 @@ impl<T> Arena<T> {
         self.live
     }
 
-    /// One past the largest index ever handed out: a side table this long covers every id.
-    pub fn capacity(&self) -> usize {
-        self.items.len()
-    }
-
     /// The ids alive, in index order.
     pub fn ids(&self) -> impl Iterator<Item = Id<T>> + '_ {
         self.items

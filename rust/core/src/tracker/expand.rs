@@ -262,7 +262,7 @@ impl Expansion<'_> {
             batch,
         } = shard;
         batch.clear();
-        cursor.reset(self.tree);
+        cursor.reset();
         for (n, i) in range.enumerate() {
             if n % INTERRUPT_EVERY == INTERRUPT_EVERY - 1 && stop() {
                 return false;

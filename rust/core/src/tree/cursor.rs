@@ -97,6 +97,7 @@ impl<'a> View<'a> {
 
 struct Frame {
     node: NodeId,
+    label: u32,
     mark: Mark,
 }
 
@@ -104,11 +105,9 @@ struct Frame {
 /// thread can walk it at once.
 pub(crate) struct Cursor {
     map: Map,
+    /// The nodes applied, a path down from the root: labels grow up the stack.
     stack: Vec<Frame>,
     path: Vec<NodeId>,
-    /// Stack index of each node while it is on the stack, by arena index (checked against
-    /// the stack, never trusted).
-    depth: Vec<u32>,
 }
 
 impl Cursor {
@@ -119,15 +118,13 @@ impl Cursor {
             map: Map::new(tree.d_e, tree.d_v),
             stack: Vec::new(),
             path: Vec::new(),
-            depth: vec![u32::MAX; tree.nodes.capacity()],
         }
     }
 
-    /// Forget the position, keeping the buffers, for `tree` as it is now.
-    pub fn reset(&mut self, tree: &Tree) {
+    /// Forget the position, keeping the buffers.
+    pub fn reset(&mut self) {
         self.map.clear();
         self.stack.clear();
-        self.depth.resize(tree.nodes.capacity(), u32::MAX);
     }
 
     pub fn map(&self) -> &Map {
@@ -140,17 +137,24 @@ impl Cursor {
     pub fn goto_parent(&mut self, tree: &Tree, leaf: NodeId) {
         self.path.clear();
         let mut n = leaf;
-        let base = loop {
-            let d = self.depth[n.index()] as usize;
-            if d < self.stack.len() && self.stack[d].node == n {
-                break d + 1;
+        // Frames at `base` and above are no ancestors of `n`: labels grow down every path,
+        // so a frame labelled above `n` is not one, and below those the top frame is `n`
+        // itself or every frame is labelled below it.
+        let mut base = self.stack.len();
+        loop {
+            let node = &tree.nodes[n];
+            while base > 0 && self.stack[base - 1].label > node.label {
+                base -= 1;
+            }
+            if base > 0 && self.stack[base - 1].node == n {
+                break;
             }
             self.path.push(n);
-            match tree.nodes[n].parent {
+            match node.parent {
                 Some(p) => n = p,
-                None => break 0,
+                None => break,
             }
-        };
+        }
         while self.stack.len() > base {
             let frame = self.stack.pop().expect("stack holds the frames above base");
             self.map.rewind(frame.mark);
@@ -189,9 +193,9 @@ impl Cursor {
 
     /// Apply a node in a frame of its own.
     fn push(&mut self, tree: &Tree, id: NodeId) {
-        self.depth[id.index()] = self.stack.len() as u32;
         self.stack.push(Frame {
             node: id,
+            label: tree.nodes[id].label,
             mark: self.map.mark(),
         });
         tree.entries(id).apply(&mut self.map, tree.d_e, tree.d_v);

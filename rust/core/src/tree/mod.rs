@@ -24,8 +24,12 @@ pub type NodeId = Id<Node>;
 pub struct Node {
     /// `None` for the root.
     parent: Option<NodeId>,
-    /// Children alive in the tree (the next level's survivors and dormant branches).
+    /// Children alive in the tree (the next level's survivors and dormant branches); the
+    /// top bit ([`SEEN`]) marks a node while [`Tree::fold_chains`] runs.
     live_children: u32,
+    /// Larger than every ancestor's: the order nodes were inserted in, renumbered before
+    /// it overflows. A cursor tells by it which of its frames can be a node's ancestors.
+    label: u32,
     /// State `(v, alpha)`.
     pub vertex: u32,
     pub arrival: u32,
@@ -51,6 +55,7 @@ impl Node {
         Node {
             parent,
             live_children: 0,
+            label: 0,
             vertex,
             arrival,
             extent,
@@ -84,9 +89,14 @@ pub struct Tree {
     d_e: usize,
     d_v: usize,
     root: NodeId,
+    /// The next node's label.
+    next_label: u32,
     /// The delta a fold builds.
     scratch: Delta,
 }
+
+/// The mark of a node [`Tree::fold_chains`] has walked through, in `live_children`.
+const SEEN: u32 = 1 << 31;
 
 /// Memory the tree holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -145,6 +155,7 @@ impl Tree {
             d_e,
             d_v,
             root: Id::new(0),
+            next_label: 0,
             scratch: Delta::default(),
         }
     }
@@ -178,7 +189,12 @@ impl Tree {
 
     /// Add a node whose parent (if any) is in the tree, with a fresh node's new means
     /// `[edge | vertex]`; a node without parent becomes the root.
-    pub(crate) fn insert(&mut self, node: Node, fresh_means: Option<&[f64]>) -> NodeId {
+    pub(crate) fn insert(&mut self, mut node: Node, fresh_means: Option<&[f64]>) -> NodeId {
+        if self.next_label == u32::MAX {
+            self.relabel();
+        }
+        node.label = self.next_label;
+        self.next_label += 1;
         let parent = node.parent;
         let merged = match node.change {
             Change::Merged(p) => Some(p),
@@ -295,23 +311,44 @@ impl Tree {
         }
     }
 
+    /// Number the live nodes' labels from 0 in their order, so labels go on growing.
+    fn relabel(&mut self) {
+        let mut order: Vec<(u32, NodeId)> = self
+            .nodes
+            .ids()
+            .map(|id| (self.nodes[id].label, id))
+            .collect();
+        order.sort_unstable_by_key(|&(label, _)| label);
+        for (i, &(_, id)) in order.iter().enumerate() {
+            self.nodes[id].label = i as u32;
+        }
+        self.next_label = order.len() as u32;
+    }
+
     /// Fold every ancestor of `tips` that has a single live child into that child, so that
     /// every internal node branches. Visits each live node once; needs no map, since every
-    /// change is absolute.
+    /// change is absolute. The branching nodes walked through are marked in the nodes
+    /// themselves (and listed to unmark), so the walk costs the tree, not the arena.
     pub(crate) fn fold_chains(&mut self, tips: impl IntoIterator<Item = NodeId>) {
-        let mut seen = vec![false; self.nodes.capacity()];
+        let mut seen = Vec::new();
         for tip in tips {
             let mut n = tip;
             while let Some(p) = self.nodes[n].parent {
-                if self.nodes[p].live_children == 1 {
+                let children = self.nodes[p].live_children;
+                if children == 1 {
                     self.fold(p, n);
                     continue;
                 }
-                if std::mem::replace(&mut seen[p.index()], true) {
+                if children & SEEN != 0 {
                     break;
                 }
+                self.nodes[p].live_children |= SEEN;
+                seen.push(p);
                 n = p;
             }
+        }
+        for p in seen {
+            self.nodes[p].live_children &= !SEEN;
         }
         self.compact();
     }
@@ -353,5 +390,43 @@ impl Tree {
         self.deltas.compact(self.d_e, self.d_v, |owner, at| {
             nodes[Id::new(owner)].change = Change::Merged(at);
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Labels that would overflow are renumbered, still growing down every path.
+    #[test]
+    fn labels_are_renumbered_before_they_overflow() {
+        let mut tree = Tree::new(3, &[0.0], 1);
+        let root = tree.root();
+        let child = |tree: &mut Tree, parent: NodeId, slot: u32| {
+            let ext = tree.node(parent).extent;
+            let extent = Extent {
+                vertices: ext.vertices + 1,
+                edges: ext.edges + 1,
+                slots: ext.slots + 3,
+            };
+            let change = Change::NewVertex { slot, degree: 3 };
+            let node = Node::new(Some(parent), ext.vertices, 0, extent, (0.0, 0.0), change);
+            tree.insert(node, Some(&[1.0, 1.0]))
+        };
+        let a = child(&mut tree, root, 0);
+        let b = child(&mut tree, root, 1);
+        tree.next_label = u32::MAX - 1;
+        let c = child(&mut tree, a, 3);
+        assert_eq!(tree.node(c).label, u32::MAX - 1);
+        let d = child(&mut tree, c, 6);
+        let labels: Vec<u32> = [root, a, b, c, d].map(|n| tree.node(n).label).into();
+        assert_eq!(labels, [0, 1, 2, 3, 4]);
+        assert_eq!(tree.next_label, 5);
+        let mut cursor = Cursor::new(&tree);
+        for leaf in [d, b] {
+            cursor.goto_parent(&tree, leaf);
+            cursor.apply_leaf(&tree, leaf);
+            assert_eq!(cursor.map().extent(), tree.node(leaf).extent);
+        }
     }
 }
