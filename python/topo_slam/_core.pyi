@@ -266,10 +266,12 @@ class TopoSlam:
     def num_nodes(self) -> int:
         """Nodes alive in the tree: the leaves, the dormant branches and their ancestors."""
     def memory(self) -> dict[str, int]:
-        """Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``.
+        """The tracker's memory: its tree's nodes and bytes, and every byte it holds.
 
-        ``nodes`` are the nodes alive, ``live_bytes`` what they use and ``allocated_bytes``
-        what is allocated for them, reuse margins included.
+        ``nodes`` are the tree's nodes alive, ``live_bytes`` what they use and
+        ``allocated_bytes`` what is allocated for the tree, reuse margins included;
+        ``held_bytes`` is everything the tracker holds: the tree, the buffers it keeps from
+        step to step, its leaves, dormant set and measurement history.
         """
     @property
     def options(self) -> _Options:

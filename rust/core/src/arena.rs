@@ -35,6 +35,20 @@ impl<T> PartialEq for Id<T> {
 }
 impl<T> Eq for Id<T> {}
 
+/// Bytes a vector holds on the heap (its capacity), for memory accounting.
+pub(crate) fn heap_bytes<T>(v: &Vec<T>) -> usize {
+    v.capacity() * std::mem::size_of::<T>()
+}
+
+/// Give back a vector's spare room when it is more than an eighth of its length and
+/// worth a page or so: what a large step left is not held through the small ones after it.
+pub(crate) fn shrink_slack<T>(v: &mut Vec<T>) {
+    let slack = v.capacity() - v.len();
+    if slack > v.len() / 8 && slack * std::mem::size_of::<T>() > 1 << 16 {
+        v.shrink_to_fit();
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Arena<T> {
     items: Vec<Option<T>>,
@@ -89,6 +103,12 @@ impl<T> Arena<T> {
             .enumerate()
             .filter(|(_, item)| item.is_some())
             .map(|(i, _)| Id::new(i as u32))
+    }
+
+    /// Give back the tables' spare room (see [`shrink_slack`]).
+    pub fn shrink(&mut self) {
+        shrink_slack(&mut self.items);
+        shrink_slack(&mut self.free);
     }
 
     /// Bytes of the item table itself (not of what items own on the heap).

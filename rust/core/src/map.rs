@@ -74,6 +74,28 @@ impl Map {
         }
     }
 
+    /// Bytes the map holds on the heap.
+    pub(crate) fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        [
+            &self.degree,
+            &self.offset,
+            &self.vcount,
+            &self.twin,
+            &self.slot_edge,
+            &self.owner,
+            &self.ecount,
+            &self.from_slot,
+        ]
+        .iter()
+        .map(|v| heap_bytes(v))
+        .sum::<usize>()
+            + heap_bytes(&self.vmean)
+            + heap_bytes(&self.emean)
+            + heap_bytes(&self.undo)
+            + heap_bytes(&self.undo_means)
+    }
+
     /// Forget everything (keeps the allocations).
     pub(crate) fn clear(&mut self) {
         self.extent = Extent::default();

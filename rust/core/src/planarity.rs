@@ -191,6 +191,11 @@ fn next_explored_in(map: &Map, s: u32) -> Option<u32> {
 }
 
 impl Faces {
+    /// Bytes held on the heap.
+    pub(crate) fn heap_bytes(&self) -> usize {
+        crate::arena::heap_bytes(&self.stamp)
+    }
+
     /// Mark the face that the corner of unexplored slot `slot` lies in: the face of the
     /// half-edge `(x, succ_x(slot))` (MODEL.md 4.3).
     pub(crate) fn mark_corner(&mut self, map: &Map, slot: u32) {

@@ -103,6 +103,24 @@ fn the_live_tree_has_fewer_than_two_nodes_per_leaf() {
     );
 }
 
+/// `held_bytes` counts, beyond the tree, at least the measurements the tracker was given
+/// and its leaves with their log-posteriors; the tree's live bytes fit in what it allocated.
+#[test]
+fn memory_counts_what_the_tracker_holds() {
+    let world = scenario::office(5, 4, 0.6, 0.5, 7);
+    let walk = scenario::walk(&world, 60, 0.2, 4);
+    let t = run(&walk, 60, options(0.2, Some(16.0), 1e-6, true));
+    let m = t.memory();
+    // Per step: `u` (8 bytes), the degree (4) and one edge and one vertex value (8 each).
+    let history = 60 * (8 + 4 + 8 + 8);
+    let leaves = t.num_leaves() * (4 + 8);
+    assert!(m.live_bytes <= m.allocated_bytes, "{m:?}");
+    assert!(
+        m.held_bytes >= m.allocated_bytes + history + leaves,
+        "{m:?} for {history} bytes of history and {leaves} of leaves"
+    );
+}
+
 #[test]
 fn an_interrupted_step_or_run_changes_nothing() {
     // The exhaustive tree of a walk, grown until a step is wide enough to ask its check.

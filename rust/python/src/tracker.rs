@@ -261,16 +261,19 @@ impl TopoSlam {
         self.tracker.num_nodes()
     }
 
-    /// Memory of the tree: ``nodes``, ``live_bytes`` and ``allocated_bytes``.
+    /// The tracker's memory: its tree's nodes and bytes, and every byte it holds.
     ///
-    /// ``nodes`` are the nodes alive, ``live_bytes`` what they use and ``allocated_bytes``
-    /// what is allocated for them, reuse margins included.
+    /// ``nodes`` are the tree's nodes alive, ``live_bytes`` what they use and
+    /// ``allocated_bytes`` what is allocated for the tree, reuse margins included;
+    /// ``held_bytes`` is everything the tracker holds: the tree, the buffers it keeps from
+    /// step to step, its leaves, dormant set and measurement history.
     fn memory<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let m = self.tracker.memory();
         let d = PyDict::new(py);
         d.set_item("nodes", m.nodes)?;
         d.set_item("live_bytes", m.live_bytes)?;
         d.set_item("allocated_bytes", m.allocated_bytes)?;
+        d.set_item("held_bytes", m.held_bytes)?;
         Ok(d)
     }
 

@@ -71,6 +71,16 @@ impl ChildBatch {
         self.best = f64::NEG_INFINITY;
     }
 
+    /// Forget the children, and give back the room beyond `keep` children (of `stride`
+    /// means each).
+    pub(super) fn release(&mut self, keep: usize, stride: usize) {
+        self.clear();
+        self.children.shrink_to(keep);
+        self.means.shrink_to(keep * stride);
+        self.scores.shrink_to(keep);
+        self.spare.shrink_to(keep);
+    }
+
     /// The new means `[edge | vertex]` of `children[i]`.
     pub(super) fn means_of(&self, i: usize, stride: usize) -> &[f64] {
         &self.means[i * stride..(i + 1) * stride]
@@ -94,6 +104,22 @@ pub(super) struct Shard {
 }
 
 impl Shard {
+    /// Bytes the shard holds on the heap.
+    pub(super) fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        let b = &self.batch;
+        let spare: usize = b.spare.iter().map(|(_, m)| heap_bytes(m)).sum();
+        self.cursor.heap_bytes()
+            + heap_bytes(&self.scratch.edge_mean)
+            + heap_bytes(&self.scratch.vertex_mean)
+            + self.scratch.faces.heap_bytes()
+            + heap_bytes(&b.children)
+            + heap_bytes(&b.means)
+            + heap_bytes(&b.scores)
+            + heap_bytes(&b.spare)
+            + spare
+    }
+
     fn new(tree: &Tree, d_e: usize, d_v: usize) -> Self {
         Shard {
             cursor: Cursor::new(tree),

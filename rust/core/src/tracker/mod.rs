@@ -31,6 +31,10 @@ use history::Inputs;
 use prune::Tests;
 pub(crate) use revival::Dormant;
 
+/// Children a shard keeps room for between steps: small steps reuse their buffers, a
+/// large step's are given back rather than held through the steps after it.
+const KEEP_CHILDREN: usize = 1 << 14;
+
 /// What one step did: every count is of children, before and after each test.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StepReport {
@@ -184,6 +188,7 @@ impl Tracker {
         let fit = self.options.fits_priors();
         self.history.push(&inputs, fit);
         let result = self.advance(interrupted);
+        self.shrink();
         if result.is_err() {
             self.history.pop(z_e.len(), self.d_v);
             if fixing_dim {
@@ -229,6 +234,19 @@ impl Tracker {
             reports.push(r);
         }
         Ok(())
+    }
+
+    /// After a step, give back what a large step left: the children's buffers beyond
+    /// [`KEEP_CHILDREN`] per shard (the tree holds the survivors) and spare room in the
+    /// tree's tables. What stays is what [`Tracker::memory`] counts.
+    fn shrink(&mut self) {
+        let stride = self.d_e.unwrap_or(0) + self.d_v;
+        for shard in &mut self.workers.shards {
+            shard.batch.release(KEEP_CHILDREN, stride);
+        }
+        self.tree.shrink();
+        crate::arena::shrink_slack(&mut self.leaves);
+        crate::arena::shrink_slack(&mut self.log_post);
     }
 
     /// Check every row of a sequence for [`Tracker::run`]; its measurements' dimensions,
@@ -421,9 +439,33 @@ impl Tracker {
         self.tree.num_nodes()
     }
 
-    /// Memory the hypothesis tree holds.
+    /// Memory the tracker holds: the hypothesis tree's, and in `held_bytes` everything.
     pub fn memory(&self) -> Memory {
-        self.tree.memory()
+        use crate::arena::heap_bytes;
+        let mut m = self.tree.memory();
+        let h = &self.history;
+        let moments: usize = h
+            .edge_moments
+            .iter()
+            .chain(&h.vertex_moments)
+            .map(|m| heap_bytes(&m.mean) + heap_bytes(&m.m2))
+            .sum();
+        let history = heap_bytes(&h.z_v0)
+            + heap_bytes(&h.us)
+            + heap_bytes(&h.degrees)
+            + heap_bytes(&h.z_e)
+            + heap_bytes(&h.z_v)
+            + heap_bytes(&h.edge_moments)
+            + heap_bytes(&h.vertex_moments)
+            + moments;
+        let shards: usize = self.workers.shards.iter().map(|s| s.heap_bytes()).sum();
+        m.held_bytes += heap_bytes(&self.leaves)
+            + heap_bytes(&self.log_post)
+            + heap_bytes(&self.dormant)
+            + history
+            + heap_bytes(&self.workers.shards)
+            + shards;
+        m
     }
 }
 

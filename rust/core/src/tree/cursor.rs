@@ -127,6 +127,12 @@ impl Cursor {
         self.stack.clear();
     }
 
+    /// Bytes the cursor holds on the heap.
+    pub fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        self.map.heap_bytes() + heap_bytes(&self.stack) + heap_bytes(&self.path)
+    }
+
     pub fn map(&self) -> &Map {
         &self.map
     }

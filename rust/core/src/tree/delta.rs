@@ -10,6 +10,7 @@
 use std::collections::HashMap;
 
 use super::Node;
+use crate::arena::shrink_slack;
 use crate::map::{copy_short, Map, UNEXPLORED};
 
 /// What a node changed relative to its parent, as absolute values: applying it needs no
@@ -195,6 +196,7 @@ impl<'a> DeltaRef<'a> {
 }
 
 /// Create vertex `x` (the next one, after every slot so far).
+#[inline]
 fn create_vertex(map: &mut Map, x: u32, offset: u32, degree: u32) {
     assert!(
         x == map.num_vertices() && offset == map.num_slots(),
@@ -203,6 +205,7 @@ fn create_vertex(map: &mut Map, x: u32, offset: u32, degree: u32) {
     map.push_vertex(x, degree);
 }
 
+#[inline]
 fn twin_slot(map: &mut Map, s: u32, twin: u32, edge: u32) {
     assert!(
         s < map.num_slots() && twin < map.num_slots(),
@@ -211,6 +214,7 @@ fn twin_slot(map: &mut Map, s: u32, twin: u32, edge: u32) {
     map.set_slot(s, twin, edge);
 }
 
+#[inline]
 fn write_edge(map: &mut Map, e: EdgeEntry, mean: &[f64]) {
     let fits = if e.from_slot == UNEXPLORED {
         e.e < map.num_edges()
@@ -416,6 +420,7 @@ impl<'a> Entries<'a> {
         }
     }
 
+    #[inline]
     pub(super) fn apply(&self, map: &mut Map, d_e: usize, d_v: usize) {
         match self {
             Entries::Pooled(d) => d.apply(map, d_e, d_v),
@@ -450,6 +455,15 @@ impl Delta {
         self.slots.clear();
         self.edges.clear();
         self.edge_means.clear();
+    }
+
+    pub(super) fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        heap_bytes(&self.vertices)
+            + heap_bytes(&self.vertex_means)
+            + heap_bytes(&self.slots)
+            + heap_bytes(&self.edges)
+            + heap_bytes(&self.edge_means)
     }
 
     pub(crate) fn as_ref(&self) -> DeltaRef<'_> {
@@ -647,8 +661,7 @@ impl Pool {
     }
 
     /// Slide the live deltas down over the holes once the holes outweigh them, telling
-    /// `moved` each live delta's owner and new place; then give back room far beyond
-    /// what is live.
+    /// `moved` each live delta's owner and new place.
     pub(super) fn compact(&mut self, d_e: usize, d_v: usize, mut moved: impl FnMut(u32, Pooled)) {
         if self.dead_ints * 2 <= self.ints.len() {
             return;
@@ -671,10 +684,12 @@ impl Pool {
         self.ints.truncate(write);
         self.means.truncate(write_means);
         (self.dead_ints, self.dead_means) = (0, 0);
-        if self.ints.capacity() > 4 * write {
-            self.ints.shrink_to(2 * write);
-            self.means.shrink_to(2 * write_means);
-        }
+    }
+
+    /// Give back spare room (see [`shrink_slack`]).
+    pub(super) fn shrink(&mut self) {
+        shrink_slack(&mut self.ints);
+        shrink_slack(&mut self.means);
     }
 
     /// Bytes of the live deltas.

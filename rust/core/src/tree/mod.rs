@@ -98,16 +98,20 @@ pub struct Tree {
 /// The mark of a node [`Tree::fold_chains`] has walked through, in `live_children`.
 const SEEN: u32 = 1 << 31;
 
-/// Memory the tree holds.
+/// Memory the tracker holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Memory {
     /// Nodes alive: the leaves, the dormant branches and their ancestors.
     pub nodes: usize,
     /// Bytes the live nodes and their deltas use.
     pub live_bytes: usize,
-    /// Bytes allocated for them, including room kept for reuse (freed node slots, the
-    /// growth margin of vectors); what the process holds.
+    /// Bytes allocated for the tree, including room kept for reuse (freed node slots, the
+    /// holes of the delta pool, the growth margin of vectors).
     pub allocated_bytes: usize,
+    /// Bytes the tracker holds in all: `allocated_bytes`, and the buffers kept from step to
+    /// step (the expansion's children, working maps and undo logs), the leaves, the
+    /// dormant set and the measurement history.
+    pub held_bytes: usize,
 }
 
 /// A child the expansion decided on, not yet in the tree; its means are the caller's.
@@ -265,17 +269,27 @@ impl Tree {
         self.d_v
     }
 
-    /// What the tree holds. Walking all nodes is a query, not part of a step.
+    /// What the tree holds (`held_bytes` the tree's own).
     pub fn memory(&self) -> Memory {
         use std::mem::size_of;
         let per_node = size_of::<Option<Node>>() + self.stride() * 8;
+        let allocated_bytes = self.nodes.table_bytes()
+            + self.means.capacity() * 8
+            + self.deltas.allocated_bytes()
+            + self.scratch.heap_bytes();
         Memory {
             nodes: self.nodes.len(),
             live_bytes: self.nodes.len() * per_node + self.deltas.live_bytes(),
-            allocated_bytes: self.nodes.table_bytes()
-                + self.means.capacity() * 8
-                + self.deltas.allocated_bytes(),
+            allocated_bytes,
+            held_bytes: allocated_bytes,
         }
+    }
+
+    /// Give back the spare room of the tree's tables and pools, after a step.
+    pub(crate) fn shrink(&mut self) {
+        self.nodes.shrink();
+        crate::arena::shrink_slack(&mut self.means);
+        self.deltas.shrink();
     }
 
     /// Add a child (a fresh node) with its new means `[edge | vertex]`.
