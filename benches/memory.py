@@ -1,6 +1,7 @@
 """Resident memory against the tracker's own account: after every step of the walk of
-benches/threads.py (its 15th is its largest, 1.36e6 leaves), the leaves, the process's resident bytes gained since the tracker was
-made, ``memory()["held_bytes"]``, both per leaf, and their ratio.
+benches/threads.py (its 15th step leaves its most, 1.36e6), the leaves, the process's
+resident bytes gained since the tracker was made and ``memory()["held_bytes"]``, both per
+leaf, and their ratio.
 
     OPENBLAS_NUM_THREADS=1 python -m benches.memory [--steps 15] [--threads 1]
 
