@@ -585,8 +585,8 @@ impl Delta {
 /// Every merged node's delta, in two shared arrays: per delta a header
 /// `[vertices, slots, edges, means_at, owner]` and its records in `ints`, its vertex means
 /// then edge means in `means` from `means_at`. A delta that is replaced or released leaves
-/// a hole (its owner set to `DEAD`), and once holes outweigh what is live the live deltas
-/// slide down in place, in pool order: no second buffer and no sort.
+/// a hole (its owner set to `DEAD`), and once holes are a quarter of the pool the live
+/// deltas slide down in place, in pool order: no second buffer and no sort.
 #[derive(Debug, Clone, Default)]
 pub(super) struct Pool {
     ints: Vec<u32>,
@@ -660,10 +660,11 @@ impl Pool {
         self.dead_means += means;
     }
 
-    /// Slide the live deltas down over the holes once the holes outweigh them, telling
-    /// `moved` each live delta's owner and new place.
+    /// Slide the live deltas down over the holes once they are a quarter of the pool,
+    /// telling `moved` each live delta's owner and new place. Copying the live deltas
+    /// costs little next to the step whose folds left the holes.
     pub(super) fn compact(&mut self, d_e: usize, d_v: usize, mut moved: impl FnMut(u32, Pooled)) {
-        if self.dead_ints * 2 <= self.ints.len() {
+        if self.dead_ints * 4 <= self.ints.len() {
             return;
         }
         let (mut read, mut write, mut write_means) = (0, 0, 0);

@@ -398,7 +398,7 @@ impl Tree {
         }
     }
 
-    /// Compact the pool of deltas once holes outweigh what is live.
+    /// Compact the pool of deltas once it holds many holes.
     fn compact(&mut self) {
         let nodes = &mut self.nodes;
         self.deltas.compact(self.d_e, self.d_v, |owner, at| {
