@@ -630,6 +630,7 @@ impl Pool {
         )
     }
 
+    #[inline]
     pub(super) fn get(&self, p: Pooled, d_e: usize, d_v: usize) -> DeltaRef<'_> {
         let at = p.0 as usize;
         let h = &self.ints[at..at + HEADER];

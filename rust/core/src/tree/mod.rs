@@ -179,7 +179,7 @@ impl Tree {
     }
 
     /// A node's entries, read in place.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn entries(&self, id: NodeId) -> Entries<'_> {
         let node = &self.nodes[id];
         match node.change {
