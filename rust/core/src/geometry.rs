@@ -129,6 +129,17 @@ pub(crate) struct Track {
 }
 
 impl Track {
+    /// Bytes the track holds on the heap.
+    pub(crate) fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        heap_bytes(&self.poses)
+            + heap_bytes(&self.distances)
+            + heap_bytes(&self.s1)
+            + heap_bytes(&self.s2)
+            + heap_bytes(&self.angles)
+            + heap_bytes(&self.starts)
+    }
+
     /// Append the inputs of the next time (the start first), checked; on error nothing
     /// changes.
     pub fn push(

@@ -6,7 +6,8 @@
 //! departure) is written in. Cursors only read the tree, so several walk it at once, one
 //! per thread.
 
-use super::{Change, Delta, NodeId, Tree};
+use super::delta::{DeltaRef, Entries};
+use super::{NodeId, Tree};
 use crate::map::{Map, Mark, UNEXPLORED};
 
 /// A vertex's record as a [`View`] sees it.
@@ -25,11 +26,11 @@ pub(crate) struct EdgeRef<'a> {
     pub mean: &'a [f64],
 }
 
-/// A node's map without writing it: its own delta over the working map positioned at its
-/// parent. Lookups scan the (short) delta first.
+/// A node's map without writing it: its own entries over the working map positioned at
+/// its parent. Lookups scan the (short) entries first.
 pub(crate) struct View<'a> {
     map: &'a Map,
-    over: &'a Delta,
+    over: Entries<'a>,
     d_e: usize,
     d_v: usize,
 }
@@ -37,9 +38,8 @@ pub(crate) struct View<'a> {
 impl<'a> View<'a> {
     #[inline]
     pub fn vertex(&self, x: u32) -> VertexRef<'a> {
-        match self.over.find_vertex(x) {
-            Some(i) => {
-                let v = self.over.vertices[i];
+        match self.over.vertex(x, self.d_v) {
+            Some((v, mean)) => {
                 let (degree, offset) = if v.degree == 0 {
                     (self.map.degree(x), self.map.offset(x))
                 } else {
@@ -49,7 +49,7 @@ impl<'a> View<'a> {
                     degree,
                     offset,
                     count: v.count,
-                    mean: &self.over.vertex_means[i * self.d_v..(i + 1) * self.d_v],
+                    mean,
                 }
             }
             None => VertexRef {
@@ -63,11 +63,8 @@ impl<'a> View<'a> {
 
     #[inline]
     pub fn edge(&self, e: u32) -> EdgeRef<'a> {
-        match self.over.find_edge(e) {
-            Some(i) => EdgeRef {
-                count: self.over.edges[i].count,
-                mean: &self.over.edge_means[i * self.d_e..(i + 1) * self.d_e],
-            },
+        match self.over.edge(e, self.d_e) {
+            Some((count, mean)) => EdgeRef { count, mean },
             None => EdgeRef {
                 count: self.map.edge_count(e),
                 mean: self.map.edge_mean(e),
@@ -78,8 +75,8 @@ impl<'a> View<'a> {
     /// `(twin, edge)` of global slot `s`, `UNEXPLORED` for both when unexplored.
     #[inline]
     pub fn slot(&self, s: u32) -> (u32, u32) {
-        match self.over.find_slot(s) {
-            Some(e) => (e.twin, e.edge),
+        match self.over.slot(s) {
+            Some(found) => found,
             None if s < self.map.num_slots() => (self.map.twin(s), self.map.slot_edge(s)),
             // A slot of a vertex the delta created and did not explore.
             None => (UNEXPLORED, UNEXPLORED),
@@ -93,16 +90,14 @@ impl<'a> View<'a> {
             return self.map.owner(s);
         }
         self.over
-            .vertices
-            .iter()
-            .find(|v| v.degree != 0 && v.offset <= s && s < v.offset + v.degree)
-            .map(|v| v.x)
+            .created_owner(s)
             .expect("a slot beyond the map belongs to a vertex the delta created")
     }
 }
 
 struct Frame {
     node: NodeId,
+    label: u32,
     mark: Mark,
 }
 
@@ -110,14 +105,9 @@ struct Frame {
 /// thread can walk it at once.
 pub(crate) struct Cursor {
     map: Map,
+    /// The nodes applied, a path down from the root: labels grow up the stack.
     stack: Vec<Frame>,
     path: Vec<NodeId>,
-    /// Stack index of each node while it is on the stack, by arena index (checked against
-    /// the stack, never trusted).
-    depth: Vec<u32>,
-    /// Entries of a fresh node, rebuilt where they are needed.
-    scratch: Delta,
-    empty: Delta,
 }
 
 impl Cursor {
@@ -128,17 +118,19 @@ impl Cursor {
             map: Map::new(tree.d_e, tree.d_v),
             stack: Vec::new(),
             path: Vec::new(),
-            depth: vec![u32::MAX; tree.nodes.capacity()],
-            scratch: Delta::default(),
-            empty: Delta::default(),
         }
     }
 
-    /// Forget the position, keeping the buffers, for `tree` as it is now.
-    pub fn reset(&mut self, tree: &Tree) {
+    /// Forget the position, keeping the buffers.
+    pub fn reset(&mut self) {
         self.map.clear();
         self.stack.clear();
-        self.depth.resize(tree.nodes.capacity(), u32::MAX);
+    }
+
+    /// Bytes the cursor holds on the heap.
+    pub fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        self.map.heap_bytes() + heap_bytes(&self.stack) + heap_bytes(&self.path)
     }
 
     pub fn map(&self) -> &Map {
@@ -151,17 +143,24 @@ impl Cursor {
     pub fn goto_parent(&mut self, tree: &Tree, leaf: NodeId) {
         self.path.clear();
         let mut n = leaf;
-        let base = loop {
-            let d = self.depth[n.index()] as usize;
-            if d < self.stack.len() && self.stack[d].node == n {
-                break d + 1;
+        // Frames at `base` and above are no ancestors of `n`: labels grow down every path,
+        // so a frame labelled above `n` is not one, and below those the top frame is `n`
+        // itself or every frame is labelled below it.
+        let mut base = self.stack.len();
+        loop {
+            let node = &tree.nodes[n];
+            while base > 0 && self.stack[base - 1].label > node.label {
+                base -= 1;
+            }
+            if base > 0 && self.stack[base - 1].node == n {
+                break;
             }
             self.path.push(n);
-            match tree.nodes[n].parent {
+            match node.parent {
                 Some(p) => n = p,
-                None => break 0,
+                None => break,
             }
-        };
+        }
         while self.stack.len() > base {
             let frame = self.stack.pop().expect("stack holds the frames above base");
             self.map.rewind(frame.mark);
@@ -179,17 +178,10 @@ impl Cursor {
     }
 
     /// `leaf`'s map as its own changes over the map at its parent (after `goto_parent`).
-    pub fn view<'a>(&'a mut self, tree: &'a Tree, leaf: NodeId) -> View<'a> {
-        let over = match &tree.nodes[leaf].change {
-            Change::Merged(delta) => &**delta,
-            _ => {
-                tree.fresh_entries(leaf, &mut self.scratch);
-                &self.scratch
-            }
-        };
+    pub fn view<'a>(&'a self, tree: &'a Tree, leaf: NodeId) -> View<'a> {
         View {
             map: &self.map,
-            over,
+            over: tree.entries(leaf),
             d_e: tree.d_e,
             d_v: tree.d_v,
         }
@@ -199,7 +191,7 @@ impl Cursor {
     pub fn plain_view(&self) -> View<'_> {
         View {
             map: &self.map,
-            over: &self.empty,
+            over: Entries::Pooled(DeltaRef::default()),
             d_e: self.map.d_e(),
             d_v: self.map.d_v(),
         }
@@ -207,19 +199,12 @@ impl Cursor {
 
     /// Apply a node in a frame of its own.
     fn push(&mut self, tree: &Tree, id: NodeId) {
-        self.depth[id.index()] = self.stack.len() as u32;
         self.stack.push(Frame {
             node: id,
+            label: tree.nodes[id].label,
             mark: self.map.mark(),
         });
-        let (d_e, d_v) = (tree.d_e, tree.d_v);
-        match &tree.nodes[id].change {
-            Change::Merged(delta) => delta.apply(&mut self.map, d_e, d_v),
-            _ => {
-                tree.fresh_entries(id, &mut self.scratch);
-                self.scratch.apply(&mut self.map, d_e, d_v);
-            }
-        }
+        tree.entries(id).apply(&mut self.map, tree.d_e, tree.d_v);
         assert_eq!(
             self.map.extent(),
             tree.nodes[id].extent,

@@ -11,9 +11,9 @@ mod cursor;
 mod delta;
 
 pub(crate) use cursor::{Cursor, View};
-pub(crate) use delta::{Change, Delta, EdgeEntry, SlotEntry, VertexEntry};
+pub(crate) use delta::{Change, Delta, DeltaRef, EdgeEntry, SlotEntry, VertexEntry};
 
-use delta::entries_of;
+use delta::{Entries, Fresh, Pool};
 
 use crate::arena::{Arena, Id};
 use crate::map::{copy_short, Extent};
@@ -24,8 +24,12 @@ pub type NodeId = Id<Node>;
 pub struct Node {
     /// `None` for the root.
     parent: Option<NodeId>,
-    /// Children alive in the tree (the next level's survivors and dormant branches).
+    /// Children alive in the tree (the next level's survivors and dormant branches); the
+    /// top bit ([`SEEN`]) marks a node while [`Tree::fold_chains`] runs.
     live_children: u32,
+    /// Larger than every ancestor's: the order nodes were inserted in, renumbered before
+    /// it overflows. A cursor tells by it which of its frames can be a node's ancestors.
+    label: u32,
     /// State `(v, alpha)`.
     pub vertex: u32,
     pub arrival: u32,
@@ -51,6 +55,7 @@ impl Node {
         Node {
             parent,
             live_children: 0,
+            label: 0,
             vertex,
             arrival,
             extent,
@@ -73,29 +78,40 @@ impl Node {
     }
 }
 
-/// The tree: nodes and the pool of fresh nodes' new means.
+/// The tree: nodes, the pool of fresh nodes' new means and the pool of merged nodes'
+/// deltas.
 #[derive(Clone)]
 pub struct Tree {
     nodes: Arena<Node>,
     /// Fresh nodes' new means, `stride = d_e + d_v` values per node id: `[edge | vertex]`.
     means: Vec<f64>,
+    deltas: Pool,
     d_e: usize,
     d_v: usize,
     root: NodeId,
-    /// Entries of a fresh node while folding.
+    /// The next node's label.
+    next_label: u32,
+    /// The delta a fold builds.
     scratch: Delta,
 }
 
-/// Memory the tree holds.
+/// The mark of a node [`Tree::fold_chains`] has walked through, in `live_children`.
+const SEEN: u32 = 1 << 31;
+
+/// Memory the tracker holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Memory {
     /// Nodes alive: the leaves, the dormant branches and their ancestors.
     pub nodes: usize,
     /// Bytes the live nodes and their deltas use.
     pub live_bytes: usize,
-    /// Bytes allocated for them, including room kept for reuse (freed node slots, the
-    /// growth margin of vectors); what the process holds.
+    /// Bytes allocated for the tree, including room kept for reuse (freed node slots, the
+    /// holes of the delta pool, the growth margin of vectors).
     pub allocated_bytes: usize,
+    /// Bytes the tracker holds in all: `allocated_bytes`, and the buffers kept from step to
+    /// step (the expansion's children, working maps and undo logs), the leaves, the
+    /// dormant set and the measurement history.
+    pub held_bytes: usize,
 }
 
 /// A child the expansion decided on, not yet in the tree; its means are the caller's.
@@ -114,30 +130,22 @@ impl Tree {
     /// A tree holding only the root: one vertex of `degree` unexplored slots, measured `z_v0`.
     pub fn new(degree: u32, z_v0: &[f64], d_e: usize) -> Self {
         let d_v = z_v0.len();
-        let delta = Delta {
-            vertices: vec![VertexEntry {
-                x: 0,
-                degree,
-                offset: 0,
-                count: 1,
-            }],
-            vertex_means: z_v0.to_vec(),
-            ..Delta::default()
-        };
+        let mut delta = Delta::default();
+        delta.push_vertex(VertexEntry {
+            x: 0,
+            degree,
+            offset: 0,
+            count: 1,
+        });
+        delta.set_means(z_v0.to_vec(), Vec::new());
         let extent = Extent {
             vertices: 1,
             edges: 0,
             slots: degree,
         };
         let mut tree = Tree::empty(d_e, d_v);
-        let root = Node::new(
-            None,
-            0,
-            0,
-            extent,
-            (0.0, 0.0),
-            Change::Merged(Box::new(delta)),
-        );
+        let change = tree.pool(&delta);
+        let root = Node::new(None, 0, 0, extent, (0.0, 0.0), change);
         tree.insert(root, None);
         tree
     }
@@ -147,18 +155,59 @@ impl Tree {
         Tree {
             nodes: Arena::default(),
             means: Vec::new(),
+            deltas: Pool::default(),
             d_e,
             d_v,
             root: Id::new(0),
+            next_label: 0,
             scratch: Delta::default(),
+        }
+    }
+
+    /// A merged change holding `delta`, for a node to [`Tree::insert`] (which records the
+    /// node as its owner).
+    pub(crate) fn pool(&mut self, delta: &Delta) -> Change {
+        Change::Merged(self.deltas.store(&delta.as_ref(), None))
+    }
+
+    /// A merged node's delta.
+    pub(crate) fn delta(&self, id: NodeId) -> DeltaRef<'_> {
+        match self.nodes[id].change {
+            Change::Merged(p) => self.deltas.get(p, self.d_e, self.d_v),
+            _ => panic!("a fresh node has no delta"),
+        }
+    }
+
+    /// A node's entries, read in place.
+    #[inline(always)]
+    pub(crate) fn entries(&self, id: NodeId) -> Entries<'_> {
+        let node = &self.nodes[id];
+        match node.change {
+            Change::Merged(p) => Entries::Pooled(self.deltas.get(p, self.d_e, self.d_v)),
+            _ => {
+                let (em, vm) = self.fresh_means(id).split_at(self.d_e);
+                Entries::Fresh(Fresh::new(node, em, vm))
+            }
         }
     }
 
     /// Add a node whose parent (if any) is in the tree, with a fresh node's new means
     /// `[edge | vertex]`; a node without parent becomes the root.
-    pub(crate) fn insert(&mut self, node: Node, fresh_means: Option<&[f64]>) -> NodeId {
+    pub(crate) fn insert(&mut self, mut node: Node, fresh_means: Option<&[f64]>) -> NodeId {
+        if self.next_label == u32::MAX {
+            self.relabel();
+        }
+        node.label = self.next_label;
+        self.next_label += 1;
         let parent = node.parent;
+        let merged = match node.change {
+            Change::Merged(p) => Some(p),
+            _ => None,
+        };
         let id = self.nodes.alloc(node);
+        if let Some(p) = merged {
+            self.deltas.set_owner(p, id.index());
+        }
         match parent {
             Some(p) => self.nodes[p].live_children += 1,
             None => self.root = id,
@@ -216,22 +265,31 @@ impl Tree {
         self.d_e
     }
 
-    /// What the tree holds. Walking all nodes is a query, not part of a step.
+    pub(crate) fn d_v(&self) -> usize {
+        self.d_v
+    }
+
+    /// What the tree holds (`held_bytes` the tree's own).
     pub fn memory(&self) -> Memory {
         use std::mem::size_of;
         let per_node = size_of::<Option<Node>>() + self.stride() * 8;
-        let mut m = Memory {
+        let allocated_bytes = self.nodes.table_bytes()
+            + self.means.capacity() * 8
+            + self.deltas.allocated_bytes()
+            + self.scratch.heap_bytes();
+        Memory {
             nodes: self.nodes.len(),
-            live_bytes: self.nodes.len() * per_node,
-            allocated_bytes: self.nodes.table_bytes() + self.means.capacity() * 8,
-        };
-        for n in self.nodes.iter() {
-            if let Change::Merged(d) = &n.change {
-                m.live_bytes += size_of::<Delta>() + d.live_bytes();
-                m.allocated_bytes += size_of::<Delta>() + d.heap_bytes();
-            }
+            live_bytes: self.nodes.len() * per_node + self.deltas.live_bytes(),
+            allocated_bytes,
+            held_bytes: allocated_bytes,
         }
-        m
+    }
+
+    /// Give back the spare room of the tree's tables and pools, after a step.
+    pub(crate) fn shrink(&mut self) {
+        self.nodes.shrink();
+        crate::arena::shrink_slack(&mut self.means);
+        self.deltas.shrink();
     }
 
     /// Add a child (a fresh node) with its new means `[edge | vertex]`.
@@ -254,6 +312,9 @@ impl Tree {
         loop {
             let node = self.nodes.free(id);
             debug_assert_eq!(node.live_children, 0);
+            if let Change::Merged(p) = node.change {
+                self.deltas.release(p, self.d_e, self.d_v);
+            }
             let Some(p) = node.parent else { return };
             let parent = &mut self.nodes[p];
             parent.live_children -= 1;
@@ -264,31 +325,46 @@ impl Tree {
         }
     }
 
+    /// Number the live nodes' labels from 0 in their order, so labels go on growing.
+    fn relabel(&mut self) {
+        let mut order: Vec<(u32, NodeId)> = self
+            .nodes
+            .ids()
+            .map(|id| (self.nodes[id].label, id))
+            .collect();
+        order.sort_unstable_by_key(|&(label, _)| label);
+        for (i, &(_, id)) in order.iter().enumerate() {
+            self.nodes[id].label = i as u32;
+        }
+        self.next_label = order.len() as u32;
+    }
+
     /// Fold every ancestor of `tips` that has a single live child into that child, so that
     /// every internal node branches. Visits each live node once; needs no map, since every
-    /// change is absolute.
+    /// change is absolute. The branching nodes walked through are marked in the nodes
+    /// themselves (and listed to unmark), so the walk costs the tree, not the arena.
     pub(crate) fn fold_chains(&mut self, tips: impl IntoIterator<Item = NodeId>) {
-        let mut seen = vec![false; self.nodes.capacity()];
+        let mut seen = Vec::new();
         for tip in tips {
             let mut n = tip;
             while let Some(p) = self.nodes[n].parent {
-                if self.nodes[p].live_children == 1 {
+                let children = self.nodes[p].live_children;
+                if children == 1 {
                     self.fold(p, n);
                     continue;
                 }
-                if std::mem::replace(&mut seen[p.index()], true) {
+                if children & SEEN != 0 {
                     break;
                 }
+                self.nodes[p].live_children |= SEEN;
+                seen.push(p);
                 n = p;
             }
         }
-    }
-
-    /// A fresh node's changes as absolute entries in `out`.
-    fn fresh_entries(&self, id: NodeId, out: &mut Delta) {
-        let (em, vm) = self.fresh_means(id).split_at(self.d_e);
-        out.clear();
-        entries_of(&self.nodes[id], em, vm, out);
+        for p in seen {
+            self.nodes[p].live_children &= !SEEN;
+        }
+        self.compact();
     }
 
     /// Fold `parent`, which has `child` as its only live child, into `child`: the child
@@ -296,36 +372,75 @@ impl Tree {
     fn fold(&mut self, parent: NodeId, child: NodeId) {
         let (d_e, d_v) = (self.d_e, self.d_v);
         let mut scratch = std::mem::take(&mut self.scratch);
-        let mut delta = match std::mem::replace(
-            &mut self.nodes[parent].change,
-            Change::Merged(Box::default()),
-        ) {
-            Change::Merged(d) => d,
-            fresh => {
-                // Put the change back for a moment: the entries are read from the node.
-                self.nodes[parent].change = fresh;
-                self.fresh_entries(parent, &mut scratch);
-                Box::new(std::mem::take(&mut scratch))
-            }
-        };
-        match &self.nodes[child].change {
-            Change::Merged(later) => delta.absorb(later, d_e, d_v),
-            _ => {
-                self.fresh_entries(child, &mut scratch);
-                delta.absorb(&scratch, d_e, d_v);
+        scratch.clear();
+        match self.entries(parent) {
+            Entries::Pooled(d) => scratch.copy_from(&d),
+            fresh => fresh.fold_into(&mut scratch, d_e, d_v),
+        }
+        self.entries(child).fold_into(&mut scratch, d_e, d_v);
+        for id in [parent, child] {
+            if let Change::Merged(p) = self.nodes[id].change {
+                self.deltas.release(p, d_e, d_v);
             }
         }
+        let merged = Change::Merged(self.deltas.store(&scratch.as_ref(), Some(child.index())));
         self.scratch = scratch;
         let grandparent = self.nodes[parent].parent;
         {
             let c = &mut self.nodes[child];
-            c.change = Change::Merged(delta);
+            c.change = merged;
             c.parent = grandparent;
         }
         self.nodes[parent].live_children = 0;
         self.nodes.free(parent);
         if self.root == parent {
             self.root = child;
+        }
+    }
+
+    /// Compact the pool of deltas once it holds many holes.
+    fn compact(&mut self) {
+        let nodes = &mut self.nodes;
+        self.deltas.compact(self.d_e, self.d_v, |owner, at| {
+            nodes[Id::new(owner)].change = Change::Merged(at);
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Labels that would overflow are renumbered, still growing down every path.
+    #[test]
+    fn labels_are_renumbered_before_they_overflow() {
+        let mut tree = Tree::new(3, &[0.0], 1);
+        let root = tree.root();
+        let child = |tree: &mut Tree, parent: NodeId, slot: u32| {
+            let ext = tree.node(parent).extent;
+            let extent = Extent {
+                vertices: ext.vertices + 1,
+                edges: ext.edges + 1,
+                slots: ext.slots + 3,
+            };
+            let change = Change::NewVertex { slot, degree: 3 };
+            let node = Node::new(Some(parent), ext.vertices, 0, extent, (0.0, 0.0), change);
+            tree.insert(node, Some(&[1.0, 1.0]))
+        };
+        let a = child(&mut tree, root, 0);
+        let b = child(&mut tree, root, 1);
+        tree.next_label = u32::MAX - 1;
+        let c = child(&mut tree, a, 3);
+        assert_eq!(tree.node(c).label, u32::MAX - 1);
+        let d = child(&mut tree, c, 6);
+        let labels: Vec<u32> = [root, a, b, c, d].map(|n| tree.node(n).label).into();
+        assert_eq!(labels, [0, 1, 2, 3, 4]);
+        assert_eq!(tree.next_label, 5);
+        let mut cursor = Cursor::new(&tree);
+        for leaf in [d, b] {
+            cursor.goto_parent(&tree, leaf);
+            cursor.apply_leaf(&tree, leaf);
+            assert_eq!(cursor.map().extent(), tree.node(leaf).extent);
         }
     }
 }
