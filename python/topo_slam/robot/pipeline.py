@@ -16,14 +16,23 @@ Writes, for a log named ``NAME`` (the file name without ``.gz`` and ``.log``/``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from topo_slam import logs, maps
 from topo_slam.experiments.runner import progress_bar
+from topo_slam.robot.geometry import (
+    GEOMETRY_DEFAULTS,
+    arrival_odometry,
+    geometry_summary,
+    junction_angles,
+)
 from topo_slam.robot.grid import GRID_DEFAULTS, build_grid, write_map
 from topo_slam.robot.measure import MEASURE_DEFAULTS, estimate_noise, measurement_log
 from topo_slam.robot.recording import Recording
@@ -118,6 +127,7 @@ def process_log(
     gvg: dict | None = None,
     route: dict | None = None,
     measure: dict | None = None,
+    junction: dict | None = None,
     figure: bool = True,
 ) -> dict:
     """Process the robot log ``path`` into ``out_dir`` (created) as the module docstring
@@ -136,6 +146,7 @@ def process_log(
     gvg_p = _params(gvg, maps.DEFAULTS, "gvg")
     route_p = _params(route, ROUTE_DEFAULTS, "route")
     measure_p = _params(measure, MEASURE_DEFAULTS, "measure")
+    junction_p = _params(junction, GEOMETRY_DEFAULTS, "junction")
     path = Path(path)
     name = log_name(path) if name is None else name
     out = Path(out_dir)
@@ -167,6 +178,11 @@ def process_log(
         t = lap("route", t)
         log = measurement_log(recording, graph, matched, **measure_p)
         noise = estimate_noise(log, graph.world)
+        odometry, distance = arrival_odometry(recording, graph, matched)
+        clearances = np.concatenate([log.initial_vertex_measurement, log.vertex_measurements[:, 0]])
+        angles, junction_counts = junction_angles(
+            recording, graph, matched, clearances, log_odds, **junction_p
+        )
         edges = graph.world.edges()
         self_loops = any(edges[e][0] == edges[e][2] for e in matched.traversed)
         tracker = recommend(noise, self_loops)
@@ -194,7 +210,12 @@ def process_log(
             meta=meta,
             true_vertices=log.true_vertices,
             true_slots=log.true_slots,
+            odometry=odometry,
+            distance=distance,
+            junction_angles=angles,
         )
+        geo = geometry_summary(log, graph, matched, junction_counts, junction_p)
+        log = dataclasses.replace(log, meta={**log.meta, "geometry": geo})
         log_path = out / f"{name}.jsonl"
         logs.write_log(log_path, log)
         t = lap("measurements", t)
@@ -229,6 +250,7 @@ def process_log(
         "route": matched.stats(),
         "noise": noise,
         "tracker": tracker,
+        "geometry": geo,
         "files": {
             "map": str(yaml_path),
             "world": str(world_path),
