@@ -59,6 +59,7 @@ __all__ = [
     "OUTLIER_SCALE",
     "arrival_odometry",
     "estimate_geometry",
+    "fit_drift",
     "junction_angles",
     "true_revisits",
 ]
@@ -414,7 +415,7 @@ def estimate_geometry(log: MeasurementLog) -> dict:
         residuals = [
             odometry_residual(log.odometry, log.distance, moments, j, k) for j, k in revisits
         ]
-        out["odometry"] = _fit_drift(residuals)
+        out["odometry"] = fit_drift(residuals)
         out["odometry_drift"] = out["odometry"]["drift"]
     if log.junction_angles is not None:
         out["junction"] = _fit_junction(log)
@@ -422,7 +423,11 @@ def estimate_geometry(log: MeasurementLog) -> dict:
     return out
 
 
-def _fit_drift(residuals) -> dict:
+def fit_drift(residuals) -> dict:
+    """The drift ``[sigma_t, sigma_theta]`` of 8.10 that maximises the contaminated-normal
+    likelihood of ``residuals`` (``revisits.odometry_residual``'s), with the outlier weight,
+    standard errors and, at the estimate, the mean and median ``d2_o`` and the share beyond
+    16; the values None with fewer than 3 residuals."""
     n = len(residuals)
     fit = {
         "revisits": n,
