@@ -119,9 +119,9 @@ def _check(params: dict) -> dict:
     if unknown:
         raise TypeError(f"junction_angles got unknown parameters {sorted(unknown)}")
     p = {**GEOMETRY_DEFAULTS, **params}
-    for name in ("bins", "least"):
-        if not (isinstance(p[name], int) and not isinstance(p[name], bool) and p[name] >= 4):
-            raise ValueError(f"{name} must be an integer >= 4, got {p[name]!r}")
+    for name, least in (("bins", 4), ("least", 1)):
+        if not (isinstance(p[name], int) and not isinstance(p[name], bool) and p[name] >= least):
+            raise ValueError(f"{name} must be an integer >= {least}, got {p[name]!r}")
     for name in ("near", "reach", "approach", "match"):
         if not (math.isfinite(p[name]) and p[name] > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {p[name]!r}")
