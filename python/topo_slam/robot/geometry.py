@@ -37,6 +37,7 @@ times the sd) so that a few wrong readings do not inflate the estimates.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -235,6 +236,7 @@ def _corridors(profile, clearance, anchors, degree, p) -> tuple[list[float], boo
             best = (miss, chosen, found)
         if miss == 0:
             break
+    assert best is not None  # levels is not empty (_check)
     miss, chosen, found = best
     others = sorted(found, key=lambda o: -o[1])[: max(need, 0)]
     directions = chosen[:degree] + [o[0] for o in others]
@@ -360,6 +362,7 @@ def _fit(negloglik, starts) -> np.ndarray:
         )
         if best is None or res.fun < best.fun:
             best = res
+    assert best is not None  # starts is not empty
     return best.x
 
 
@@ -429,7 +432,7 @@ def fit_drift(residuals) -> dict:
     standard errors and, at the estimate, the mean and median ``d2_o`` and the share beyond
     16; the values None with fewer than 3 residuals."""
     n = len(residuals)
-    fit = {
+    fit: dict[str, Any] = {
         "revisits": n,
         "drift": None,
         "outlier_weight": None,
@@ -496,23 +499,32 @@ def _standard_errors(nll, x, n: int) -> list[float | None]:
 def _fit_junction(log: MeasurementLog) -> dict:
     from scipy.stats import chi2
 
+    tv, ts, angles = log.true_vertices, log.true_slots, log.junction_angles
+    if tv is None or ts is None or angles is None:
+        raise ValueError("the log needs ground truth and junction angles")
     offsets = junction_offsets(log.initial_degree, log.degrees)
-    angles = log.junction_angles
     mean: dict[int, np.ndarray] = {}
     count: dict[int, int] = {}
-    q, nu = [], []
-    for k, (v, a) in enumerate(zip(log.true_vertices.tolist(), log.true_slots.tolist())):
+    draws: list[float] = []
+    dofs: list[int] = []
+    for k, (v, a) in enumerate(zip(tv.tolist(), ts.tolist())):
         rotated = rotate_junction(angles[offsets[k] : offsets[k + 1]], a)
         if v in mean:
             if len(rotated) > 1:
-                q.append(junction_d2(rotated, mean[v], count[v], 1.0))
-                nu.append(len(rotated) - 1)
+                draws.append(junction_d2(rotated, mean[v], count[v], 1.0))
+                dofs.append(len(rotated) - 1)
             mean[v] = mean[v] + (rotated - mean[v]) / (count[v] + 1)
             count[v] += 1
         else:
             mean[v], count[v] = rotated, 1
-    q, nu = np.array(q), np.array(nu, dtype=np.float64)
-    fit = {"revisits": len(q), "sd": None, "outlier_weight": None, "se": None, "beyond_1e-4": None}
+    q, nu = np.array(draws), np.array(dofs, dtype=np.float64)
+    fit: dict[str, Any] = {
+        "revisits": len(q),
+        "sd": None,
+        "outlier_weight": None,
+        "se": None,
+        "beyond_1e-4": None,
+    }
     if len(q) < 3:
         return fit
     sd0 = math.sqrt(max(float(np.median(q / nu)), 1e-12))
@@ -556,10 +568,13 @@ def junction_errors(log: MeasurementLog, gvg: GvgMap, look: float) -> np.ndarray
     """The measured corridor directions against the graph's (``graph_directions``): per
     time the ``degree - 1`` directions relative to the arrival corridor (``psi`` of
     docs/model.md 8.11) less the graph's, wrapped to ``[-pi, pi)``, flat."""
+    tv, ts, angles = log.true_vertices, log.true_slots, log.junction_angles
+    if tv is None or ts is None or angles is None:
+        raise ValueError("the log needs ground truth and junction angles")
     offsets = junction_offsets(log.initial_degree, log.degrees)
     out = []
-    for k, (v, a) in enumerate(zip(log.true_vertices.tolist(), log.true_slots.tolist())):
-        measured = log.junction_angles[offsets[k] : offsets[k + 1]]
+    for k, (v, a) in enumerate(zip(tv.tolist(), ts.tolist())):
+        measured = angles[offsets[k] : offsets[k + 1]]
         d = np.roll(graph_directions(gvg, v, look), -a)
         diff = np.cumsum(measured)[:-1] - (d[1:] - d[0]) % TWO_PI
         out.append((diff + math.pi) % TWO_PI - math.pi)
