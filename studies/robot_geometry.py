@@ -7,7 +7,14 @@ true revisits beyond the gates at those estimates, and the laser's corridor dire
 against the Voronoi graph's. Prints the two markdown tables of docs/robot-logs.md,
 "Odometry and junction shape".
 
-    python studies/robot_geometry.py [--logs DIR] [--out DIR]
+With ``--reference``, also a third: the pure-Python reference (``tests/reference.py``,
+which has the 8.10/8.11 terms the engine does not have yet) over each log with the meta's
+tracker options and at most ``--cap`` leaves, without and with the geometry terms at the
+meta's estimates, following the true map; each run stops after ``--budget`` seconds
+(the reference is slow: a sanity check of the true map's increments, not a benchmark).
+Run from the repository's root (it imports ``tests.reference``).
+
+    python studies/robot_geometry.py [--logs DIR] [--out DIR] [--reference [--cap N] [--budget S]]
 """
 
 from __future__ import annotations
@@ -15,9 +22,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
+from topo_slam import logs
+from topo_slam.logs import true_hypothesis
 from topo_slam.robot import process_log
+from topo_slam.simulation import junction_angles_at
 
 NAMES = ("intel", "freiburg-079", "freiburg-101")
 
@@ -28,15 +39,77 @@ def _pm(value, se, digits: int) -> str:
     return f"{value:.{digits}f} ± {se:.{digits}f}"
 
 
+def reference_track(log, geometry: dict, cap: int, budget: float) -> dict:
+    """The reference over ``log`` with ``meta.tracker``'s options, ``cap`` leaves at most
+    and the geometry terms named in ``geometry`` (``odometry_drift``, ``junction_sd``):
+    steps done, the first step without the true map, its final rank, peak leaves, why it
+    stopped, seconds."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from tests.reference import LimitExceeded, Reference, TrackingLost
+
+    tracker = log.meta["tracker"]
+    kw = {
+        k: tracker[k]
+        for k in (
+            "edge_noise",
+            "vertex_noise",
+            "gate",
+            "posterior_threshold",
+            "allow_self_loops",
+            "outlier_rate",
+            "outlier_scale",
+        )
+    }
+    kw.update(max_hypotheses=cap, on_limit="keep_best", **geometry)
+    odometry, junction = "odometry_drift" in geometry, "junction_sd" in geometry
+    if odometry:
+        kw.update(initial_odometry=log.odometry[0], initial_distance=float(log.distance[0]))
+    if junction:
+        kw.update(initial_junction_angles=junction_angles_at(log, 0))
+    ref = Reference(log.initial_degree, log.initial_vertex_measurement, **kw)
+    t0 = time.perf_counter()
+    lost, rank, peak, stopped = None, 1, 1, None
+    for k, (u, degree, z_e, z_v) in enumerate(log.steps(), start=1):
+        inputs = {}
+        if odometry:
+            inputs.update(odometry=log.odometry[k], distance=float(log.distance[k]))
+        if junction:
+            inputs.update(junction_angles=junction_angles_at(log, k))
+        try:
+            ref.step(u, degree, z_e, z_v, **inputs)
+        except (TrackingLost, LimitExceeded) as exc:
+            stopped = f"step {k}: {type(exc).__name__}"
+            break
+        peak = max(peak, len(ref.leaves))
+        key = true_hypothesis(log, k).key()
+        rank = next((r for r, h in enumerate(ref.sorted_leaves(), 1) if h.key() == key), None)
+        if rank is None and lost is None:
+            lost = k
+        if time.perf_counter() - t0 > budget:
+            stopped = f"step {k}: time budget"
+            break
+    return {
+        "steps": ref.k,
+        "lost_at": lost,
+        "rank": rank,
+        "peak": peak,
+        "stopped": stopped,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
 def main(argv=None) -> int:
     here = Path(__file__).resolve().parents[1]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", type=Path, default=here.parent / "shared" / "logs")
     ap.add_argument("--out", type=Path, default=Path("robot-geometry-out"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--reference", action="store_true")
+    ap.add_argument("--cap", type=int, default=2000)
+    ap.add_argument("--budget", type=float, default=120.0)
     args = ap.parse_args(argv)
 
-    fits, checks = [], []
+    fits, checks, tracks = [], [], []
     for name in NAMES:
         path = args.logs / f"{name}-corrected.log.gz"
         summary = process_log(path, args.out / name, progress=not args.no_progress, figure=False)
@@ -58,6 +131,25 @@ def main(argv=None) -> int:
             f" {g['junction_order_mismatches']} | {g['arrival_offset_median']:.2f} |"
             f" {summary['seconds']['total']:.0f} s |"
         )
+        if not args.reference:
+            continue
+        log = logs.read_log(summary["files"]["log"])
+        drift = {"odometry_drift": tuple(g["odometry_drift"])}
+        shape = {"junction_sd": g["junction_sd"]}
+        for label, terms in (
+            ("none", {}),
+            ("odometry", drift),
+            ("junction", shape),
+            ("both", {**drift, **shape}),
+        ):
+            res = reference_track(log, terms, args.cap, args.budget)
+            lost = "-" if res["lost_at"] is None else str(res["lost_at"])
+            rank = "-" if res["rank"] is None else str(res["rank"])
+            tracks.append(
+                f"| {name} | {label} | {res['steps']} of {len(log)} | {lost} | {rank} |"
+                f" {res['peak']} | {res['stopped'] or '-'} | {res['seconds']:.0f} s |"
+            )
+            print(f"{name} {label}: {res}", file=sys.stderr)
     print(
         "| log | odometry revisits | sigma_t (m/sqrt(m)) | sigma_theta (rad/sqrt(m)) |"
         " outlier weight | median d2_o | d2_o > 16 | junction revisits | sigma_J (rad) |"
@@ -73,6 +165,14 @@ def main(argv=None) -> int:
     )
     print("|---" * 11 + "|")
     print("\n".join(checks))
+    if tracks:
+        print()
+        print(
+            "| log | geometry terms | steps | truth lost at step | final rank | peak leaves |"
+            " stopped | time |"
+        )
+        print("|---" * 8 + "|")
+        print("\n".join(tracks))
     return 0
 
 
