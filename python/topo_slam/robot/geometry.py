@@ -3,35 +3,42 @@
 - **Odometry** (8.10): the *raw* odometry pose ``(x, y, theta)`` and the raw-odometry
   distance counter at the moment of every arrival, the route's arrival sample (the first
   closest approach to the place's vertex on the corrected trajectory where the robot
-  reached it). The raw odometry is the chain of the log's increments (``Recording``), never
-  re-based on the corrections, so it drifts as the robot's own does.
+  reached it), the pose moved by the vertex's position relative to the robot then (a
+  local offset, from the corrected pose). The raw odometry is the chain of the log's
+  increments (``Recording``), never re-based on the corrections, so it drifts as the
+  robot's own does.
 - **Junction angles** (8.11), from the laser scans of the visit, not from the map's
   graph: the scans taken within ``near`` metres of the place (the ``least`` closest ones
-  if fewer are) give a free-space profile around the place's position, per bearing sector
-  the median over the scans of each scan's nearest return (``measure.place_clearance``'s
-  table, kept per sector). An *opening* is a run of sectors whose free distance exceeds a
-  level; its direction is the run's middle. The robot's own motion identifies two of the
-  corridors: the one it arrived by (the bearing of the point where the corrected
-  trajectory entered ``approach`` metres of the place) and, unless it turned back, the one
-  it left by; each takes the direction of the opening within ``match`` radians of it, or
-  its own bearing if the laser saw none there (a front laser does not see behind the
-  robot). The other ``degree - anchors`` corridors are the strongest openings (largest
-  free distance) at the level, among ``levels`` times the place's clearance, that yields
-  the right number of them; if no level does, the level closest in number, the weakest
-  dropped, or a missing corridor put in the middle of the widest gap (a *fallback*,
-  counted). The directions, counter-clockwise from the arrival corridor, give the angles:
-  angle 0 starts at the corridor behind the robot, the route's slot order, as the world
-  file. Failure cases: a corridor hidden from every scan of the visit (behind the robot,
-  behind a person or door) or two corridors seen as one wide opening, a hall where a
-  doorway is an opening the graph has no corridor for, and a route whose slot order at
-  the place differs from the corridors' (``order_mismatches``: the departure corridor
-  did not come out at the route's offset ``u``).
+  if fewer are) give a free-space profile around the place's position (``free_profile``:
+  per bearing, how far the ray stays in the area some scan saw free, up to ``reach``;
+  with the grid, cut where it leaves the cells near the drive). An *opening* is a run of
+  bearings whose free distance exceeds a level; its direction is the run's middle. The
+  robot's own motion identifies two of the corridors: the one it arrived by (the bearing
+  of the point of the corrected trajectory ``approach`` metres farther from the place
+  than its closest approach) and, unless it turned back, the one it left by; each takes
+  the direction of the opening within ``match`` radians of it, or its own bearing if the
+  laser saw none there (a front laser does not see behind the robot). The other ``degree
+  - anchors`` corridors are the strongest openings (largest free distance) at the
+  highest level, among ``levels`` times the place's clearance, that yields the right
+  number of them; if none does, the level closest in number, the weakest dropped, or a
+  missing corridor put in the middle of the widest gap (a *fallback*, counted). The
+  directions, counter-clockwise from the arrival corridor, give the angles: angle 0
+  starts at the corridor behind the robot, the route's slot order, as the world file.
+  Failure cases: a corridor hidden from every scan of the visit (behind the robot, behind
+  a person or door) or two corridors seen as one wide opening, a doorway or bay seen as an
+  opening the graph has no corridor for, a hall whose vertex the robot passes metres
+  away, and a route whose slot order at the place differs from the corridors'
+  (``order_mismatches``: the departure corridor did not come out at the route's offset
+  ``u``).
 
 ``estimate_geometry`` measures their noise against the route's ground truth: the drift
 ``(sigma_t, sigma_theta)`` by maximum likelihood over the true revisits' odometry
 residuals (8.10's covariance), the junction sd over their junction distances (8.11), each
-with a wide outlier component (a contaminated normal: weight ``w``, ``OUTLIER_SCALE``
-times the sd) so that a few wrong readings do not inflate the estimates.
+with a wide outlier component (a contaminated normal: weight ``w`` up to
+``MAX_OUTLIER_WEIGHT``, ``OUTLIER_SCALE`` times the sd) so that a few wrong readings do not
+inflate the estimates. ``geometry_summary`` is what ``process_log`` records in
+``meta["geometry"]``; ``junction_errors`` compares the angles with the graph's own
+directions (``graph_directions``), the check, never the input.
 """
 
 from __future__ import annotations
@@ -57,11 +64,16 @@ from topo_slam.simulation.odometry import junction_offsets
 
 __all__ = [
     "GEOMETRY_DEFAULTS",
+    "MAX_OUTLIER_WEIGHT",
     "OUTLIER_SCALE",
     "arrival_odometry",
     "estimate_geometry",
     "fit_drift",
+    "free_profile",
+    "geometry_summary",
+    "graph_directions",
     "junction_angles",
+    "junction_errors",
     "true_revisits",
 ]
 
@@ -73,14 +85,14 @@ GEOMETRY_DEFAULTS = {
     "bins": 180,  # bearing sectors of the free-space profile
     "levels": (1.25, 1.5, 2.0, 2.5, 3.0, 4.0),  # opening levels, times the clearance
     "reach": 3.0,  # m: free space is looked for up to here (farther: the neighbours' corridors)
-    "approach": 1.5,  # m: the arrival bearing is where the drive came this close
+    "approach": 1.5,  # m: the drive's bearings are taken this much beyond its closest approach
     "match": math.radians(45.0),  # rad: an opening this close to a drive bearing is its
 }
 
 # The outlier component's sd, in units of the model's sd (docs/model.md 8.12's default).
 OUTLIER_SCALE = 10.0
 # Outliers are a minority: without a cap the wide component can take half the revisits and
-# the model's sd fits only the best few (docs/robot-logs.md, "Geometry").
+# the model's sd fits only the best few (docs/robot-logs.md, "Odometry and junction shape").
 MAX_OUTLIER_WEIGHT = 0.2
 
 
@@ -596,8 +608,8 @@ def geometry_summary(log: MeasurementLog, gvg: GvgMap, route: Route, counts: dic
     return {
         "odometry_drift": fit["odometry_drift"],
         "junction_sd": fit["junction_sd"],
-        "odometry": "raw odometry pose and distance counter at the first closest approach"
-        " to the place on arrival",
+        "odometry": "raw odometry pose (moved to the place's vertex) and distance counter at"
+        " the first closest approach to the place on arrival",
         "junction_angles": "laser free-space openings at the place, counter-clockwise from"
         " the corridor arrived by",
         "arrival_offset_median": float(np.median(offset)),
