@@ -275,6 +275,10 @@ def test_junction_angles_reject_bad_parameters(t_drive):
         geo.junction_angles(rec, gvg, matched, clearances, reach=-1.0)
     with pytest.raises(ValueError, match="levels"):
         geo.junction_angles(rec, gvg, matched, clearances, levels=())
+    with pytest.raises(ValueError, match="clearances"):
+        geo.junction_angles(rec, gvg, matched, clearances[:-1])
+    with pytest.raises(ValueError, match="clearances"):
+        geo.junction_angles(rec, gvg, matched, np.full(len(matched) + 1, np.nan))
 
 
 # --------------------------------------------------------------------------------------

@@ -58,6 +58,7 @@ from topo_slam.revisits import (
     step_moments,
 )
 from topo_slam.robot.grid import LogOddsGrid
+from topo_slam.robot.measure import _visit_scans
 from topo_slam.robot.recording import Recording, between, compose
 from topo_slam.robot.route import Route, geometry
 from topo_slam.simulation.odometry import junction_offsets
@@ -290,14 +291,18 @@ def junction_angles(
 ) -> tuple[np.ndarray, dict]:
     """The junction angles of every time of ``route`` (flat, as ``MeasurementLog``),
     measured from ``recording``'s scans as the module docstring says; ``clearances``
-    ``(K + 1,)`` the laser clearance of each visit (``z_v``); ``explored`` the grid the
-    graph was made from, whose cells near the drive bound the free space (None: no
-    bound). Returns the angles and a
-    dict of counts: ``fallbacks`` (times without the right number of openings) and
-    ``order_mismatches`` (the departure corridor not at the route's offset)."""
-    from topo_slam.robot.measure import _visit_scans
-
+    ``(K + 1,)`` the laser clearance of each visit (``z_v``), the scale of its openings;
+    ``explored`` the grid the graph was made from, whose cells near the drive bound the
+    free space (None: no bound). Returns the angles and a dict of counts: ``fallbacks``
+    (times without the right number of openings) and ``order_mismatches`` (the departure
+    corridor not at the route's offset)."""
     p = _check(params)
+    clearances = np.asarray(clearances, dtype=np.float64)
+    if clearances.shape != (len(route) + 1,) or not np.all(np.isfinite(clearances)):
+        raise ValueError(
+            f"clearances must be {len(route) + 1} finite numbers (one per visit), got shape"
+            f" {clearances.shape}"
+        )
     world = gvg.world
     positions = geometry(gvg)[0]
     visits = route.visits
@@ -322,8 +327,8 @@ def junction_angles(
         if u:
             departure = np.arange(v.depart, after + 1)
             anchors.append(_drive_bearing(route, departure, point, p["approach"]))
-        clearance = float(clearances[i]) if math.isfinite(clearances[i]) else 1.0
-        directions, fell = _corridors(profile, max(clearance, 0.1), anchors, degree, p)
+        # A floor on the scale: a place squeezed by clutter still has corridors.
+        directions, fell = _corridors(profile, max(clearances[i], 0.1), anchors, degree, p)
         fallbacks += fell
         angles = _ccw_angles(directions)
         if u:
