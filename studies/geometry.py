@@ -39,8 +39,9 @@ import numpy as np
 
 from topo_slam import presets
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
-from topo_slam.experiments.paper import run_paper_experiment
-from topo_slam.experiments.sweep import RunSpec, run_spec
+from topo_slam.experiments.paper import experiment_world, simulate
+from topo_slam.experiments.sweep import spec_world
+from topo_slam.experiments.truth_score import truth_score
 from topo_slam.options import TrackerOptions
 from topo_slam.simulation.odometry import HEADING_PER_DRIFT
 
@@ -83,42 +84,37 @@ def options_of(case: Case, base: str, geometry: str, drift: float) -> TrackerOpt
     return TrackerOptions.from_kwargs(kw)
 
 
+def _setup(case: Case, seed: int, drift: float):
+    """``(world, walk, noise)`` of run ``seed`` of ``case``."""
+    sensors = {"drift": drift, "junction_sd": JUNCTION_SD}
+    if case.name in ("exp1", "exp2", "aliased"):
+        if case.name == "aliased":
+            placed = spec_world("aliased", None, seed)
+        else:
+            placed = experiment_world(int(case.name[-1]))
+        _, walk, en, vn = simulate(placed, seed, steps=case.steps, **sensors)
+        return placed.world, walk, {"edge_noise": en, "vertex_noise": vn}
+    placed = evidence_world(seed, 43, (4.0, 3.0), 1.0, 2)
+    walk = evidence_walk(placed, seed, case.steps, **sensors)
+    var = 0.1**2
+    return placed.world, walk, {"edge_noise": var, "vertex_noise": np.full(2, var)}
+
+
 def run_one(job: tuple[Case, str, str, float, int]) -> dict:
     case, base, geometry, drift, seed = job
     options = options_of(case, base, geometry, drift)
-    sensors = {"drift": drift, "junction_sd": JUNCTION_SD}
+    world, walk, noise = _setup(case, seed, drift)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        if case.name in ("exp1", "exp2"):
-            run = run_paper_experiment(
-                int(case.name[-1]), seed, steps=case.steps, options=options, **sensors
-            )
-            s, places = run.record.summary(), run.placed.world.num_vertices
-        elif case.name == "aliased":
-            spec = RunSpec(
-                world="aliased",
-                world_seed=seed,
-                seed=seed,
-                steps=case.steps,
-                options=options,
-                **sensors,
-            )
-            s = run_spec(spec)
-            places = s["vertices"]
-        else:
-            placed = evidence_world(seed, 43, (4.0, 3.0), 1.0, 2)
-            walk = evidence_walk(placed, seed, case.steps, **sensors)
-            var = 0.1**2
-            noise = {"edge_noise": var, "vertex_noise": np.full(placed.world.vertex_dim, var)}
-            record, _ = run_tracker(placed.world, walk, **noise, options=options)
-            s, places = record.summary(), placed.world.num_vertices
+        record, slam = run_tracker(world, walk, **noise, options=options)
+    s = record.summary()
     row = {
         "case": case.name,
         "drift": drift if geometry != "none" else "",
         "base": base,
         "geometry": geometry,
         "seed": seed,
-        "places": places,
+        "places": world.num_vertices,
     }
     for k in (
         "best_is_truth",
@@ -129,6 +125,14 @@ def run_one(job: tuple[Case, str, str, float, int]) -> dict:
         "engine_time",
     ):
         row[k] = s[k]
+    # A wrong map won: by a search error (the model scores the truth above the best map
+    # found) or a model error (it does not).
+    row["failure"] = ""
+    if not s["best_is_truth"]:
+        t_ll, t_lp = truth_score(world, walk, options.kwargs(), steps=s["steps_done"], **noise)
+        best = slam.best()
+        found = best.log_likelihood + best.log_prior
+        row["failure"] = "search" if t_ll + t_lp > found else "model"
     return row
 
 
@@ -141,8 +145,9 @@ def table(rows: list[dict]) -> str:
     keys = sorted({(r["case"], r["drift"], r["base"], r["geometry"]) for r in rows}, key=order)
     out = [
         "| case | base | drift | geometry | truth most probable | truth survived"
-        " | lost by | peak leaves (median / max) | engine time per run (median, s) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        " | lost by | search / model errors | peak leaves (median / max)"
+        " | engine time per run (median, s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for case, drift, base, geometry in keys:
         rs = [
@@ -158,10 +163,12 @@ def table(rows: list[dict]) -> str:
                 lost[r["truth_lost_by"]] = lost.get(r["truth_lost_by"], 0) + 1
         by = ", ".join(f"{k} {v}" for k, v in sorted(lost.items())) or "-"
         seconds = np.median([r["engine_time"] for r in rs])
+        search = sum(r["failure"] == "search" for r in rs)
+        model = sum(r["failure"] == "model" for r in rs)
         out.append(
             f"| {case} | {base} | {drift if drift != '' else '-'} | {geometry}"
             f" | {sum(r['best_is_truth'] for r in rs)}/{n}"
-            f" | {sum(r['truth_survived'] for r in rs)}/{n} | {by}"
+            f" | {sum(r['truth_survived'] for r in rs)}/{n} | {by} | {search} / {model}"
             f" | {int(np.median(peaks))} / {max(peaks)} | {seconds:.2f} |"
         )
     return "\n".join(out)

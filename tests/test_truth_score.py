@@ -1,6 +1,7 @@
 """truth_score: the true hypothesis's log-likelihood and log-prior from the world and the
 walk alone, against the engine's leaf for the truth on exhaustive runs (gate and threshold
-off, so the truth is always a leaf: docs/model.md section 7.3)."""
+off, so the truth is always a leaf: docs/model.md section 7.3), with and without the
+geometry of sections 8.10 and 8.11."""
 
 import numpy as np
 import pytest
@@ -9,7 +10,14 @@ from hypothesis import strategies as st
 
 import topo_slam
 from topo_slam.experiments.truth_score import truth_score
-from topo_slam.simulation import random_walk, random_world, true_hypothesis
+from topo_slam.simulation import (
+    default_placed_world,
+    make_walk,
+    random_walk,
+    random_world,
+    true_hypothesis,
+)
+from topo_slam.simulation.odometry import geometry_inputs
 
 
 @given(
@@ -79,3 +87,42 @@ def test_truth_score_refuses_steps_beyond_the_walk():
     walk = random_walk(world, 4, rng)
     with pytest.raises(ValueError, match="steps"):
         truth_score(world, walk, {}, edge_noise=1.0, vertex_noise=1.0, steps=5)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    steps=st.integers(0, 8),
+    likelihood=st.sampled_from(["paper", "predictive"]),
+    prior=st.sampled_from(["bic", "none"]),
+    geometry=st.sampled_from(["odometry", "layout", "junction", "all"]),
+)
+def test_truth_score_follows_the_geometry(seed, steps, likelihood, prior, geometry):
+    # docs/model.md 8.10, 8.11: odometry revisits, the layout of new places, junction shape.
+    rng = np.random.default_rng(seed)
+    placed = default_placed_world()
+    walk = make_walk(
+        placed, steps, rng, drift=0.05, heading_drift=0.02, junction_sd=0.05, edge_sd=0.2
+    )
+    options = dict(
+        gate=None, posterior_threshold=0.0, planarity=False, prior=prior, likelihood=likelihood
+    )
+    if geometry in ("odometry", "layout", "all"):
+        options["odometry_drift"] = (0.05, 0.02)
+    if geometry in ("layout", "all"):
+        options["layout_radius"] = 0.5
+    if geometry in ("junction", "all"):
+        options["junction_sd"] = 0.05
+    noise = dict(edge_noise=0.04, vertex_noise=0.04)
+    initial, sensed = geometry_inputs(
+        walk, odometry="odometry_drift" in options, junctions="junction_sd" in options
+    )
+    slam = topo_slam.TopoSlam(
+        walk.initial_degree, walk.initial_vertex_measurement, **noise, **options, **initial
+    )
+    for (u, degree, z_e, z_v), kw in zip(walk.steps(), sensed):
+        slam.step(u, degree, z_e, z_v, **kw)
+    key = true_hypothesis(placed.world, walk).key()
+    (leaf,) = [h for h in slam.hypotheses() if h.key() == key]
+    log_lik, log_prior = truth_score(placed.world, walk, options, **noise)
+    assert leaf.log_likelihood == pytest.approx(log_lik, rel=1e-9, abs=1e-9)
+    assert leaf.log_prior == pytest.approx(log_prior, rel=1e-9, abs=1e-9)

@@ -176,6 +176,8 @@ def _row(k, report, rank, th, best, truth: TruthTracker, dt: float) -> dict:
         "truth_vertices": truth.num_vertices,
         "truth_d2_edge": truth.d2_edge,
         "truth_d2_vertex": truth.d2_vertex,
+        "truth_d2_odometry": truth.d2_odometry,
+        "truth_d2_junction": truth.d2_junction,
         "time": dt,
     }
 
@@ -229,7 +231,14 @@ def run_tracker(
         **options.kwargs(),
         **initial,
     )
-    truth = TruthTracker(world, walk, edge_noise, vertex_noise)
+    truth = TruthTracker(
+        world,
+        walk,
+        edge_noise,
+        vertex_noise,
+        odometry_drift=options.get("odometry_drift"),
+        junction_sd=options.get("junction_sd"),
+    )
     cols: dict[str, list] = {k: [] for k in COLUMNS}
     state: dict[str, Any] = {"present": True, "lost_step": None, "lost_by": None, "aborted": None}
     totals = {"limit_steps": 0, "pruned_limit": 0, "revivals": 0, "replayed": 0}
@@ -318,7 +327,11 @@ def _blame(
     ``max_hypotheses``), ``"posterior|limit"`` (one of the two; see
     :func:`_posterior_or_limit`), another ``|``-joined set of the tests that removed
     leaves this step, or ``"unknown"``."""
-    d2 = [x for x in (truth.d2_edge, truth.d2_vertex) if not math.isnan(x)]
+    d2 = [
+        x
+        for x in (truth.d2_edge, truth.d2_vertex, truth.d2_odometry, truth.d2_junction)
+        if not math.isnan(x)
+    ]
     tau = options.posterior_threshold
     gate = options.gate
     if gate is not None and options.get("outlier_rate", 0.0) > 0:
@@ -368,8 +381,16 @@ def _posterior_or_limit(truth, options, report, slam, truth_ll, k) -> str:
         return "posterior|limit"
     if options.get("likelihood", "paper") != "paper":
         return "posterior|limit"
+    # Only the BIC prior's score is rebuilt here: not the other priors (docs/model.md
+    # 8.7), the layout term of a new place (8.10) or the outlier mixture (8.12).
+    if (
+        options.get("prior", "bic") != "bic"
+        or options.get("layout_radius") is not None
+        or options.get("outlier_rate", 0.0) > 0
+    ):
+        return "posterior|limit"
     ll = truth_ll
-    for d2 in (truth.d2_edge, truth.d2_vertex):
+    for d2 in (truth.d2_edge, truth.d2_vertex, truth.d2_odometry, truth.d2_junction):
         if not math.isnan(d2):
             ll -= 0.5 * d2
     lk = math.log(k)

@@ -4,8 +4,8 @@ A run that ends with a wrong map fails either by a *search error* (the truth was
 yet the model scores it above the best map found) or by a *model error* (a map found
 scores at least as high as the truth). Telling them apart needs the truth's score even
 after the tracker dropped it: :func:`truth_score` follows the path actually driven and
-adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3 and 8.7) for the one
-hypothesis that is true (section 7.4), without any tracker.
+adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3, 8.7, 8.10 and 8.11) for
+the one hypothesis that is true (section 7.4), without any tracker.
 """
 
 from __future__ import annotations
@@ -17,6 +17,14 @@ from typing import Any
 import numpy as np
 
 from topo_slam.options import DEFAULTS
+from topo_slam.revisits import (
+    junction_d2,
+    odometry_d2,
+    odometry_residual,
+    rotate_junction,
+    step_moments,
+)
+from topo_slam.simulation.odometry import junction_offsets
 from topo_slam.simulation.walk import Walk
 from topo_slam.simulation.world import World
 
@@ -75,6 +83,78 @@ class _Kind:
         return _log_pdf(z, mu0, dev.T @ dev / len(pooled) + self.noise)
 
 
+class _Geometry:
+    """The odometry (``docs/model.md`` 8.10) and junction-shape (8.11) terms along the true
+    path, per world vertex: its last visit, the world slot it was found by, its mean
+    angles in that slot's frame."""
+
+    def __init__(self, walk: Walk, opt: Mapping[str, Any], predictive: bool):
+        self.walk, self.predictive = walk, predictive
+        v0, a0 = int(walk.true_vertices[0]), int(walk.true_slots[0])
+        self.drift = opt["odometry_drift"]
+        self.radius = opt["layout_radius"]
+        if self.drift is not None:
+            if walk.odometry is None:
+                raise ValueError("odometry_drift needs the walk's odometry and distance")
+            self.odometry = np.asarray(walk.odometry, float)
+            self.distance = np.asarray(walk.distance, float)
+            self.moments = step_moments(self.odometry, self.distance)
+            self.last = {v0: 0}
+        self.sd = opt["junction_sd"]
+        if self.sd is not None:
+            if walk.junction_angles is None:
+                raise ValueError("junction_sd needs the walk's junction angles")
+            offsets = junction_offsets(walk.initial_degree, walk.degrees)
+            self.angles = [walk.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+            self.first = {v0: a0}
+            self.mean = {v0: np.asarray(self.angles[0], float)}
+
+    def _revisit(self, x: int, k: int):
+        """``(d2, log N(r; 0, Sigma))`` of a revisit of ``x`` at time ``k``."""
+        r, di, t = odometry_residual(self.odometry, self.distance, self.moments, self.last[x], k)
+        cov = self.drift[0] ** 2 * di + self.drift[1] ** 2 * t
+        d2 = odometry_d2((r, di, t), self.drift)
+        return d2, -0.5 * d2 - 0.5 * np.linalg.slogdet(2.0 * math.pi * cov)[1], r, cov
+
+    def observe(self, k: int, w: int, slot: int, count: int, visited: list[int]) -> float:
+        """The terms of arriving at world vertex ``w`` by world ``slot`` at time ``k``,
+        ``count`` earlier measurements of ``w`` (0: a new place), ``visited`` the places
+        known (``w`` last if new)."""
+        out = 0.0
+        if self.drift is not None:
+            if count:
+                d2, log_density, _, _ = self._revisit(w, k)
+                out += log_density if self.predictive else -0.5 * d2
+            else:
+                if self.predictive:
+                    length = float(self.distance[k] - self.distance[k - 1])
+                    out += -math.log(math.pi * length**2)
+                if self.radius is not None:
+                    rho2 = self.radius**2
+                    for x in visited[:-1]:
+                        _, _, r, cov = self._revisit(x, k)
+                        s = cov + rho2 * np.eye(2)
+                        q = float(r @ np.linalg.solve(s, r))
+                        out += math.log1p(-rho2 / math.sqrt(np.linalg.det(s)) * math.exp(-0.5 * q))
+            self.last[w] = k
+        if self.sd is not None:
+            angles = np.asarray(self.angles[k], float)
+            deg = len(angles)
+            if count:
+                rotated = rotate_junction(angles, (slot - self.first[w]) % deg)
+                d2 = junction_d2(rotated, self.mean[w], count, self.sd)
+                out += -0.5 * d2
+                if self.predictive:
+                    var = (1.0 + 1.0 / count) * self.sd**2
+                    out -= 0.5 * ((deg - 1) * math.log(2.0 * math.pi * var) + math.log(deg))
+                self.mean[w] = self.mean[w] + (rotated - self.mean[w]) / (count + 1)
+            else:
+                self.first[w], self.mean[w] = slot, angles
+                if self.predictive:
+                    out += math.lgamma(deg) - (deg - 1) * math.log(2.0 * math.pi)
+        return out
+
+
 def _slip_log_prob(p: float, degree: int, slip: int) -> float:
     if p == 0.0 or degree == 1:
         return 0.0
@@ -101,6 +181,8 @@ def truth_score(
     n = len(walk) if steps is None else int(steps)
     if not 0 <= n <= len(walk):
         raise ValueError(f"steps must be in 0..{len(walk)}, got {steps}")
+    if opt["outlier_rate"] > 0:
+        raise ValueError("truth_score does not follow the outlier mixture: give outlier_rate=0")
     predictive = opt["likelihood"] == "predictive"
     z0 = np.asarray(walk.initial_vertex_measurement, float)
     edges = _Kind(
@@ -114,6 +196,7 @@ def truth_score(
     visited = [v0]
     log_lik = arrival = 0.0
     slips = np.zeros(len(walk), np.int64) if walk.slips is None else walk.slips
+    geometry = _Geometry(walk, opt, predictive)
     for i in range(n):
         v, a = int(walk.true_vertices[i]), int(walk.true_slots[i])
         w = int(walk.true_vertices[i + 1])
@@ -130,7 +213,9 @@ def truth_score(
             visited.append(w)
         z_e = np.asarray(walk.edge_measurements[i], float)
         log_lik += edges.observe(world.edge_id(v, beta), z_e)
+        count = vertices.count.get(w, 0)
         log_lik += vertices.observe(w, np.asarray(walk.vertex_measurements[i], float))
+        log_lik += geometry.observe(i + 1, w, int(walk.true_slots[i + 1]), count, visited)
         if opt["p_slip"] > 0.0:
             log_lik += _slip_log_prob(opt["p_slip"], deg, int(slips[i]))
     if opt["prior"] == "bic":

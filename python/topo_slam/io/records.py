@@ -33,6 +33,8 @@ _COLUMN_TYPES = {
     "truth_vertices": int,
     "truth_d2_edge": float,
     "truth_d2_vertex": float,
+    "truth_d2_odometry": float,
+    "truth_d2_junction": float,
     "time": float,
 }
 COLUMNS = tuple(_COLUMN_TYPES)

@@ -18,6 +18,14 @@ from typing import Any
 import numpy as np
 
 from topo_slam._arrays import fields_equal, readonly
+from topo_slam.revisits import (
+    junction_d2,
+    odometry_d2,
+    odometry_residual,
+    rotate_junction,
+    step_moments,
+)
+from topo_slam.simulation.odometry import junction_offsets
 from topo_slam.simulation.walk import Walk
 from topo_slam.simulation.world import World
 
@@ -85,11 +93,24 @@ class TruthTracker:
     ``x`` was first entered by. With ``edge_noise`` and ``vertex_noise``, ``d2_edge`` /
     ``d2_vertex`` are the squared Mahalanobis distances the gate sees for the truth at the
     last step (NaN for a new element, or without the noise), from the truth's own running
-    means, with ``C = (1 + 1/M) R``. Raises ValueError if the walk is not a walk in
-    ``world``.
+    means, with ``C = (1 + 1/M) R``. With ``odometry_drift`` and ``junction_sd`` (the
+    tracker's options, docs/model.md 8.10, 8.11) ``d2_odometry`` / ``d2_junction`` are the
+    revisit distances of the truth's odometry and junction shape at the last step (NaN
+    for a new vertex, or with the option off), from the walk's odometry and junction
+    angles. Raises ValueError if the walk is not a walk in ``world``, or lacks the inputs
+    an option needs.
     """
 
-    def __init__(self, world: World, walk: Walk, edge_noise=None, vertex_noise=None):
+    def __init__(
+        self,
+        world: World,
+        walk: Walk,
+        edge_noise=None,
+        vertex_noise=None,
+        *,
+        odometry_drift=None,
+        junction_sd=None,
+    ):
         tv, ts = walk.true_vertices, walk.true_slots
         v0, a0 = int(tv[0]), int(ts[0])
         if not (0 <= v0 < world.num_vertices and 0 <= a0 < world.degree(v0)):
@@ -121,7 +142,24 @@ class TruthTracker:
         self.state = (0, 0)
         self.d2_edge = math.nan
         self.d2_vertex = math.nan
+        self.d2_odometry = math.nan
+        self.d2_junction = math.nan
         self._key: tuple | None = None
+        self._odometry = None
+        if odometry_drift is not None:
+            if walk.odometry is None:
+                raise ValueError("odometry_drift needs the walk's odometry and distance")
+            drift = tuple(float(v) for v in odometry_drift)
+            self._odometry = (drift, step_moments(walk.odometry, walk.distance))
+            self._last_visit = [0]  # per hypothesis vertex: the time of its last visit
+        self._junction_sd = None if junction_sd is None else float(junction_sd)
+        if self._junction_sd is not None:
+            if walk.junction_angles is None:
+                raise ValueError("junction_sd needs the walk's junction angles")
+            offsets = junction_offsets(walk.initial_degree, walk.degrees)
+            self._angles = [walk.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+            # Per hypothesis vertex: mean angles in the frame of its slot 0 (8.11).
+            self._junction_mean = [np.asarray(self._angles[0], dtype=np.float64)]
 
     @property
     def num_vertices(self) -> int:
@@ -178,6 +216,7 @@ class TruthTracker:
         zv = np.asarray(walk.vertex_measurements[i], dtype=np.float64)
         self.d2_edge = self._d2(ze, self._e_sum[j], len(self._edge_z[j]), 0)
         self.d2_vertex = self._d2(zv, self._v_sum[y], len(self._vertex_z[y]), 1)
+        self._geometry(y, ht, len(self._vertex_z[y]), i + 1)
         self._e_sum[j] = self._e_sum[j] + ze
         self._v_sum[y] = self._v_sum[y] + zv
         self._edge_z[j].append(walk.edge_measurements[i])
@@ -185,6 +224,31 @@ class TruthTracker:
         self.state = (y, ht)
         self.k += 1
         self._key = None
+
+    def _geometry(self, y: int, slot: int, count: int, k: int) -> None:
+        """``d2_odometry``, ``d2_junction`` of arriving at hypothesis vertex ``y`` by its
+        ``slot`` at time ``k`` (``count`` earlier measurements of ``y``: 0 for a new
+        vertex), and the vertex's geometry state after it."""
+        if self._odometry is not None:
+            drift, moments = self._odometry
+            walk = self.walk
+            if count:
+                j = self._last_visit[y]
+                residual = odometry_residual(walk.odometry, walk.distance, moments, j, k)
+                self.d2_odometry = odometry_d2(residual, drift)
+                self._last_visit[y] = k
+            else:
+                self.d2_odometry = math.nan
+                self._last_visit.append(k)
+        if self._junction_sd is not None:
+            rotated = rotate_junction(self._angles[k], slot)
+            if count:
+                mean = self._junction_mean[y]
+                self.d2_junction = junction_d2(rotated, mean, count, self._junction_sd)
+                self._junction_mean[y] = mean + (rotated - mean) / (count + 1)
+            else:
+                self.d2_junction = math.nan
+                self._junction_mean.append(rotated)
 
     def hypothesis(self) -> TrueHypothesis:
         """The true hypothesis after the steps taken so far."""
