@@ -15,10 +15,11 @@ Every walk is simulated with odometry of translation drift ``--drifts`` (m per s
 heading drift a quarter of it) and junction angles of sd ``JUNCTION_SD``; the geometry's
 random numbers come after all others, so the walk, its measurements and every run without
 geometry are the same at every drift. Configurations: a base (``paper``: the paper's gate
-16 and threshold 1e-6; ``recommended``: ``topo_slam.presets["recommended"]``), each bounded
-by ``max_hypotheses`` (keep best), and a geometry: ``none``, ``odometry`` (the tracker
-models the simulated drift), ``odometry+junction``, ``odometry+junction+layout``
-(``layout_radius`` per case).
+16 and threshold 1e-6; ``recommended``: ``topo_slam.presets["recommended"]``;
+``recommended, predictive``: the same with ``likelihood="predictive"``, its priors fitted
+online, docs/model.md 8.3), each bounded by ``max_hypotheses`` (keep best), and a
+geometry: ``none``, ``odometry`` (the tracker models the simulated drift),
+``odometry+junction``, ``odometry+junction+layout`` (``layout_radius`` per case).
 
     python studies/geometry.py                              # everything
     python studies/geometry.py --cases exp2 --seeds 10 --bases paper
@@ -67,7 +68,11 @@ CASES = {
         Case("p56", 500, 40, 0.25),
     )
 }
-BASES = {"paper": {}, "recommended": dict(presets["recommended"])}
+BASES = {
+    "paper": {},
+    "recommended": dict(presets["recommended"]),
+    "recommended, predictive": {**presets["recommended"], "likelihood": "predictive"},
+}
 GEOMETRIES = ("none", "odometry", "odometry+junction", "odometry+junction+layout")
 
 
