@@ -356,6 +356,7 @@ class Reference:
         self.outlier_rate = float(outlier_rate)
         self.outlier_scale = float(outlier_scale)
         self._gate_scale = self.outlier_scale**2 if self.outlier_rate > 0 else 1.0
+        self._outliers = (self.outlier_rate, self.outlier_scale) if self.outlier_rate > 0 else None
         self.k = 0
         self.initial_vertex_measurement = as_vector(initial_vertex_measurement)
         # The inputs (u, degree, z_e, z_v) of steps 1..k: the fitted priors and replays
@@ -526,18 +527,23 @@ class Reference:
         dev = z - mu0
         return mu0, dev.T @ dev / len(z) + noise
 
+    def _fit(self, d2, d):
+        """A revisit's fit at d^2 in d dimensions, the density over the inlier's normaliser:
+        -1/2 d^2, or with outliers (docs/model.md 8.12; for the odometry and junction terms
+        too) log((1 - w) e^{-d^2/2} + w s^-d e^{-d^2/(2 s^2)})."""
+        if self.outlier_rate == 0:
+            return -0.5 * d2
+        w, s = self.outlier_rate, self.outlier_scale
+        return _log_sum_exp(
+            [math.log1p(-w) - 0.5 * d2, math.log(w) - d * math.log(s) - 0.5 * d2 / s**2]
+        )
+
     def _revisit_increment(self, d2, count, noise):
         """A revisited element: -1/2 d^2 (paper), or log N(z; mu, C) =
         -1/2 d^2 - 1/2 log det(2 pi C) with C = (1 + 1/M) R (predictive). With outliers
         (docs/model.md 8.12) -1/2 d^2 becomes the mixture's density over the inlier's
         normaliser, log((1 - w) e^{-d^2/2} + w s^-d e^{-d^2/(2 s^2)})."""
-        if self.outlier_rate > 0:
-            w, s, d = self.outlier_rate, self.outlier_scale, len(noise)
-            fit = _log_sum_exp(
-                [math.log1p(-w) - 0.5 * d2, math.log(w) - d * math.log(s) - 0.5 * d2 / s**2]
-            )
-        else:
-            fit = -0.5 * d2
+        fit = self._fit(d2, len(noise))
         if self.likelihood == "paper":
             return fit
         return fit - 0.5 * log_det_2pi((1.0 + 1.0 / count) * noise)
@@ -795,11 +801,10 @@ class Reference:
                     counts["pruned_degree"] += 1
                     continue
                 # Test 2, gate (MODEL §4.2): strictly greater is pruned. With outliers
-                # (docs/model.md 8.12) the edge and vertex are gated by the outliers'
-                # component, at gate * s^2; the geometry's terms stay Gaussian.
-                if self.gate is not None and (
-                    any(d2 > self.gate * self._gate_scale for d2 in d2s)
-                    or any(d2 > self.gate for d2 in geometry_d2s)
+                # (docs/model.md 8.12) every revisited term, the odometry's and the
+                # junction's too, is gated by the outliers' component, at gate * s^2.
+                if self.gate is not None and any(
+                    d2 > self.gate * self._gate_scale for d2 in d2s + geometry_d2s
                 ):
                     counts["pruned_gate"] += 1
                     # BEYOND: a revival candidate unless planarity would also drop it.
@@ -969,7 +974,9 @@ class Reference:
                     total = 0.0
                     for x in range(parent.num_vertices):
                         then = self._geometry_at(history, parent.last_visit[x])
-                        total += layout_term(then, now, self.odometry_drift, self.layout_radius)
+                        total += layout_term(
+                            then, now, self.odometry_drift, self.layout_radius, self._outliers
+                        )
                     increments.append(total)
                 child.last_visit.append(m)
             else:
@@ -977,7 +984,9 @@ class Reference:
                 residual, cov = odometry_residual(then, now, self.odometry_drift)
                 d2 = float(residual @ np.linalg.solve(cov, residual))
                 d2s.append(d2)
-                increments.append(-0.5 * d2 - (0.5 * log_det_2pi(cov) if predictive else 0.0))
+                increments.append(
+                    self._fit(d2, 2) - (0.5 * log_det_2pi(cov) if predictive else 0.0)
+                )
                 child.last_visit[old_vertex] = m
         if self.junction_sd is not None:
             gaps = now.gaps
@@ -995,7 +1004,7 @@ class Reference:
                     rotated = rotate_junction(gaps, child.arrival_edge)
                     d2 = junction_d2(rotated, mu, count, self.junction_sd)
                     d2s.append(d2)
-                    inc = -0.5 * d2
+                    inc = self._fit(d2, len(gaps) - 1)
                     if predictive:
                         inc -= 0.5 * junction_log_det(len(gaps), count, self.junction_sd)
                     increments.append(inc)
@@ -1099,13 +1108,22 @@ def odometry_d2(then, now, drift):
     return float(r @ np.linalg.solve(cov, r))
 
 
-def layout_term(then, now, drift, radius):
-    """8.10, layout: log(1 - rho^2 / sqrt(det S) exp(-1/2 r^T S^-1 r)), S = Sigma + rho^2 I,
-    for a new place at ``now`` and a known place last visited at ``then``."""
+def layout_term(then, now, drift, radius, outliers=None):
+    """8.10, layout: log(1 - h(1)), h(c) = rho^2 / sqrt(det S) exp(-1/2 r^T S^-1 r),
+    S = c Sigma + rho^2 I, for a new place at ``now`` and a known place last visited at
+    ``then``. With outliers ``(w, s)`` (8.12) the drift is the mixture, and the hole is
+    (1 - w) h(1) + w h(s^2)."""
     r, cov = odometry_residual(then, now, drift)
-    s = cov + radius**2 * np.eye(2)
-    q = float(r @ np.linalg.solve(s, r))
-    return math.log1p(-(radius**2) / math.sqrt(np.linalg.det(s)) * math.exp(-0.5 * q))
+
+    def hole(scale):
+        s = scale * cov + radius**2 * np.eye(2)
+        q = float(r @ np.linalg.solve(s, r))
+        return radius**2 / math.sqrt(np.linalg.det(s)) * math.exp(-0.5 * q)
+
+    if outliers is None:
+        return math.log1p(-hole(1.0))
+    w, scale = outliers
+    return math.log1p(-((1.0 - w) * hole(1.0) + w * hole(scale**2)))
 
 
 def new_place_log_density(previous, now):

@@ -4,6 +4,7 @@ look-alike places and walks whose odometry drifts and whose junction angles are 
 the same leaves, order, log-posteriors, pruning counts and geometry state. Also the
 inputs' checks, ``run`` against ``step``, and checkpoints of a tracker that uses them."""
 
+import dataclasses
 import math
 import pickle
 
@@ -13,9 +14,10 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import topo_slam
-from tests.reference import Reference
+from tests.reference import Reference, geometry_record, odometry_d2
 from tests.reference import TrackingLost as RefTrackingLost
 from tests.test_engine_vs_reference import COUNTS, MAX_LEAVES, assert_same_leaves, identity
+from topo_slam import simulation
 from topo_slam.simulation import junction_angles_at, random_walk, voronoi_world
 
 TWO_PI = 2.0 * math.pi
@@ -117,7 +119,8 @@ def step_both(slam, ref, walk, k):
     likelihood=st.sampled_from(["paper", "predictive"]),
     degree_test=st.booleans(),
     revival=st.sampled_from([None, None, 3]),
-    outlier_rate=st.sampled_from([0.0, 0.0, 0.05]),
+    outlier_rate=st.sampled_from([0.0, 0.0, 0.05, 0.3]),
+    outlier_scale=st.sampled_from([3.0, 10.0]),
 )
 def test_geometry_agrees_with_reference(
     seed,
@@ -133,6 +136,7 @@ def test_geometry_agrees_with_reference(
     degree_test,
     revival,
     outlier_rate,
+    outlier_scale,
 ):
     walk = drifting_walk(seed, sites, steps, drift, junction_sd or 0.05)
     options = dict(
@@ -145,6 +149,7 @@ def test_geometry_agrees_with_reference(
         likelihood=likelihood,
         revival=revival,
         outlier_rate=outlier_rate,
+        outlier_scale=outlier_scale,
         odometry_drift=drift if odometry else None,
         layout_radius=layout if odometry else None,
         junction_sd=junction_sd,
@@ -161,7 +166,75 @@ def test_geometry_agrees_with_reference(
             break
         if len(ref.leaves) > MAX_LEAVES:
             break
-    event(f"odometry {odometry}, junction {junction_sd is not None}")
+    event(f"odometry {odometry}, junction {junction_sd is not None}, outliers {outlier_rate}")
+
+
+def mixture_increment(d2, d, w, s):
+    """docs/model.md 8.12: log((1 - w) e^{-d^2/2} + w s^-d e^{-d^2/(2 s^2)})."""
+    return float(
+        np.logaddexp(math.log1p(-w) - d2 / 2, math.log(w) - d * math.log(s) - d2 / (2 * s * s))
+    )
+
+
+@pytest.mark.parametrize("likelihood", ["paper", "predictive"])
+def test_one_gross_odometry_outlier_keeps_the_truth_only_with_the_mixture(likelihood):
+    """Twice round the default floor's loop of five places with noise-free corridors and
+    clearances and a 2 % odometry; step 7's odometry pose is 2 m off (a gross reading).
+    Step 7 revisits the place of step 2 at d^2_o = 363, far above the gate of 16: without
+    the mixture the gate removes the truth; with w = 0.05, s = 10 the odometry is
+    gated at 16 s^2 like the edges and vertices (docs/model.md 8.12), the truth stays, the
+    engine agrees with the reference step by step, and (paper) the truth's log-likelihood is
+    the sum of the mixture's increments: eleven noise-free revisits of corridors and places
+    at d^2 = 0 and six odometry revisits at their d^2_o, computed from the true visits."""
+    placed = simulation.default_placed_world()
+    world = placed.world
+    drift = (0.02, 0.005)
+    walk = simulation.scripted_walk(
+        world,
+        [1] * 10,
+        np.random.default_rng(4),
+        geometry=placed,
+        drift=drift[0],
+        heading_drift=drift[1],
+        junction_sd=0.05,  # read by step_both, ignored without junction_sd
+    )
+    assert walk.true_vertices.tolist() == [0, 4, 5, 2, 1, 0, 4, 5, 2, 1, 0]
+    odometry = walk.odometry.copy()
+    odometry[7, 0] += 2.0
+    walk = dataclasses.replace(walk, odometry=odometry)
+    w, s = 0.05, 10.0
+    start = (walk.initial_degree, walk.initial_vertex_measurement)
+    plain = dict(edge_noise=0.04, vertex_noise=0.04, likelihood=likelihood, odometry_drift=drift)
+    robust = dict(plain, outlier_rate=w, outlier_scale=s)
+    first = dict(initial_odometry=walk.odometry[0], initial_distance=walk.distance[0])
+    paper = topo_slam.TopoSlam(*start, **plain, **first)
+    slam = topo_slam.TopoSlam(*start, **robust, **first)
+    ref = Reference(*start, **robust, **first, planarity=True)
+    records = [geometry_record(None, 0, walk.odometry[0], walk.distance[0], None)]
+    for k, (u, degree, z_e, z_v) in enumerate(walk.steps(), 1):
+        step = dict(odometry=walk.odometry[k], distance=walk.distance[k])
+        records.append(geometry_record(records[-1], 0, walk.odometry[k], walk.distance[k], None))
+        step_truth = simulation.true_hypothesis(world, walk, k).key()
+        try:
+            paper.step(int(u), int(degree), z_e, z_v, **step)
+            assert (step_truth in {h.key() for h in paper.hypotheses()}) == (k < 7), k
+        except topo_slam.TrackingLost:
+            assert k == 7
+        assert step_both(slam, ref, walk, k)
+        assert step_truth in {h.key() for h in slam.hypotheses()}, k
+    truth = simulation.true_hypothesis(world, walk)
+    (found,) = [h for h in slam.hypotheses() if h.key() == truth.key()]
+    visits = walk.true_vertices.tolist()
+    d2s = []
+    for k in range(1, len(visits)):
+        if visits[k] in visits[:k]:
+            j = max(i for i in range(k) if visits[i] == visits[k])
+            d2s.append(odometry_d2(records[j], records[k], drift))
+    assert len(d2s) == 6 and d2s[2] > 16 * 10 and max(d2s[:2] + d2s[3:]) < 16
+    if likelihood == "paper":
+        expected = 11 * mixture_increment(0.0, 1, w, s)
+        expected += sum(mixture_increment(d2, 2, w, s) for d2 in d2s)
+        assert found.log_likelihood == pytest.approx(expected, abs=1e-9)
 
 
 @pytest.mark.parametrize("likelihood", ["paper", "predictive"])

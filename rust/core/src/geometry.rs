@@ -11,7 +11,7 @@
 
 use crate::error::{Error, Result};
 use crate::options::Options;
-use crate::scoring::Likelihood;
+use crate::scoring::{Likelihood, Mixture};
 
 /// The most corridors a place may have while `junction_sd` is on: the width of the junction
 /// means every vertex's statistics reserve.
@@ -336,6 +336,12 @@ pub(crate) struct StepGeometry<'a> {
     radius2: Option<f64>,
     /// `sigma_J^2`.
     junction_var: Option<f64>,
+    /// The outlier mixture (docs/model.md 8.12) of the odometry residual (dimension 2) and
+    /// of this step's junction shape (dimension `deg - 1`); `None` when `outlier_rate` is 0.
+    odometry_mixture: Option<Mixture>,
+    junction_mixture: Option<Mixture>,
+    /// `(w, s^2)` for the layout term's outlier hole, when `outlier_rate` > 0.
+    outliers: Option<(f64, f64)>,
     /// The statistics of a new vertex at this step, without its measurement means.
     fresh_tail: Vec<f64>,
 }
@@ -349,6 +355,10 @@ impl<'a> StepGeometry<'a> {
         }
         let angles = layout.junction.then(|| track.angles_at(k));
         let fresh_tail = layout.fresh(&[], k, angles);
+        let outliers = (options.outlier_rate > 0.0).then_some((
+            options.outlier_rate,
+            options.outlier_scale * options.outlier_scale,
+        ));
         Some(StepGeometry {
             track,
             layout,
@@ -357,6 +367,9 @@ impl<'a> StepGeometry<'a> {
             drift: options.odometry_drift.map(|(t, h)| (t * t, h * h)),
             radius2: options.layout_radius.map(|r| r * r),
             junction_var: options.junction_sd.map(|s| s * s),
+            odometry_mixture: layout.visit.then(|| Mixture::new(options, 2)).flatten(),
+            junction_mixture: angles.and_then(|a| Mixture::new(options, a.len() - 1)),
+            outliers,
             fresh_tail,
         })
     }
@@ -392,12 +405,13 @@ impl<'a> StepGeometry<'a> {
         (r, cov)
     }
 
-    /// `d^2_o` and `Delta_o` of a revisit of a place last visited at time `j`.
+    /// `d^2_o` and `Delta_o` of a revisit of a place last visited at time `j`: with
+    /// outliers the mixture's log-ratio instead of `-d^2/2` (docs/model.md 8.12).
     pub fn revisit(&self, j: usize) -> (f64, f64) {
         let (r, cov) = self.residual(j);
         let (q, det) = quadratic(r, cov);
         let d2 = if q.is_nan() { f64::INFINITY } else { q };
-        let mut inc = -0.5 * d2;
+        let mut inc = fit(self.odometry_mixture.as_ref(), d2);
         if self.predictive {
             inc -= 0.5 * (2.0 * LN_2PI + det.ln());
         }
@@ -420,9 +434,16 @@ impl<'a> StepGeometry<'a> {
                 for stats in vertices {
                     let j = self.layout.last_visit(stats).expect("odometry_drift is on");
                     let (r, cov) = self.residual(j);
-                    let s = [cov[0] + rho2, cov[1], cov[2] + rho2];
-                    let (q, det) = quadratic(r, s);
-                    total += (-(rho2 / det.sqrt()) * (-0.5 * q).exp()).ln_1p();
+                    let hole = |scale: f64| {
+                        let s = [scale * cov[0] + rho2, scale * cov[1], scale * cov[2] + rho2];
+                        let (q, det) = quadratic(r, s);
+                        (rho2 / det.sqrt()) * (-0.5 * q).exp()
+                    };
+                    total += match self.outliers {
+                        None => (-hole(1.0)).ln_1p(),
+                        // The drift's outlier component widens a second, shallower hole.
+                        Some((w, s2)) => (-((1.0 - w) * hole(1.0) + w * hole(s2))).ln_1p(),
+                    };
                 }
                 ll += total;
             }
@@ -472,7 +493,7 @@ impl<'a> StepGeometry<'a> {
         let ss: f64 = e[..deg].iter().map(|x| (x - mean) * (x - mean)).sum();
         let spread = (1.0 + 1.0 / m) * var;
         let d2 = ss / spread;
-        let mut inc = -0.5 * d2;
+        let mut inc = fit(self.junction_mixture.as_ref(), d2);
         if self.predictive {
             inc -= 0.5 * ((deg - 1) as f64 * (TWO_PI * spread).ln() + (deg as f64).ln());
         }
@@ -500,6 +521,12 @@ impl<'a> StepGeometry<'a> {
     pub fn fresh_tail(&self) -> &[f64] {
         &self.fresh_tail
     }
+}
+
+/// A revisit's fit at `d2`: `-d^2/2`, or with outliers the mixture's log-ratio.
+#[inline]
+fn fit(mixture: Option<&Mixture>, d2: f64) -> f64 {
+    mixture.map_or(-0.5 * d2, |m| m.log_ratio(d2))
 }
 
 /// `r^T S^-1 r` and `det S` of a symmetric 2x2 `S = (xx, xy, yy)`.
@@ -592,6 +619,76 @@ mod tests {
                 );
             }
             assert_eq!(g.junction(&stats, 1, 0, 4, &mut out).0, f64::INFINITY);
+        }
+    }
+
+    /// docs/model.md 8.12 on 8.10 and 8.11: with outliers the odometry and junction
+    /// increments are the mixture written out, of dimensions 2 and `deg - 1`, in both
+    /// likelihoods; the layout hole is the mixture of the inlier's and the outlier's.
+    #[test]
+    fn geometry_increments_follow_the_outlier_mixture() {
+        let (w, s) = (0.05f64, 10.0f64);
+        let mixture = |d2: f64, d: f64| {
+            ((1.0 - w) * (-0.5 * d2).exp() + w * s.powf(-d) * (-0.5 * d2 / (s * s)).exp()).ln()
+        };
+        for predictive in [false, true] {
+            let plain = options(Some((0.1, 0.05)), Some(0.2), predictive);
+            let robust = Options {
+                outlier_rate: w,
+                outlier_scale: s,
+                layout_radius: Some(0.5),
+                ..plain.clone()
+            };
+            let plain = Options {
+                layout_radius: Some(0.5),
+                ..plain
+            };
+            let shape = [1.0, 2.0, TWO_PI - 3.0];
+            let seen = [1.6, 1.4, TWO_PI - 3.0];
+            let mut track = Track::default();
+            for (i, (x, angles)) in [(0.0, &shape), (3.0, &shape), (2.0, &seen)]
+                .into_iter()
+                .enumerate()
+            {
+                let sensed = Sensed {
+                    odometry: Some([x, 0.0, 0.0]),
+                    distance: Some(3.0 * i as f64),
+                    junction_angles: Some(angles),
+                };
+                track.push(&plain, 3, &sensed, STEP).unwrap();
+            }
+            let layout = Layout::of(&plain, 1);
+            let stats = layout.fresh(&[0.0], 0, Some(&shape));
+            let (g0, g) = (
+                StepGeometry::new(&plain, &track, 1, 2).unwrap(),
+                StepGeometry::new(&robust, &track, 1, 2).unwrap(),
+            );
+            let (d2, inc0) = g0.revisit(0);
+            let (d2w, inc) = g.revisit(0);
+            assert_eq!(d2, d2w);
+            assert!(d2 > 1.0, "{d2}");
+            let expected = inc0 + 0.5 * d2 + mixture(d2, 2.0);
+            assert!((inc - expected).abs() < 1e-12, "{inc} vs {expected}");
+            let mut out = vec![0.0; JUNCTION_DEGREE_LIMIT as usize];
+            let (j2, jinc0) = g0.junction(&stats, 1, 0, 3, &mut out);
+            let (j2w, jinc) = g.junction(&stats, 1, 0, 3, &mut out);
+            assert_eq!(j2, j2w);
+            assert!(j2 > 1.0, "{j2}");
+            let expected = jinc0 + 0.5 * j2 + mixture(j2, 2.0);
+            assert!((jinc - expected).abs() < 1e-12, "{jinc} vs {expected}");
+            // The layout term of a new place at time 2 against the place of time 0.
+            let (r, cov) = g.residual(0);
+            let hole = |scale: f64| {
+                let m = [scale * cov[0] + 0.25, scale * cov[1], scale * cov[2] + 0.25];
+                let (q, det) = quadratic(r, m);
+                0.25 / det.sqrt() * (-0.5 * q).exp()
+            };
+            let base = g0.new_vertex(0.0, std::iter::empty());
+            let lambda = g.new_vertex(0.0, std::iter::once(&stats[..])) - base;
+            let expected = (1.0 - ((1.0 - w) * hole(1.0) + w * hole(s * s))).ln();
+            assert!((lambda - expected).abs() < 1e-12, "{lambda} vs {expected}");
+            let lambda0 = g0.new_vertex(0.0, std::iter::once(&stats[..])) - base;
+            assert!((lambda0 - (1.0 - hole(1.0)).ln()).abs() < 1e-12);
         }
     }
 

@@ -131,8 +131,9 @@ fn departures(p: f64) -> [Departures; 3] {
 }
 
 /// A revisit's inlier-outlier mixture for one kind of element (docs/model.md 8.12): the
-/// logs of the two components' weights relative to the inlier's normaliser.
-struct Mixture {
+/// logs of the two components' weights relative to the inlier's normaliser. The odometry
+/// and junction terms (8.10, 8.11) take it too, with their own dimensions.
+pub(crate) struct Mixture {
     /// `log(1 - w)`.
     ln_inlier: f64,
     /// `log w - d log s`: the outlier's weight times the ratio of its normaliser.
@@ -142,7 +143,8 @@ struct Mixture {
 }
 
 impl Mixture {
-    fn new(options: &Options, d: usize) -> Option<Mixture> {
+    /// The mixture of a `d`-dimensional element; `None` when `outlier_rate` is 0.
+    pub(crate) fn new(options: &Options, d: usize) -> Option<Mixture> {
         let (w, s) = (options.outlier_rate, options.outlier_scale);
         (w > 0.0).then(|| Mixture {
             ln_inlier: (-w).ln_1p(),
@@ -153,7 +155,7 @@ impl Mixture {
 
     /// `log((1 - w) e^{-d2/2} + w s^-d e^{-d2/(2 s^2)})`, by log-sum-exp.
     #[inline]
-    fn log_ratio(&self, d2: f64) -> f64 {
+    pub(crate) fn log_ratio(&self, d2: f64) -> f64 {
         let a = self.ln_inlier - 0.5 * d2;
         let b = self.ln_outlier - 0.5 * d2 / self.s2;
         let (hi, lo) = if a >= b { (a, b) } else { (b, a) };

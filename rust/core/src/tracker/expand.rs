@@ -625,12 +625,12 @@ impl Revisit {
         }
     }
 
-    /// The gate on each `d^2` (unscaled: these terms are Gaussian), and the increments
-    /// added in order: odometry, then junction.
+    /// The gate on each `d^2` (scaled with outliers, as the edge's and vertex's,
+    /// docs/model.md 8.12), and the increments added in order: odometry, then junction.
     #[inline]
     fn apply(&self, tests: &Tests, verdict: &mut Verdict, log_lik: &mut f64) {
         for (d2, inc) in self.odometry.iter().chain(&self.junction) {
-            *verdict = verdict.then(tests.gate_geometry(*d2));
+            *verdict = verdict.then(tests.gate(*d2));
             *log_lik += inc;
         }
     }

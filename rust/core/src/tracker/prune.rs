@@ -70,8 +70,6 @@ pub(super) struct Tests {
     /// The measured degree, when the degree test is on.
     degree: Option<u32>,
     gate: Option<f64>,
-    /// The gate of the odometry and junction terms, never scaled (docs/model.md 8.12).
-    geometry_gate: Option<f64>,
     pub planarity: bool,
     /// Whether revival is on, so that a child a risky test removed is worth making in full.
     pub revival: bool,
@@ -87,7 +85,8 @@ impl Tests {
         let tau = options.posterior_threshold;
         Tests {
             degree: options.degree_test.then_some(degree),
-            // With outliers the gate tests their wider component (docs/model.md 8.12).
+            // With outliers the gate tests their wider component (docs/model.md 8.12),
+            // for the odometry and junction terms as for edges and vertices.
             gate: options.gate.map(|g| {
                 if options.outlier_rate > 0.0 {
                     g * (options.outlier_scale * options.outlier_scale)
@@ -95,7 +94,6 @@ impl Tests {
                     g
                 }
             }),
-            geometry_gate: options.gate,
             planarity: options.planarity,
             revival: options.revival.is_some(),
             ln_tau: if tau > 0.0 {
@@ -113,20 +111,11 @@ impl Tests {
         self.degree.is_none_or(|d| d == degree)
     }
 
-    /// Test 2 (4.2) of one squared Mahalanobis distance.
+    /// Test 2 (4.2) of one squared Mahalanobis distance: an edge's, a vertex's, or an
+    /// odometry or junction `d^2` (docs/model.md 8.10, 8.11).
     #[inline]
     pub fn gate(&self, d2: f64) -> Verdict {
         if self.gate.is_some_and(|g| d2 > g) {
-            Verdict::Gate
-        } else {
-            Verdict::Kept
-        }
-    }
-
-    /// Test 2 of an odometry or junction `d^2` (docs/model.md 8.10, 8.11).
-    #[inline]
-    pub fn gate_geometry(&self, d2: f64) -> Verdict {
-        if self.geometry_gate.is_some_and(|g| d2 > g) {
             Verdict::Gate
         } else {
             Verdict::Kept
