@@ -7,14 +7,21 @@ true revisits beyond the gates at those estimates, and the laser's corridor dire
 against the Voronoi graph's. Prints the two markdown tables of docs/robot-logs.md,
 "Odometry and junction shape".
 
-With ``--reference``, also a third: the pure-Python reference (``tests/reference.py``,
+With ``--engine``, also the engine (``topo_slam.robot.track.track_truth``) over each log
+with the meta's tracker options, without and with the geometry terms at the meta's
+estimates (the odometry, the junction shape, both, both with a layout radius of 1 m),
+following the true map; the table of docs/robot-logs.md, *The engine with the geometry
+terms* (about 2 minutes).
+
+With ``--reference``, also a further table: the pure-Python reference (``tests/reference.py``,
 which has the 8.10/8.11 terms the engine does not have yet) over each log with the meta's
 tracker options and at most ``--cap`` leaves, without and with the geometry terms at the
 meta's estimates, following the true map; each run stops after ``--budget`` seconds
 (the reference is slow: a sanity check of the true map's increments, not a benchmark).
 Run from the repository's root (it imports ``tests.reference``).
 
-    python studies/robot_geometry.py [--logs DIR] [--out DIR] [--reference [--cap N] [--budget S]]
+    python studies/robot_geometry.py [--logs DIR] [--out DIR] [--engine]
+        [--reference [--cap N] [--budget S]]
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from pathlib import Path
 from topo_slam import logs
 from topo_slam.logs import true_hypothesis
 from topo_slam.robot import process_log
+from topo_slam.robot.track import track_truth
 from topo_slam.simulation import junction_angles_at
 
 NAMES = ("intel", "freiburg-079", "freiburg-101")
@@ -98,18 +106,46 @@ def reference_track(log, geometry: dict, cap: int, budget: float) -> dict:
     }
 
 
+def engine_rows(name: str, log) -> list[str]:
+    """The engine over ``log`` with its meta's tracker options, without and with the
+    geometry terms at the meta's estimates: one table row per variant."""
+    tracker = {k: v for k, v in log.meta["tracker"].items() if k != "odometry_drift"}
+    g = log.meta["geometry"]
+    drift = {"odometry_drift": tuple(g["odometry_drift"])}
+    shape = {"junction_sd": g["junction_sd"]}
+    rows = []
+    for label, terms in (
+        ("none", {}),
+        ("odometry (meta)", drift),
+        ("junction", shape),
+        ("both", {**drift, **shape}),
+        ("both, layout 1 m", {**drift, **shape, "layout_radius": 1.0}),
+    ):
+        res = track_truth(log, **tracker, **terms)
+        lost = "-" if res["lost_at"] is None else str(res["lost_at"])
+        rank = "-" if res["rank"] is None else str(res["rank"])
+        rows.append(
+            f"| {name} | {label} | {res['steps']} of {len(log)} |"
+            f" {'yes' if res['survived'] else 'no'} | {lost} | {rank} | {res['peak_leaves']} |"
+            f" {res['pruned_limit']} | {res['seconds']:.1f} s |"
+        )
+        print(f"{name} {label}: {res}", file=sys.stderr)
+    return rows
+
+
 def main(argv=None) -> int:
     here = Path(__file__).resolve().parents[1]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", type=Path, default=here.parent / "shared" / "logs")
     ap.add_argument("--out", type=Path, default=Path("robot-geometry-out"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--engine", action="store_true")
     ap.add_argument("--reference", action="store_true")
     ap.add_argument("--cap", type=int, default=2000)
     ap.add_argument("--budget", type=float, default=120.0)
     args = ap.parse_args(argv)
 
-    fits, checks, tracks = [], [], []
+    fits, checks, engine, tracks = [], [], [], []
     for name in NAMES:
         path = args.logs / f"{name}-corrected.log.gz"
         summary = process_log(path, args.out / name, progress=not args.no_progress, figure=False)
@@ -131,9 +167,13 @@ def main(argv=None) -> int:
             f" {g['junction_order_mismatches']} | {g['arrival_offset_median']:.2f} |"
             f" {summary['seconds']['total']:.0f} s |"
         )
-        if not args.reference:
+        if not (args.engine or args.reference):
             continue
         log = logs.read_log(summary["files"]["log"])
+        if args.engine:
+            engine += engine_rows(name, log)
+        if not args.reference:
+            continue
         drift = {"odometry_drift": tuple(g["odometry_drift"])}
         shape = {"junction_sd": g["junction_sd"]}
         for label, terms in (
@@ -165,6 +205,14 @@ def main(argv=None) -> int:
     )
     print("|---" * 11 + "|")
     print("\n".join(checks))
+    if engine:
+        print()
+        print(
+            "| log | geometry terms | steps tracked | truth a leaf at the end |"
+            " truth lost at step | final rank | peak leaves | cut by the limit | time |"
+        )
+        print("|---" * 9 + "|")
+        print("\n".join(engine))
     if tracks:
         print()
         print(

@@ -25,6 +25,8 @@ NAMES = ("intel", "freiburg-079", "freiburg-101")
 
 def configs(meta: dict) -> dict:
     loops = {"allow_self_loops": meta["tracker"]["allow_self_loops"]}
+    # The meta's recommendation less the odometry term (docs/robot-logs.md, the geometry).
+    robust = {k: v for k, v in meta["tracker"].items() if k != "odometry_drift"}
     return {
         "paper": {**PAPER_OPTIONS, **loops},
         "loose": {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 20000, **loops},
@@ -35,15 +37,18 @@ def configs(meta: dict) -> dict:
             "revival": 256,
             **loops,
         },
-        # The meta's recommendation: loose with the outlier mixture (docs/model.md 8.12).
-        "robust (meta)": dict(meta["tracker"]),
+        # Loose with the outlier mixture (docs/model.md 8.12).
+        "robust": robust,
         # The same with the robust (MAD) variances: the mixture, not the noise, takes the
         # outliers.
         "robust, MAD noise": {
-            **meta["tracker"],
+            **robust,
             "edge_noise": meta["noise"]["edge"]["robust_sd"] ** 2,
             "vertex_noise": meta["noise"]["vertex"]["robust_sd"] ** 2,
         },
+        # The meta's recommendation: robust with the odometry drift term (8.10) at the
+        # drift fitted on the log.
+        "robust + odometry (meta)": dict(meta["tracker"]),
     }
 
 

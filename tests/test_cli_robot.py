@@ -149,10 +149,16 @@ def test_run_tracks_with_the_logs_recommended_options(fr101, tmp_path):
     assert {k: doc["tracker"][k] for k in recommended} == recommended
     assert line(text, "tracker options from the log's meta.tracker: ") == (
         "tracker options from the log's meta.tracker: gate, posterior_threshold,"
-        " allow_self_loops, max_hypotheses, on_limit, outlier_rate, outlier_scale"
+        " allow_self_loops, max_hypotheses, on_limit, outlier_rate, outlier_scale,"
+        " odometry_drift"
     )
     expected = track_truth(log, **recommended)
     assert expected["survived"] and expected["steps"] == len(log)  # freiburg-101 keeps it
+    # The recommended odometry term is worth it: without it the truth ends far lower
+    # (ranks 2 and 170 when measured, docs/robot-logs.md) among more leaves.
+    plain = track_truth(log, **{k: v for k, v in recommended.items() if k != "odometry_drift"})
+    assert plain["survived"] and expected["rank"] < plain["rank"] / 10
+    assert expected["peak_leaves"] < plain["peak_leaves"] / 2
     assert doc["complete"] and doc["steps"] == len(log)
     assert doc["truth"]["rank"] == expected["rank"]
     assert doc["truth"]["is_true"] == expected["is_true"]

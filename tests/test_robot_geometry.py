@@ -297,7 +297,11 @@ def test_real_log_geometry(tmp_path, path):
     assert log.odometry.shape == (len(log) + 1, 3) and np.all(np.diff(log.distance) > 0)
     assert len(log.junction_angles) == log.initial_degree + int(log.degrees.sum())
     meta = log.meta["geometry"]
-    assert meta == summary["geometry"] and "geometry" not in log.meta["tracker"]
+    assert meta == summary["geometry"]
+    # The fitted drift is recommended to the tracker (docs/robot-logs.md), the junction sd
+    # is not.
+    assert log.meta["tracker"]["odometry_drift"] == meta["odometry_drift"]
+    assert "junction_sd" not in log.meta["tracker"]
     st, sh = meta["odometry_drift"]
     sj = meta["junction_sd"]
     # A wheeled robot's odometry: a few per cent to tens of per cent of the distance.

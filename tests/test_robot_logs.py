@@ -474,6 +474,23 @@ def test_recommend_turns_the_outlier_mixture_on():
     )
     assert many["outlier_rate"] == 0.2
     topo_slam.TopoSlam(1, [1.0], **wide)  # the engine takes them
+    assert "odometry_drift" not in got  # no geometry estimates given
+
+
+def test_recommend_takes_the_fitted_drift_not_the_junction_sd():
+    noise = {"revisits": 10, "outlier_rate": 0.0, "sd": 0.5, "max_abs_innovation": 1.0}
+    kinds = {"edge": noise, "vertex": noise}
+    fitted = {"odometry_drift": (0.09, 0.2), "junction_sd": 0.35}
+    got = pipeline.recommend(kinds, False, fitted)
+    assert got["odometry_drift"] == [0.09, 0.2] and "junction_sd" not in got
+    assert {k: v for k, v in got.items() if k != "odometry_drift"} == pipeline.recommend(
+        kinds, False
+    )
+    none = {"odometry_drift": None, "junction_sd": None}  # too few revisits to fit
+    assert "odometry_drift" not in pipeline.recommend(kinds, False, none)
+    start = dict(initial_odometry=[0.0, 0.0, 0.0], initial_distance=0.0)
+    slam = topo_slam.TopoSlam(1, [1.0], **got, **start)  # the engine takes it
+    assert slam.odometry_drift == (0.09, 0.2)
 
 
 def test_tracker_finds_the_true_map_of_the_t(t_world):

@@ -70,7 +70,7 @@ def log_name(path) -> str:
     return name
 
 
-def recommend(noise: dict, self_loops: bool) -> dict:
+def recommend(noise: dict, self_loops: bool, geometry: dict | None = None) -> dict:
     """The tracker options recommended for a log with the estimated ``noise``: the
     variances of the innovations (root mean square, outliers included, so the Gaussian
     likelihood is not overconfident), a 5-sigma gate, a low posterior threshold with a
@@ -78,7 +78,12 @@ def recommend(noise: dict, self_loops: bool) -> dict:
     self-loop (without them its true map cannot be represented), and the outlier mixture
     (docs/model.md 8.12): ``outlier_rate`` the share of revisits beyond 4 robust sd over
     both kinds, clipped to [0.01, 0.2], and ``outlier_scale`` 10, or wide enough that the
-    largest innovation seen passes the gate (``|innovation| <= 5 s sd``)."""
+    largest innovation seen passes the gate (``|innovation| <= 5 s sd``). With the
+    ``geometry`` estimates (``meta["geometry"]``), the odometry drift term at the fitted
+    ``odometry_drift`` (docs/model.md 8.10, under the same mixture): on the three real logs
+    it keeps the truth longer or ranks it higher (docs/robot-logs.md, *The engine with the
+    geometry terms*). Not the junction shape: at the laser's 0.35-0.6 rad it adds little
+    beside the odometry and lowers Freiburg 101's final rank."""
 
     def variance(kind: str) -> float:
         sd = noise[kind]["sd"]
@@ -105,7 +110,14 @@ def recommend(noise: dict, self_loops: bool) -> dict:
         "allow_self_loops": bool(self_loops),
         "outlier_rate": round(min(max(rate, 0.01), 0.2), 4),
         "outlier_scale": float(scale),
+        **_drift(geometry),
     }
+
+
+def _drift(geometry: dict | None) -> dict:
+    """``odometry_drift`` from the geometry estimates, when the log gave one."""
+    drift = None if geometry is None else geometry.get("odometry_drift")
+    return {} if drift is None else {"odometry_drift": [float(v) for v in drift]}
 
 
 def _params(given: dict | None, defaults: dict, what: str) -> dict:
@@ -185,7 +197,7 @@ def process_log(
         )
         edges = graph.world.edges()
         self_loops = any(edges[e][0] == edges[e][2] for e in matched.traversed)
-        tracker = recommend(noise, self_loops)
+        tracker = recommend(noise, self_loops)  # the geometry's part once it is estimated
         meta = {
             **log.meta,
             "source": "topo_slam.robot.process_log",
@@ -215,7 +227,8 @@ def process_log(
             junction_angles=angles,
         )
         geo = geometry_summary(log, graph, matched, junction_counts, junction_p)
-        log = dataclasses.replace(log, meta={**log.meta, "geometry": geo})
+        tracker = recommend(noise, self_loops, geo)
+        log = dataclasses.replace(log, meta={**log.meta, "tracker": tracker, "geometry": geo})
         log_path = out / f"{name}.jsonl"
         logs.write_log(log_path, log)
         t = lap("measurements", t)

@@ -8,6 +8,7 @@ import warnings
 import topo_slam
 from topo_slam.experiments.runner import progress_bar
 from topo_slam.logs import MeasurementLog, true_hypothesis
+from topo_slam.simulation.odometry import geometry_inputs
 
 __all__ = ["PAPER_OPTIONS", "track_truth"]
 
@@ -26,7 +27,9 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
     (first step without it, or None), ``rank`` (its place among the final leaves, 1 = most
     probable, None if absent), ``is_true`` (rank 1), ``peak_leaves``, ``final_leaves``,
     ``pruned_limit`` (leaves cut by ``max_hypotheses`` in all), ``seconds`` (tracking
-    and checking).
+    and checking). With ``odometry_drift`` or ``junction_sd`` among the options the log's
+    odometry or junction angles go to the tracker (docs/model.md 8.10, 8.11); a
+    ValueError names the field the log lacks.
     """
     if not log.has_truth:
         raise ValueError("track_truth needs a log with ground truth")
@@ -34,8 +37,15 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
     opts.setdefault("edge_noise", log.meta.get("edge_noise", 0.01))
     opts.setdefault("vertex_noise", log.meta.get("vertex_noise", 0.01))
     revival = opts.get("revival") is not None
+    initial, sensed = geometry_inputs(
+        log,
+        odometry=opts.get("odometry_drift") is not None,
+        junctions=opts.get("junction_sd") is not None,
+    )
     t0 = time.perf_counter()
-    slam = topo_slam.TopoSlam(log.initial_degree, log.initial_vertex_measurement, **opts)
+    slam = topo_slam.TopoSlam(
+        log.initial_degree, log.initial_vertex_measurement, **opts, **initial
+    )
     peak = len(slam)
     lost_at = None
     stopped = None
@@ -47,7 +57,7 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
             with warnings.catch_warnings():
                 # keep_best warns at every cutting step; the total is in the result.
                 warnings.filterwarnings("ignore", "max_hypotheses cut", RuntimeWarning)
-                cut += slam.step(u, degree, z_e, z_v).pruned_limit
+                cut += slam.step(u, degree, z_e, z_v, **sensed[k - 1]).pruned_limit
         except (topo_slam.TrackingLost, topo_slam.HypothesisLimitExceeded) as exc:
             stopped = f"step {k}: {type(exc).__name__}: {exc}"
             break
