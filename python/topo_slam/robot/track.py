@@ -43,9 +43,7 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
         junctions=opts.get("junction_sd") is not None,
     )
     t0 = time.perf_counter()
-    slam = topo_slam.TopoSlam(
-        log.initial_degree, log.initial_vertex_measurement, **opts, **initial
-    )
+    slam = topo_slam.TopoSlam(log.initial_degree, log.initial_vertex_measurement, **opts, **initial)
     peak = len(slam)
     lost_at = None
     stopped = None
