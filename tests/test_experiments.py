@@ -367,6 +367,35 @@ def test_cli_experiment(tmp_path, capsys):
     assert rec.meta["steps_done"] == 50 and rec.meta["seed"] == 2
 
 
+@needs_matplotlib
+def test_cli_experiment_with_drift_models_it(tmp_path, capsys):
+    # --drift and --junction-sd simulate the sensors and, without the tracker's own
+    # --odometry-drift / --junction-shape, the tracker models them (docs/model.md 8.10, 8.11).
+    argv = ["experiment", "2", "--seed", "1", "--steps", "80", "--no-progress"]
+    argv += ["--drift", "0.02", "--junction-sd", "0.05"]
+    plain = parser().parse_args(argv[:6] + ["--out", str(tmp_path / "plain")])
+    assert plain.run(plain) == 0
+    args = parser().parse_args(argv + ["--out", str(tmp_path / "geo")])
+    assert args.run(args) == 0
+    rec = ex.load_record(tmp_path / "geo" / "record.json")
+    assert rec.meta["options"]["odometry_drift"] == [0.02, 0.005]
+    assert rec.meta["options"]["junction_sd"] == 0.05
+    assert rec.meta["measurements"]["drift"] == 0.02
+    assert "best_is_truth" in rec.meta
+    # The odometry and the shape only ever add evidence: far fewer leaves on this walk.
+    base = ex.load_record(tmp_path / "plain" / "record.json")
+    assert rec.meta["peak_leaves"] < base.meta["peak_leaves"]
+    d2 = rec.columns["truth_d2_odometry"]
+    assert np.isfinite(d2).sum() > 10 and np.isnan(base.columns["truth_d2_odometry"]).all()
+    # An explicit model wins over the simulated one.
+    args = parser().parse_args(
+        argv + ["--odometry-drift", "0.05,0.01", "--out", str(tmp_path / "own")]
+    )
+    assert args.run(args) == 0
+    own = ex.load_record(tmp_path / "own" / "record.json")
+    assert own.meta["options"]["odometry_drift"] == [0.05, 0.01]
+
+
 @needs_pandas
 def test_cli_sweep(tmp_path, capsys):
     argv = ["sweep", "--world", "office", "--seeds", "3", "--sizes", "2", "3", "--steps", "20"]
@@ -381,6 +410,23 @@ def test_cli_sweep(tmp_path, capsys):
     table = pd.read_csv(tmp_path / "table.csv")
     assert len(runs) == 12 and len(table) == 4
     assert len(list((tmp_path / "records").glob("*.npz"))) == 12
+
+
+@needs_pandas
+def test_cli_sweep_with_drift_groups_by_the_tracker_options(tmp_path, capsys):
+    argv = ["sweep", "--world", "experiment1", "--seeds", "2", "--steps", "30"]
+    argv += ["--drift", "0.02", "--threshold", "1e-6", "1e-9", "--executor", "serial"]
+    argv += ["--no-progress", "--out", str(tmp_path)]
+    args = parser().parse_args(argv)
+    assert args.run(args) == 0
+    import pandas as pd
+
+    runs = pd.read_csv(tmp_path / "runs.csv")
+    table = pd.read_csv(tmp_path / "table.csv")
+    # Two thresholds: two lines, each of two runs, each modelling the drift.
+    assert len(runs) == 4 and len(table) == 2 and list(table["runs"]) == [2, 2]
+    assert all("odometry_drift" in o for o in table["options"])
+    assert set(runs["drift"]) == {0.02}
 
 
 def test_seeds_argument():
