@@ -394,6 +394,16 @@ def test_cli_experiment_with_drift_models_it(tmp_path, capsys):
     assert args.run(args) == 0
     own = ex.load_record(tmp_path / "own" / "record.json")
     assert own.meta["options"]["odometry_drift"] == [0.05, 0.01]
+    # And 'none' switches the model off: the run is the one without geometry.
+    args = parser().parse_args(
+        argv
+        + ["--odometry-drift", "none", "--junction-shape", "none"]
+        + ["--out", str(tmp_path / "off")]
+    )
+    assert args.run(args) == 0
+    off = ex.load_record(tmp_path / "off" / "record.json")
+    assert "odometry_drift" not in off.meta["options"]
+    assert off.meta["peak_leaves"] == base.meta["peak_leaves"]
 
 
 @needs_pandas

@@ -63,6 +63,13 @@ def positive_float(text: str) -> float:
     return value
 
 
+def positive_or_none(text: str) -> float | None:
+    """A real ``> 0``, or ``none`` (the option off)."""
+    if text.strip().lower() == "none":
+        return None
+    return positive_float(text)
+
+
 def gate(text: str) -> float | None:
     """A gate on squared Mahalanobis distances ``>= 0``, or ``none`` to disable it."""
     if text.strip().lower() == "none":
@@ -114,10 +121,12 @@ def new_place(text: str) -> float | tuple[float, float]:
     raise argparse.ArgumentTypeError(f"expected P in (0, 1) or A,B with A, B > 0, got {text!r}")
 
 
-def drift(text: str) -> tuple[float, float]:
+def drift(text: str) -> tuple[float, float] | None:
     """Odometry drift ``T,H`` (docs/model.md 8.10): the translation drift per square root
     metre, ``> 0`` (0.02 for 2 %), and the heading drift in rad per square root metre,
-    ``>= 0``."""
+    ``>= 0``; or ``none`` (off, e.g. over a log's recommendation)."""
+    if text.strip().lower() == "none":
+        return None
     parts = text.split(",")
     if len(parts) == 2:
         t, h = (real(x) for x in parts)

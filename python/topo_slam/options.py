@@ -233,26 +233,27 @@ OPTIONS: tuple[Option, ...] = (
         argtypes.drift,
         metavar="T,H",
         help="score revisits by the odometry, drifting T (translation) and H (heading, rad) "
-        "per square root metre (docs/model.md 8.10; needs the inputs' odometry)",
+        "per square root metre (docs/model.md 8.10; needs the inputs' odometry; 'none': off)",
         label="odometry drift",
     ),
     Option(
         "layout_radius",
         None,
         "--layout-radius",
-        argtypes.positive_float,
+        argtypes.positive_or_none,
         metavar="R",
-        help="with --odometry-drift: a new place within R m of a known one is unlikely",
+        help="with --odometry-drift: a new place within R m of a known one is unlikely"
+        " ('none': off)",
         label="layout radius",
     ),
     Option(
         "junction_sd",
         None,
         "--junction-shape",
-        argtypes.positive_float,
+        argtypes.positive_or_none,
         metavar="SD",
         help="score the shape of junctions, corridor directions measured with sd SD rad "
-        "(docs/model.md 8.11; needs the inputs' junction angles)",
+        "(docs/model.md 8.11; needs the inputs' junction angles; 'none': off)",
         label="junction sd",
     ),
     # The start's inputs for the options above (docs/model.md 8.10, 8.11): not options,

@@ -286,13 +286,19 @@ def add_sensor_flags(parser: argparse.ArgumentParser, *, modelled: bool) -> None
 def sensor_options(options: TrackerOptions, args: argparse.Namespace) -> TrackerOptions:
     """``options`` modelling the sensors the walk simulates (:func:`add_sensor_flags`):
     ``odometry_drift`` = (``--drift``, heading drift) and ``junction_sd`` = ``--junction-sd``,
-    each unless the options already set it."""
+    each unless its tracker flag (``--odometry-drift``, ``--junction-shape``; ``none`` for
+    off) or the options set it."""
     from topo_slam.simulation.odometry import check_drift
 
     kwargs = options.kwargs()
-    if args.drift is not None and kwargs.get("odometry_drift") is None:
+    given = given_tracker_flags(args)
+
+    def unset(keyword: str) -> bool:
+        return keyword not in given and kwargs.get(keyword) is None
+
+    if args.drift is not None and unset("odometry_drift"):
         kwargs["odometry_drift"] = check_drift(args.drift, args.heading_drift, None)[:2]
-    if args.walk_junction_sd is not None and kwargs.get("junction_sd") is None:
+    if args.walk_junction_sd is not None and unset("junction_sd"):
         kwargs["junction_sd"] = args.walk_junction_sd
     return TrackerOptions.from_kwargs(kwargs)
 
