@@ -17,7 +17,8 @@ random numbers come after all others, so the walk, its measurements and every ru
 geometry are the same at every drift. Configurations: a base (``paper``: the paper's gate
 16 and threshold 1e-6; ``recommended``: ``topo_slam.presets["recommended"]``;
 ``recommended, predictive``: the same with ``likelihood="predictive"``, its priors fitted
-online, docs/model.md 8.3), each bounded by ``max_hypotheses`` (keep best), and a
+online, docs/model.md 8.3; ``recommended, predictive, prior=none``: and no map prior,
+8.7), each bounded by ``max_hypotheses`` (keep best), and a
 geometry: ``none``, ``odometry`` (the tracker models the simulated drift),
 ``odometry+junction``, ``odometry+junction+layout`` (``layout_radius`` per case).
 
@@ -72,6 +73,11 @@ BASES = {
     "paper": {},
     "recommended": dict(presets["recommended"]),
     "recommended, predictive": {**presets["recommended"], "likelihood": "predictive"},
+    "recommended, predictive, prior=none": {
+        **presets["recommended"],
+        "likelihood": "predictive",
+        "prior": "none",
+    },
 }
 GEOMETRIES = ("none", "odometry", "odometry+junction", "odometry+junction+layout")
 

@@ -203,6 +203,21 @@ def test_record_round_trip(tmp_path, suffix):
         json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"non-JSON {c}"))
 
 
+def test_a_record_without_the_geometry_columns_loads(tmp_path):
+    # Records saved before the truth's odometry and junction distances were recorded.
+    world, walk = small_case(5, 12)
+    rec, _ = ex.run_tracker(world, walk, edge_noise=0.01, vertex_noise=0.01)
+    path = rec.save(tmp_path / "new.json")
+    old = json.loads(path.read_text())
+    for k in ("truth_d2_odometry", "truth_d2_junction"):
+        del old["columns"][k]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    back = ex.load_record(tmp_path / "old.json")
+    assert {len(v) for v in back.columns.values()} == {12}
+    assert np.isnan(back.columns["truth_d2_odometry"]).all()
+    np.testing.assert_array_equal(back.columns["leaves"], rec.columns["leaves"])
+
+
 @needs_pandas
 def test_records_load_in_pandas(tmp_path):
     import pandas as pd

@@ -77,8 +77,11 @@ def test_revisit_distances_agree_with_the_reference():
     # Junction: the same rotated angles and means give the same distance.
     mean, count, checked = {}, {}, 0
     for k, (v, a) in enumerate(zip(walk.true_vertices.tolist(), walk.true_slots.tolist())):
-        rotated = revisits.rotate_junction(junction_angles_at(walk, k), a)
-        assert np.allclose(np.roll(junction_angles_at(walk, k), a), rotated)
+        measured = junction_angles_at(walk, k)
+        rotated = revisits.rotate_junction(measured, a)
+        # 8.11: entry (a + i) mod deg of the rotated angles is measured angle i.
+        deg = len(measured)
+        assert all(rotated[(a + i) % deg] == measured[i] for i in range(deg))
         if v in mean and len(rotated) > 1:
             want = ref_junction_d2(rotated, mean[v], count[v], 0.1)
             assert revisits.junction_d2(rotated, mean[v], count[v], 0.1) == pytest.approx(want)

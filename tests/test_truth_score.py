@@ -113,12 +113,11 @@ def test_truth_score_follows_the_geometry(seed, steps, likelihood, prior, geomet
     if geometry in ("junction", "all"):
         options["junction_sd"] = 0.05
     noise = dict(edge_noise=0.04, vertex_noise=0.04)
-    initial, sensed = geometry_inputs(
-        walk, odometry="odometry_drift" in options, junctions="junction_sd" in options
-    )
+    initial, sensed = geometry_inputs(walk, options)
     slam = topo_slam.TopoSlam(
         walk.initial_degree, walk.initial_vertex_measurement, **noise, **options, **initial
     )
+    assert sensed is not None
     for (u, degree, z_e, z_v), kw in zip(walk.steps(), sensed):
         slam.step(u, degree, z_e, z_v, **kw)
     key = true_hypothesis(placed.world, walk).key()

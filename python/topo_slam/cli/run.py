@@ -245,30 +245,6 @@ def _noise(args, meta: dict, recommended: dict) -> tuple[dict, dict]:
     return noise, source
 
 
-def _sensed(log, options: dict) -> tuple[dict, list[dict] | None]:
-    """The start's keywords and each step's (``track``'s ``geometry``) for the options
-    that read a log's odometry or junction angles (docs/model.md 8.10, 8.11); a
-    ValueError naming the field when the log lacks it."""
-    odometry = options.get("odometry_drift") is not None
-    junction = options.get("junction_sd") is not None
-    for on, field, needs in (
-        (
-            odometry,
-            log.odometry,
-            "odometry_drift (--odometry-drift) needs the log's 'odometry' and 'distance'",
-        ),
-        (
-            junction,
-            log.junction_angles,
-            "junction_sd (--junction-shape) needs the log's 'junction_angles'",
-        ),
-    ):
-        if on and field is None:
-            raise ValueError(f"{needs} (docs/log-format.md), which it lacks")
-    initial, per_step = geometry_inputs(log, odometry=odometry, junctions=junction)
-    return initial, per_step if initial else None
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``topo-slam run``; returns the exit code (0 ok, 1 error)."""
     prog = f"{PROG} run"
@@ -289,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     options = tracker_options(args, recommended)
     from_log = [k for k in options if k in recommended and k not in given_tracker_flags(args)]
     try:
-        start, sensed = _sensed(log, options)
+        start, sensed = geometry_inputs(log, options)
     except ValueError as exc:
         return fail(prog, f"{args.log}: {exc}")
     try:

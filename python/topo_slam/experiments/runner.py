@@ -218,11 +218,7 @@ def run_tracker(
     if track_truth not in (True, False, "until_lost"):
         raise ValueError("track_truth must be True, False or 'until_lost'")
     n_steps = len(walk) if steps is None else min(int(steps), len(walk))
-    initial, sensed = geometry_inputs(
-        walk,
-        odometry=options.get("odometry_drift") is not None,
-        junctions=options.get("junction_sd") is not None,
-    )
+    initial, sensed = geometry_inputs(walk, options.kwargs())
     slam = topo_slam.TopoSlam(
         walk.initial_degree,
         walk.initial_vertex_measurement,
@@ -278,7 +274,7 @@ def run_tracker(
         before=lambda _k: truth.advance(),
         progress=progress,
         desc=desc,
-        geometry=sensed if initial else None,
+        geometry=sensed,
     )
     tracking_lost = None
     if tracked.stopped is not None:

@@ -24,7 +24,7 @@ from topo_slam.revisits import (
     rotate_junction,
     step_moments,
 )
-from topo_slam.simulation.odometry import junction_offsets
+from topo_slam.simulation.odometry import junction_angles_by_time
 from topo_slam.simulation.walk import Walk
 from topo_slam.simulation.world import World
 
@@ -104,8 +104,7 @@ class _Geometry:
         if self.sd is not None:
             if walk.junction_angles is None:
                 raise ValueError("junction_sd needs the walk's junction angles")
-            offsets = junction_offsets(walk.initial_degree, walk.degrees)
-            self.angles = [walk.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+            self.angles = junction_angles_by_time(walk)
             self.first = {v0: a0}
             self.mean = {v0: np.asarray(self.angles[0], float)}
 

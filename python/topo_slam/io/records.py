@@ -169,9 +169,17 @@ class Record:
         return cls(typed_columns(cols), meta)
 
 
+# Columns a record saved by an earlier release may lack: NaN at every step.
+_NEWER_COLUMNS = ("truth_d2_odometry", "truth_d2_junction")
+
+
 def typed_columns(cols: dict) -> dict[str, np.ndarray]:
     out = {}
+    steps = len(cols.get("step", []))
     for k in COLUMNS:
+        if k not in cols and k in _NEWER_COLUMNS:
+            out[k] = np.full(steps, np.nan)
+            continue
         v = np.asarray(cols.get(k, []))
         if k in _INT_COLUMNS:
             out[k] = v.astype(np.int64)

@@ -61,7 +61,7 @@ from topo_slam.robot.grid import LogOddsGrid
 from topo_slam.robot.measure import _visit_scans
 from topo_slam.robot.recording import Recording, between, compose
 from topo_slam.robot.route import Route, geometry
-from topo_slam.simulation.odometry import junction_offsets
+from topo_slam.simulation.odometry import junction_angles_by_time
 
 __all__ = [
     "GEOMETRY_DEFAULTS",
@@ -456,6 +456,7 @@ def fit_drift(residuals) -> dict:
         "se": None,
         "beyond_16": None,
         "mean_d2": None,
+        "median_d2": None,
     }
     if n < 3:
         return fit
@@ -519,13 +520,13 @@ def _fit_junction(log: MeasurementLog) -> dict:
     tv, ts, angles = log.true_vertices, log.true_slots, log.junction_angles
     if tv is None or ts is None or angles is None:
         raise ValueError("the log needs ground truth and junction angles")
-    offsets = junction_offsets(log.initial_degree, log.degrees)
+    by_time = junction_angles_by_time(log)
     mean: dict[int, np.ndarray] = {}
     count: dict[int, int] = {}
     draws: list[float] = []
     dofs: list[int] = []
     for k, (v, a) in enumerate(zip(tv.tolist(), ts.tolist())):
-        rotated = rotate_junction(angles[offsets[k] : offsets[k + 1]], a)
+        rotated = rotate_junction(by_time[k], a)
         if v in mean:
             if len(rotated) > 1:
                 draws.append(junction_d2(rotated, mean[v], count[v], 1.0))
@@ -541,6 +542,7 @@ def _fit_junction(log: MeasurementLog) -> dict:
         "outlier_weight": None,
         "se": None,
         "beyond_1e-4": None,
+        "mean_d2_per_dof": None,
     }
     if len(q) < 3:
         return fit
@@ -588,10 +590,8 @@ def junction_errors(log: MeasurementLog, gvg: GvgMap, look: float) -> np.ndarray
     tv, ts, angles = log.true_vertices, log.true_slots, log.junction_angles
     if tv is None or ts is None or angles is None:
         raise ValueError("the log needs ground truth and junction angles")
-    offsets = junction_offsets(log.initial_degree, log.degrees)
     out = []
-    for k, (v, a) in enumerate(zip(tv.tolist(), ts.tolist())):
-        measured = angles[offsets[k] : offsets[k + 1]]
+    for v, a, measured in zip(tv.tolist(), ts.tolist(), junction_angles_by_time(log)):
         d = np.roll(graph_directions(gvg, v, look), -a)
         diff = np.cumsum(measured)[:-1] - (d[1:] - d[0]) % TWO_PI
         out.append((diff + math.pi) % TWO_PI - math.pi)

@@ -37,11 +37,7 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
     opts.setdefault("edge_noise", log.meta.get("edge_noise", 0.01))
     opts.setdefault("vertex_noise", log.meta.get("vertex_noise", 0.01))
     revival = opts.get("revival") is not None
-    initial, sensed = geometry_inputs(
-        log,
-        odometry=opts.get("odometry_drift") is not None,
-        junctions=opts.get("junction_sd") is not None,
-    )
+    initial, sensed = geometry_inputs(log, opts)
     t0 = time.perf_counter()
     slam = topo_slam.TopoSlam(log.initial_degree, log.initial_vertex_measurement, **opts, **initial)
     peak = len(slam)
@@ -55,7 +51,8 @@ def track_truth(log: MeasurementLog, *, progress: bool = False, **options) -> di
             with warnings.catch_warnings():
                 # keep_best warns at every cutting step; the total is in the result.
                 warnings.filterwarnings("ignore", "max_hypotheses cut", RuntimeWarning)
-                cut += slam.step(u, degree, z_e, z_v, **sensed[k - 1]).pruned_limit
+                kw = sensed[k - 1] if sensed is not None else {}
+                cut += slam.step(u, degree, z_e, z_v, **kw).pruned_limit
         except (topo_slam.TrackingLost, topo_slam.HypothesisLimitExceeded) as exc:
             stopped = f"step {k}: {type(exc).__name__}: {exc}"
             break

@@ -35,6 +35,7 @@ __all__ = [
     "drawing_of",
     "geometry_inputs",
     "junction_angles_at",
+    "junction_angles_by_time",
     "junction_offsets",
     "simulate_junction_angles",
     "simulate_odometry",
@@ -291,34 +292,43 @@ def simulate_junction_angles(
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def geometry_inputs(steps, *, odometry: bool, junctions: bool) -> tuple[dict, list[dict]]:
-    """The geometry keywords a tracker needs from a ``Walk`` or ``MeasurementLog``: those
-    of ``TopoSlam`` (``initial_odometry``, ``initial_distance``,
-    ``initial_junction_angles``) and of each step (``odometry``, ``distance``,
-    ``junction_angles``), the odometry ones when ``odometry`` (the tracker models the
-    drift, docs/model.md 8.10), the junction ones when ``junctions`` (8.11). Raises
-    ``ValueError`` naming the field the steps lack."""
+def junction_angles_by_time(steps) -> list[np.ndarray]:
+    """The junction angles of a ``Walk`` or ``MeasurementLog`` split by time ``0..K``
+    (``junction_angles_at`` of every time at once)."""
+    if steps.junction_angles is None:
+        raise ValueError("these steps have no junction angles")
+    offsets = junction_offsets(steps.initial_degree, steps.degrees)
+    return [steps.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+
+
+def geometry_inputs(steps, options) -> tuple[dict, list[dict] | None]:
+    """The geometry keywords a tracker with ``options`` (``TopoSlam`` keywords) needs from a
+    ``Walk`` or ``MeasurementLog``: those of ``TopoSlam`` (``initial_odometry``,
+    ``initial_distance``, ``initial_junction_angles``) and of each step (``odometry``,
+    ``distance``, ``junction_angles``; None when the options read neither), the odometry
+    ones with ``odometry_drift`` (docs/model.md 8.10), the junction ones with
+    ``junction_sd`` (8.11). Raises ``ValueError`` naming the option and the fields the
+    steps lack."""
+    odometry = options.get("odometry_drift") is not None
+    junctions = options.get("junction_sd") is not None
+    for on, field, needs in (
+        (odometry, steps.odometry, "odometry_drift needs the log's 'odometry' and 'distance'"),
+        (junctions, steps.junction_angles, "junction_sd needs the log's 'junction_angles'"),
+    ):
+        if on and field is None:
+            raise ValueError(f"{needs} (docs/log-format.md), which these steps lack")
+    if not (odometry or junctions):
+        return {}, None
     initial: dict = {}
     per_step: list[dict] = [{} for _ in range(len(steps))]
     if odometry:
-        if steps.odometry is None:
-            raise ValueError(
-                "odometry_drift needs the odometry and distance of every place; these steps"
-                " have none (simulate with a drift, or turn odometry_drift off)"
-            )
         initial["initial_odometry"] = steps.odometry[0]
         initial["initial_distance"] = float(steps.distance[0])
         for k, kw in enumerate(per_step, start=1):
             kw["odometry"] = steps.odometry[k]
             kw["distance"] = float(steps.distance[k])
     if junctions:
-        if steps.junction_angles is None:
-            raise ValueError(
-                "junction_sd needs the junction angles of every place; these steps have"
-                " none (simulate with a junction sd, or turn junction_sd off)"
-            )
-        offsets = junction_offsets(steps.initial_degree, steps.degrees)
-        angles = [steps.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+        angles = junction_angles_by_time(steps)
         initial["initial_junction_angles"] = angles[0]
         for kw, g in zip(per_step, angles[1:]):
             kw["junction_angles"] = g

@@ -25,7 +25,7 @@ from topo_slam.revisits import (
     rotate_junction,
     step_moments,
 )
-from topo_slam.simulation.odometry import junction_offsets
+from topo_slam.simulation.odometry import junction_angles_by_time
 from topo_slam.simulation.walk import Walk
 from topo_slam.simulation.world import World
 
@@ -156,8 +156,7 @@ class TruthTracker:
         if self._junction_sd is not None:
             if walk.junction_angles is None:
                 raise ValueError("junction_sd needs the walk's junction angles")
-            offsets = junction_offsets(walk.initial_degree, walk.degrees)
-            self._angles = [walk.junction_angles[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+            self._angles = junction_angles_by_time(walk)
             # Per hypothesis vertex: mean angles in the frame of its slot 0 (8.11).
             self._junction_mean = [np.asarray(self._angles[0], dtype=np.float64)]
 
