@@ -331,6 +331,21 @@ def test_without_the_options_the_inputs_are_ignored():
         b.step(*args, **sensed(walk, k))
     assert pickle.dumps(a) == pickle.dumps(b)
     assert b.options["initial_odometry"] is None and b.best().last_visits is None
+    # run ignores them as step does, whatever their values and lengths.
+    c = topo_slam.TopoSlam(
+        walk.initial_degree, walk.initial_vertex_measurement, edge_noise=0.04, vertex_noise=0.04
+    )
+    k = len(walk)
+    c.run(
+        walk.us,
+        walk.degrees,
+        walk.edge_measurements,
+        walk.vertex_measurements,
+        odometry=np.full((k + 1, 3), np.nan),
+        distance=np.zeros(2),
+        junction_angles=[1.0],
+    )
+    assert pickle.dumps(c) == pickle.dumps(a)
 
 
 # --------------------------------------------------------------------------------------
@@ -427,8 +442,8 @@ def test_bad_step_inputs_name_the_argument_and_change_nothing(change, error, mat
     "change, match",
     [
         (dict(odometry=np.zeros((3, 2))), "^odometry must have shape \\(K, 3\\)"),
-        (dict(odometry=np.zeros((2, 3))), "^odometry has 2 rows but us has 3"),
-        (dict(distance=[1.0, 2.0]), "^distance has 2 rows but us has 3"),
+        (dict(odometry=np.zeros((2, 3))), "^odometry: must have one row per step \\(3 rows"),
+        (dict(distance=[1.0, 2.0]), "^distance: must have one row per step \\(3 rows"),
         (dict(distance=[1.0, 3.0, 2.0]), "^distance: row 2 must increase strictly"),
         (dict(junction_angles=[TWO_PI] * 5), "^junction_angles: must hold every step's angles"),
         (dict(junction_angles=None), "^junction_angles: row 0 is needed"),

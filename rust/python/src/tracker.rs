@@ -217,16 +217,6 @@ impl TopoSlam {
             .filter(|o| !o.is_none())
             .map(|o| convert::vector(o, "junction_angles"))
             .transpose()?;
-        for (name, rows) in [("odometry", &odometry), ("distance", &distance)] {
-            if let Some((n, _)) = rows {
-                if *n != us.len() {
-                    return Err(PyValueError::new_err(format!(
-                        "{name} has {n} rows but us has {} entries; pass one per step",
-                        us.len()
-                    )));
-                }
-            }
-        }
         let rows = core::SensedRows {
             odometry: odometry.as_ref().map(|(_, v)| &v[..]),
             distance: distance.as_ref().map(|(_, v)| &v[..]),

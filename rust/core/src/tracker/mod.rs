@@ -295,7 +295,17 @@ impl Tracker {
     ) -> Result<()> {
         let k = us.len();
         let checked = self.check_rows(us, degrees, z_e, z_v)?;
-        let rows = self.sensed_rows(degrees, sensed)?;
+        // Inputs no option reads are ignored, as by `step_sensed`.
+        let (odometry, junctions) = (
+            self.options.odometry_drift.is_some(),
+            self.options.junction_sd.is_some(),
+        );
+        let sensed = SensedRows {
+            odometry: sensed.odometry.filter(|_| odometry),
+            distance: sensed.distance.filter(|_| odometry),
+            junction_angles: sensed.junction_angles.filter(|_| junctions),
+        };
+        let rows = self.sensed_rows(degrees, &sensed)?;
         let Some((d_e, d_v)) = checked else {
             return Ok(());
         };
