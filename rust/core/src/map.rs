@@ -1,6 +1,8 @@
 //! The edge-ordered map (rotation system) of MODEL.md section 1, with its measurement
 //! statistics, as one mutable *working map* that the tree traversal moves between
 //! hypotheses: a node's changes are written with an undo log and taken back on the way up.
+//! Only elements that existed at the last mark are logged: what a node creates is taken
+//! back by restoring the map's sizes.
 //!
 //! Slots are numbered globally: vertex `x` owns slots `offset[x] .. offset[x] + degree[x]`,
 //! local slot `j` being global slot `offset[x] + j`.
@@ -9,9 +11,20 @@
 pub const UNEXPLORED: u32 = u32::MAX;
 #[derive(Clone, Copy, Debug)]
 enum Undo {
-    Vertex { x: u32, count: u32 },
-    Edge { e: u32, count: u32, from_slot: u32 },
-    Slot { s: u32, twin: u32, edge: u32 },
+    Vertex {
+        x: u32,
+        count: u32,
+    },
+    /// An existing edge's first slot never changes: only its statistics are logged.
+    Edge {
+        e: u32,
+        count: u32,
+    },
+    Slot {
+        s: u32,
+        twin: u32,
+        edge: u32,
+    },
 }
 
 /// Sizes of the map, restored as a whole when a node is taken back.
@@ -35,6 +48,9 @@ pub struct Map {
     d_e: usize,
     d_v: usize,
     extent: Extent,
+    /// The sizes at the last mark or rewind: an element at or beyond them was created
+    /// since, after every mark still to be rewound to, so writing it needs no undo entry.
+    base: Extent,
     // per vertex
     degree: Vec<u32>,
     offset: Vec<u32>,
@@ -59,6 +75,7 @@ impl Map {
             d_e,
             d_v,
             extent: Extent::default(),
+            base: Extent::default(),
             degree: Vec::new(),
             offset: Vec::new(),
             vcount: Vec::new(),
@@ -99,6 +116,7 @@ impl Map {
     /// Forget everything (keeps the allocations).
     pub(crate) fn clear(&mut self) {
         self.extent = Extent::default();
+        self.base = Extent::default();
         self.undo.clear();
         self.undo_means.clear();
     }
@@ -171,7 +189,8 @@ impl Map {
         self.from_slot[e as usize]
     }
 
-    pub(crate) fn mark(&self) -> Mark {
+    pub(crate) fn mark(&mut self) -> Mark {
+        self.base = self.extent;
         Mark {
             extent: self.extent,
             undo: self.undo.len(),
@@ -190,17 +209,12 @@ impl Map {
                     self.undo_means.truncate(n);
                     self.vcount[xi] = count;
                 }
-                Undo::Edge {
-                    e,
-                    count,
-                    from_slot,
-                } => {
+                Undo::Edge { e, count } => {
                     let (d, ei) = (self.d_e, e as usize);
                     let n = self.undo_means.len() - d;
                     copy_short(&mut self.emean[ei * d..(ei + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
                     self.ecount[ei] = count;
-                    self.from_slot[ei] = from_slot;
                 }
                 Undo::Slot { s, twin, edge } => {
                     self.twin[s as usize] = twin;
@@ -210,6 +224,7 @@ impl Map {
         }
         debug_assert_eq!(self.undo_means.len(), mark.undo_means);
         self.extent = mark.extent;
+        self.base = mark.extent;
     }
 
     /// Append vertex `x == num_vertices()` with `degree` unexplored slots.
@@ -239,23 +254,24 @@ impl Map {
         self.extent.slots = end as u32;
     }
 
-    /// Set a vertex's statistics, logging the old ones.
+    /// Set a vertex's statistics, logging the old ones of a vertex older than the mark.
     pub(crate) fn set_vertex_stats(&mut self, x: u32, count: u32, mean: &[f64]) {
         let (d, xi) = (self.d_v, x as usize);
-        self.undo.push(Undo::Vertex {
-            x,
-            count: self.vcount[xi],
-        });
-        copy_logged(
-            &mut self.vmean[xi * d..(xi + 1) * d],
-            mean,
-            &mut self.undo_means,
-        );
+        let dst = &mut self.vmean[xi * d..(xi + 1) * d];
+        if x < self.base.vertices {
+            self.undo.push(Undo::Vertex {
+                x,
+                count: self.vcount[xi],
+            });
+            log_short(&mut self.undo_means, dst);
+        }
+        copy_short(dst, mean);
         self.vcount[xi] = count;
     }
 
-    /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones.
-    /// `from_slot` is `UNEXPLORED` for an existing edge, whose first slot stays.
+    /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones
+    /// of an edge older than the mark. `from_slot` is `UNEXPLORED` for an existing edge,
+    /// whose first slot stays.
     pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64]) {
         let (d, ei) = (self.d_e, e as usize);
         if self.ecount.len() <= ei {
@@ -263,16 +279,15 @@ impl Map {
             self.from_slot.resize(ei + 1, 0);
             self.emean.resize((ei + 1) * d, 0.0);
         }
-        self.undo.push(Undo::Edge {
-            e,
-            count: self.ecount[ei],
-            from_slot: self.from_slot[ei],
-        });
-        copy_logged(
-            &mut self.emean[ei * d..(ei + 1) * d],
-            mean,
-            &mut self.undo_means,
-        );
+        let dst = &mut self.emean[ei * d..(ei + 1) * d];
+        if e < self.base.edges {
+            self.undo.push(Undo::Edge {
+                e,
+                count: self.ecount[ei],
+            });
+            log_short(&mut self.undo_means, dst);
+        }
+        copy_short(dst, mean);
         self.ecount[ei] = count;
         if from_slot != UNEXPLORED {
             self.from_slot[ei] = from_slot;
@@ -280,14 +295,17 @@ impl Map {
         self.extent.edges = self.extent.edges.max(e + 1);
     }
 
-    /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents.
+    /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents of a
+    /// slot older than the mark.
     pub(crate) fn set_slot(&mut self, s: u32, twin: u32, edge: u32) {
         let si = s as usize;
-        self.undo.push(Undo::Slot {
-            s,
-            twin: self.twin[si],
-            edge: self.slot_edge[si],
-        });
+        if s < self.base.slots {
+            self.undo.push(Undo::Slot {
+                s,
+                twin: self.twin[si],
+                edge: self.slot_edge[si],
+            });
+        }
         self.twin[si] = twin;
         self.slot_edge[si] = edge;
     }
@@ -306,12 +324,11 @@ pub(crate) fn copy_short(dst: &mut [f64], src: &[f64]) {
     }
 }
 
-/// Overwrite `dst` with `src`, saving the old values in `log`.
+/// Append a short vector to an undo log, element by element (as [`copy_short`]).
 #[inline]
-fn copy_logged(dst: &mut [f64], src: &[f64], log: &mut Vec<f64>) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        log.push(*d);
-        *d = s;
+fn log_short(log: &mut Vec<f64>, src: &[f64]) {
+    for &v in src {
+        log.push(v);
     }
 }
 
