@@ -4,6 +4,10 @@
 //! Only elements that existed at the last mark are logged: what a node creates is taken
 //! back by restoring the map's sizes.
 //!
+//! The map keeps an index of the vertices with unexplored slots, by degree
+//! ([`Map::open_vertices`]), so that enumerating loop closures costs the open vertices of
+//! the measured degree rather than every place closed already.
+//!
 //! Slots are numbered globally: vertex `x` owns slots `offset[x] .. offset[x] + degree[x]`,
 //! local slot `j` being global slot `offset[x] + j`.
 
@@ -67,6 +71,138 @@ pub struct Map {
     // undo log
     undo: Vec<Undo>,
     undo_means: Vec<f64>,
+    open: OpenIndex,
+}
+
+/// Which vertices have unexplored slots and which have each degree, as bitsets over vertex
+/// ids, kept up to date by every slot write (logged or not, and undone). Bits of vertices
+/// beyond the map's extent are stale: iteration masks them and creating a vertex resets
+/// its own.
+#[derive(Clone, Debug, Default)]
+struct OpenIndex {
+    /// Per vertex, its unexplored slots.
+    unexplored: Vec<u32>,
+    /// Bit `x`: vertex `x` has an unexplored slot.
+    open: Vec<u64>,
+    /// Per degree met, bit `x`: vertex `x` has that degree (missing words are 0).
+    by_degree: Vec<(u32, Vec<u64>)>,
+}
+
+impl OpenIndex {
+    fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        heap_bytes(&self.unexplored)
+            + heap_bytes(&self.open)
+            + heap_bytes(&self.by_degree)
+            + self
+                .by_degree
+                .iter()
+                .map(|(_, b)| heap_bytes(b))
+                .sum::<usize>()
+    }
+
+    fn degree_bits(&self, degree: u32) -> Option<&[u64]> {
+        self.by_degree
+            .iter()
+            .find(|(d, _)| *d == degree)
+            .map(|(_, b)| &b[..])
+    }
+
+    /// Vertex `x`, formerly of degree `old` (or never made), is made with `degree` slots,
+    /// all unexplored.
+    fn create(&mut self, x: u32, old: u32, degree: u32) {
+        let (xi, w, bit) = (x as usize, x as usize / 64, 1u64 << (x % 64));
+        if self.unexplored.len() <= xi {
+            self.unexplored.resize(xi + 1, 0);
+            self.open.resize(w + 1, 0);
+        }
+        if let Some((_, b)) = self.by_degree.iter_mut().find(|(d, _)| *d == old) {
+            if let Some(word) = b.get_mut(w) {
+                *word &= !bit;
+            }
+        }
+        let b = match self.by_degree.iter().position(|(d, _)| *d == degree) {
+            Some(i) => &mut self.by_degree[i].1,
+            None => {
+                self.by_degree.push((degree, Vec::new()));
+                &mut self.by_degree.last_mut().expect("just pushed").1
+            }
+        };
+        if b.len() <= w {
+            b.resize(w + 1, 0);
+        }
+        b[w] |= bit;
+        self.unexplored[xi] = degree;
+        self.set_open(x, degree > 0);
+    }
+
+    /// A slot of vertex `x` was explored (`true`) or made unexplored again (`false`).
+    #[inline]
+    fn explored(&mut self, x: u32, explored: bool) {
+        let n = &mut self.unexplored[x as usize];
+        if explored {
+            *n -= 1;
+        } else {
+            *n += 1;
+        }
+        let open = *n > 0;
+        self.set_open(x, open);
+    }
+
+    #[inline]
+    fn set_open(&mut self, x: u32, open: bool) {
+        let (word, bit) = (&mut self.open[x as usize / 64], 1u64 << (x % 64));
+        if open {
+            *word |= bit;
+        } else {
+            *word &= !bit;
+        }
+    }
+}
+
+/// The vertices below `end` set in `open` (and in `degree` when given), in increasing order.
+pub(crate) struct OpenVertices<'a> {
+    open: &'a [u64],
+    degree: Option<&'a [u64]>,
+    end: u32,
+    /// The next word to load, and the bits of the current one not yet yielded.
+    word: usize,
+    bits: u64,
+}
+
+impl OpenVertices<'_> {
+    /// Word `w` of the set, without the bits at or beyond `end`.
+    #[inline]
+    fn load(&self, w: usize) -> u64 {
+        let mut bits = self.open[w];
+        if let Some(d) = self.degree {
+            bits &= d.get(w).copied().unwrap_or(0);
+        }
+        let first = w as u64 * 64;
+        let end = u64::from(self.end);
+        if end < first + 64 {
+            bits &= (1u64 << (end - first)) - 1;
+        }
+        bits
+    }
+}
+
+impl Iterator for OpenVertices<'_> {
+    type Item = u32;
+
+    #[inline]
+    fn next(&mut self) -> Option<u32> {
+        while self.bits == 0 {
+            if self.word as u64 * 64 >= u64::from(self.end) {
+                return None;
+            }
+            self.bits = self.load(self.word);
+            self.word += 1;
+        }
+        let x = (self.word - 1) as u32 * 64 + self.bits.trailing_zeros();
+        self.bits &= self.bits - 1;
+        Some(x)
+    }
 }
 
 impl Map {
@@ -88,6 +224,7 @@ impl Map {
             from_slot: Vec::new(),
             undo: Vec::new(),
             undo_means: Vec::new(),
+            open: OpenIndex::default(),
         }
     }
 
@@ -111,6 +248,7 @@ impl Map {
             + heap_bytes(&self.emean)
             + heap_bytes(&self.undo)
             + heap_bytes(&self.undo_means)
+            + self.open.heap_bytes()
     }
 
     /// Forget everything (keeps the allocations).
@@ -216,10 +354,7 @@ impl Map {
                     self.undo_means.truncate(n);
                     self.ecount[ei] = count;
                 }
-                Undo::Slot { s, twin, edge } => {
-                    self.twin[s as usize] = twin;
-                    self.slot_edge[s as usize] = edge;
-                }
+                Undo::Slot { s, twin, edge } => self.write_slot(s, twin, edge),
             }
         }
         debug_assert_eq!(self.undo_means.len(), mark.undo_means);
@@ -237,6 +372,7 @@ impl Map {
             self.vcount.resize(xi + 1, 0);
             self.vmean.resize((xi + 1) * self.d_v, 0.0);
         }
+        self.open.create(x, self.degree[xi], degree);
         self.degree[xi] = degree;
         self.offset[xi] = off;
         let end = (off + degree) as usize;
@@ -306,8 +442,39 @@ impl Map {
                 edge: self.slot_edge[si],
             });
         }
+        self.write_slot(s, twin, edge);
+    }
+
+    /// Write slot `s`, keeping the index of open vertices.
+    #[inline]
+    fn write_slot(&mut self, s: u32, twin: u32, edge: u32) {
+        let si = s as usize;
+        let was = self.twin[si] != UNEXPLORED;
+        if was != (twin != UNEXPLORED) {
+            self.open.explored(self.owner[si], !was);
+        }
         self.twin[si] = twin;
         self.slot_edge[si] = edge;
+    }
+
+    /// The vertices with an unexplored slot, of `degree` slots when given, in increasing
+    /// order.
+    pub(crate) fn open_vertices(&self, degree: Option<u32>) -> OpenVertices<'_> {
+        let (degree, end) = match degree {
+            None => (None, self.extent.vertices),
+            Some(d) => match self.open.degree_bits(d) {
+                Some(b) => (Some(b), self.extent.vertices),
+                // No vertex of that degree: nothing to yield.
+                None => (None, 0),
+            },
+        };
+        OpenVertices {
+            open: &self.open.open,
+            degree,
+            end,
+            word: 0,
+            bits: 0,
+        }
     }
 }
 
@@ -385,5 +552,70 @@ impl Map {
             edge_counts: self.ecount[..ne as usize].to_vec(),
             edge_means: self.emean[..ne as usize * self.d_e].to_vec(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The open-vertex index answers as a scan of the map does, through vertex creation,
+    /// slot writes logged or not, marks and rewinds (a vertex id reused with another
+    /// degree), and past one word of vertices.
+    #[test]
+    fn open_vertices_match_a_scan_of_the_map() {
+        let mut map = Map::new(1, 1);
+        let mut marks = Vec::new();
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = |n: u32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % u64::from(n)) as u32
+        };
+        let scan = |map: &Map, degree: Option<u32>| -> Vec<u32> {
+            (0..map.num_vertices())
+                .filter(|&x| degree.is_none_or(|d| map.degree(x) == d))
+                .filter(|&x| {
+                    let off = map.offset(x);
+                    (off..off + map.degree(x)).any(|s| map.twin(s) == UNEXPLORED)
+                })
+                .collect()
+        };
+        for _ in 0..4000 {
+            match next(10) {
+                0..=3 if map.num_vertices() < 150 => {
+                    let x = map.num_vertices();
+                    map.push_vertex(x, next(4) + 1);
+                }
+                4..=6 => {
+                    let open: Vec<u32> = (0..map.num_slots())
+                        .filter(|&s| map.twin(s) == UNEXPLORED)
+                        .collect();
+                    if open.len() >= 2 {
+                        let a = open[next(open.len() as u32) as usize];
+                        let b = open[next(open.len() as u32) as usize];
+                        if a != b {
+                            map.set_slot(a, b, 0);
+                            map.set_slot(b, a, 0);
+                        }
+                    }
+                }
+                7 | 8 => marks.push(map.mark()),
+                _ => {
+                    if let Some(m) = marks.pop() {
+                        map.rewind(m);
+                    }
+                }
+            }
+            for degree in [None, Some(1), Some(2), Some(3), Some(4), Some(7)] {
+                let got: Vec<u32> = map.open_vertices(degree).collect();
+                assert_eq!(got, scan(&map, degree), "degree {degree:?}");
+            }
+        }
+        assert!(
+            map.open.unexplored.len() > 64,
+            "the test reaches a second word"
+        );
     }
 }

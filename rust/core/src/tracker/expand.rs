@@ -497,12 +497,11 @@ impl Expansion<'_> {
     /// the arrival prior's compatible open slots.
     fn compatible_closures(&self, map: &Map, at: &Departure) -> u64 {
         let mut n = 0;
-        for x in 0..at.extent.vertices {
-            let dx = map.degree(x);
-            if (x == at.v && !self.options.allow_self_loops) || !self.tests.degree_fits(dx) {
+        for x in map.open_vertices(self.closure_degree()) {
+            if x == at.v && !self.options.allow_self_loops {
                 continue;
             }
-            let off = map.offset(x);
+            let (dx, off) = (map.degree(x), map.offset(x));
             n += (off..off + dx)
                 .filter(|&sa| sa != at.slot && map.twin(sa) == UNEXPLORED)
                 .count() as u64;
@@ -510,8 +509,14 @@ impl Expansion<'_> {
         n
     }
 
+    /// The degree a closure's vertex must have: the measured one when test 1 is on.
+    fn closure_degree(&self) -> Option<u32> {
+        self.options.degree_test.then_some(self.inputs.degree)
+    }
+
     /// The loop closures of a departure onto the unexplored slots of every vertex of the
-    /// measured degree; returns how many it made.
+    /// measured degree, in vertex order (only vertices with unexplored slots are looked
+    /// at); returns how many it made.
     fn closures_onto(
         &self,
         map: &Map,
@@ -530,15 +535,12 @@ impl Expansion<'_> {
         let mut made = 0u64;
         // The departure corner's face, traced when the first closure needs it.
         let mut faces_ready = false;
-        for x in 0..at.extent.vertices {
+        for x in map.open_vertices(self.closure_degree()) {
             if x == v && !opts.allow_self_loops {
                 continue;
             }
-            let dx = map.degree(x);
-            if !tests.degree_fits(dx) {
-                continue;
-            }
-            let off = map.offset(x);
+            let (dx, off) = (map.degree(x), map.offset(x));
+            debug_assert!(tests.degree_fits(dx));
             // The vertex's fit and new mean are shared by all its slots.
             let vc = map.vertex_count(x);
             let mut fit: Option<f64> = None;
