@@ -399,7 +399,7 @@ impl Map {
                 x,
                 count: self.vcount[xi],
             });
-            log_short(&mut self.undo_means, dst);
+            extend_short(&mut self.undo_means, dst);
         }
         copy_short(dst, mean);
         self.vcount[xi] = count;
@@ -421,7 +421,7 @@ impl Map {
                 e,
                 count: self.ecount[ei],
             });
-            log_short(&mut self.undo_means, dst);
+            extend_short(&mut self.undo_means, dst);
         }
         copy_short(dst, mean);
         self.ecount[ei] = count;
@@ -482,20 +482,30 @@ impl Map {
 /// twin `(vertex, slot)`.
 pub type Rotation = Vec<Vec<Option<(u32, u32)>>>;
 
-/// Copy a short vector. Means are short (often one value), so an element loop beats the
-/// call to `memcpy` that a slice copy becomes.
-#[inline]
-pub(crate) fn copy_short(dst: &mut [f64], src: &[f64]) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        *d = s;
+/// Copy a short vector. Means are short (often one value), and a slice copy or an element
+/// loop becomes a call to `memcpy` that costs more than the copy: the shortest lengths are
+/// copied inline.
+#[inline(always)]
+pub(crate) fn copy_short<T: Copy>(dst: &mut [T], src: &[T]) {
+    match (dst, src) {
+        ([d], [s]) => *d = *s,
+        ([d0, d1], [s0, s1]) => (*d0, *d1) = (*s0, *s1),
+        (dst, src) => {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = s;
+            }
+        }
     }
 }
 
-/// Append a short vector to an undo log, element by element (as [`copy_short`]).
-#[inline]
-fn log_short(log: &mut Vec<f64>, src: &[f64]) {
-    for &v in src {
-        log.push(v);
+/// Append a short vector, the shortest lengths inline (as [`copy_short`]).
+#[inline(always)]
+pub(crate) fn extend_short<T: Copy>(v: &mut Vec<T>, src: &[T]) {
+    match *src {
+        [] => {}
+        [a] => v.push(a),
+        [a, b] => v.extend_from_slice(&[a, b]),
+        _ => v.extend_from_slice(src),
     }
 }
 

@@ -11,7 +11,7 @@ use std::collections::HashMap;
 
 use super::Node;
 use crate::arena::shrink_slack;
-use crate::map::{copy_short, Map, UNEXPLORED};
+use crate::map::{copy_short, extend_short, Map, UNEXPLORED};
 
 /// What a node changed relative to its parent, as absolute values: applying it needs no
 /// look at the parent's map.
@@ -511,7 +511,7 @@ impl Delta {
             }
             None => {
                 self.push_vertex(v);
-                self.vertex_means.extend_from_slice(mean);
+                extend_short(&mut self.vertex_means, mean);
             }
         }
     }
@@ -530,24 +530,24 @@ impl Delta {
             }
             None => {
                 self.push_edge(e);
-                self.edge_means.extend_from_slice(mean);
+                extend_short(&mut self.edge_means, mean);
             }
         }
     }
 
     /// Copy `d`'s entries into this (empty) delta.
     pub(super) fn copy_from(&mut self, d: &DeltaRef<'_>) {
-        self.vertices.extend_from_slice(d.vertices);
-        self.vertex_means.extend_from_slice(d.vertex_means);
-        self.slots.extend_from_slice(d.slots);
-        self.edges.extend_from_slice(d.edges);
-        self.edge_means.extend_from_slice(d.edge_means);
+        extend_short(&mut self.vertices, d.vertices);
+        extend_short(&mut self.vertex_means, d.vertex_means);
+        extend_short(&mut self.slots, d.slots);
+        extend_short(&mut self.edges, d.edges);
+        extend_short(&mut self.edge_means, d.edge_means);
     }
 
     /// Fold `later` (written on top of `self`) into `self`: its entries win.
     fn absorb(&mut self, later: &DeltaRef<'_>, d_e: usize, d_v: usize) {
         // Slots are written once along a path, so they never collide.
-        self.slots.extend_from_slice(later.slots);
+        extend_short(&mut self.slots, later.slots);
         if later.len() <= SCAN_LIMIT {
             for (i, v) in later.vertices().enumerate() {
                 let at = self.as_ref().find_vertex(v.x);
@@ -612,11 +612,11 @@ impl Pool {
         ];
         self.ints.extend(counts.map(|c| c as u32));
         self.ints.extend_from_slice(&[means_at, owner]);
-        self.ints.extend_from_slice(d.vertices);
-        self.ints.extend_from_slice(d.slots);
-        self.ints.extend_from_slice(d.edges);
-        self.means.extend_from_slice(d.vertex_means);
-        self.means.extend_from_slice(d.edge_means);
+        extend_short(&mut self.ints, d.vertices);
+        extend_short(&mut self.ints, d.slots);
+        extend_short(&mut self.ints, d.edges);
+        extend_short(&mut self.means, d.vertex_means);
+        extend_short(&mut self.means, d.edge_means);
         Pooled(at)
     }
 
