@@ -620,6 +620,93 @@ impl Pool {
         Pooled(at)
     }
 
+    /// Fold the fresh change `later` (written on top of the delta at `p`) into that delta,
+    /// for node index `owner`: the entries [`Fresh::append_to`] would leave in a copy. A
+    /// move onto a vertex and an edge the delta holds is written in place; anything else
+    /// copies the delta to the end of the pool with the new entries, leaving a hole.
+    pub(super) fn fold_fresh(
+        &mut self,
+        p: Pooled,
+        later: &Fresh<'_>,
+        (d_e, d_v): (usize, usize),
+        owner: usize,
+    ) -> Pooled {
+        let at = p.0 as usize;
+        let h = &self.ints[at..at + HEADER];
+        let (nv, ns, ne, m) = (h[0] as usize, h[1] as usize, h[2] as usize, h[3] as usize);
+        let v0 = at + HEADER;
+        let s0 = v0 + nv * VERTEX;
+        let e0 = s0 + ns * SLOT;
+        let end = e0 + ne * EDGE;
+        let (e, slots) = later.edge_and_slots();
+        let v = later.vertex_entry();
+        // As in `append_to`: only a revisit looks for its entries.
+        let vi = (v.degree == 0)
+            .then(|| {
+                self.ints[v0..s0]
+                    .chunks_exact(VERTEX)
+                    .position(|r| r[0] == v.x)
+            })
+            .flatten();
+        let ei = (e.from_slot == UNEXPLORED)
+            .then(|| {
+                self.ints[e0..end]
+                    .chunks_exact(EDGE)
+                    .position(|r| r[0] == e.e)
+            })
+            .flatten();
+        let me = m + nv * d_v;
+        if let (None, Some(i), Some(j)) = (slots, vi, ei) {
+            self.ints[v0 + i * VERTEX + 3] = v.count;
+            copy_short(&mut self.means[m + i * d_v..m + (i + 1) * d_v], later.vm);
+            self.ints[e0 + j * EDGE + 1] = e.count;
+            copy_short(&mut self.means[me + j * d_e..me + (j + 1) * d_e], later.em);
+            self.ints[at + 4] = owner as u32;
+            return p;
+        }
+        let new_at = u32::try_from(self.ints.len()).expect("more than 2^32 pooled entries");
+        let means_at = u32::try_from(self.means.len()).expect("more than 2^32 pooled means");
+        let counts = [
+            nv + usize::from(vi.is_none()),
+            ns + slots.map_or(0, |s| s.len()),
+            ne + usize::from(ei.is_none()),
+        ];
+        self.ints.extend(counts.map(|c| c as u32));
+        self.ints.extend_from_slice(&[means_at, owner as u32]);
+        let w = self.ints.len();
+        self.ints.extend_from_within(v0..s0);
+        match vi {
+            Some(i) => self.ints[w + i * VERTEX + 3] = v.count,
+            None => self
+                .ints
+                .extend_from_slice(&[v.x, v.degree, v.offset, v.count]),
+        }
+        self.ints.extend_from_within(s0..e0);
+        for s in slots.iter().flatten() {
+            self.ints.extend_from_slice(&[s.s, s.twin, s.edge]);
+        }
+        let w = self.ints.len();
+        self.ints.extend_from_within(e0..end);
+        match ei {
+            Some(j) => self.ints[w + j * EDGE + 1] = e.count,
+            None => self.ints.extend_from_slice(&[e.e, e.count, e.from_slot]),
+        }
+        let w = self.means.len();
+        self.means.extend_from_within(m..me);
+        match vi {
+            Some(i) => copy_short(&mut self.means[w + i * d_v..w + (i + 1) * d_v], later.vm),
+            None => extend_short(&mut self.means, later.vm),
+        }
+        let w = self.means.len();
+        self.means.extend_from_within(me..me + ne * d_e);
+        match ei {
+            Some(j) => copy_short(&mut self.means[w + j * d_e..w + (j + 1) * d_e], later.em),
+            None => extend_short(&mut self.means, later.em),
+        }
+        self.release(p, d_e, d_v);
+        Pooled(new_at)
+    }
+
     /// The sizes of the delta at `at`: ints (with its header) and means.
     fn sizes(&self, at: usize, d_e: usize, d_v: usize) -> (usize, usize) {
         let h = &self.ints[at..at + HEADER];
@@ -787,6 +874,88 @@ mod tests {
                 assert_eq!(fresh.slot(key), d.slot(key), "slot {key}");
                 assert_eq!(fresh.created_owner(key), d.created_owner(key));
             }
+        }
+    }
+
+    /// Folding a fresh change into a pooled delta leaves the entries a copy with the change
+    /// appended holds: in place for a move onto entries the delta has, else in a copy at
+    /// the end of the pool, the old place released.
+    #[test]
+    fn a_fresh_change_folds_into_a_pooled_delta_as_into_a_copy() {
+        let extent = Extent {
+            vertices: 4,
+            edges: 4,
+            slots: 12,
+        };
+        let mut base = Delta::default();
+        for (x, count) in [(1, 2), (2, 5)] {
+            base.push_vertex(VertexEntry {
+                x,
+                degree: 0,
+                offset: 0,
+                count,
+            });
+        }
+        base.push_slot(SlotEntry {
+            s: 0,
+            twin: 4,
+            edge: 0,
+        });
+        base.push_edge(EdgeEntry {
+            e: 1,
+            count: 3,
+            from_slot: UNEXPLORED,
+        });
+        base.set_means(vec![0.25, 0.5], vec![0.75, -1.0]);
+        let (em, vm) = ([2.5, -2.0], [9.0]);
+        let moved = |edge, vertex| {
+            let change = Change::Move {
+                edge,
+                edge_count: 4,
+                vertex_count: 6,
+            };
+            (node(vertex, extent, change), vertex == 2 && edge == 1)
+        };
+        let cases = [
+            moved(1, 2),
+            moved(2, 2),
+            moved(1, 3),
+            (
+                node(3, extent, Change::NewVertex { slot: 5, degree: 3 }),
+                false,
+            ),
+            (
+                node(
+                    1,
+                    extent,
+                    Change::Closure {
+                        slot: 6,
+                        twin: 7,
+                        vertex_count: 3,
+                    },
+                ),
+                false,
+            ),
+        ];
+        for (n, in_place) in cases {
+            let fresh = Fresh::new(&n, &em, &vm);
+            let mut want = Delta::default();
+            want.copy_from(&base.as_ref());
+            fresh.append_to(&mut want);
+            let mut pool = Pool::default();
+            let p = pool.store(&base.as_ref(), Some(0));
+            let q = pool.fold_fresh(p, &fresh, (2, 1), 7);
+            assert_eq!(q.0 == p.0, in_place, "{:?}", n.change);
+            let got = pool.get(q, 2, 1);
+            assert_eq!(entries(&got), entries(&want.as_ref()));
+            assert_eq!(got.vertex_means(), want.vertex_means.as_slice());
+            assert_eq!(got.edge_means(), want.edge_means.as_slice());
+            assert_eq!(pool.ints[q.0 as usize + 4], 7, "the owner");
+            assert_eq!(pool.live_bytes(), {
+                let mut only = Pool::default();
+                only.store(&want.as_ref(), None);
+                only.live_bytes()
+            });
         }
     }
 

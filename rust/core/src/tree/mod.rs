@@ -13,7 +13,7 @@ mod delta;
 pub(crate) use cursor::{Cursor, View};
 pub(crate) use delta::{Change, Delta, DeltaRef, EdgeEntry, SlotEntry, VertexEntry};
 
-use delta::{Entries, Fresh, Pool};
+use delta::{Entries, Fresh, Pool, Pooled};
 
 use crate::arena::{Arena, Id};
 use crate::map::{copy_short, Extent};
@@ -371,6 +371,35 @@ impl Tree {
     /// takes the parent's place with the changes of both.
     fn fold(&mut self, parent: NodeId, child: NodeId) {
         let (d_e, d_v) = (self.d_e, self.d_v);
+        let merged = match (&self.nodes[parent].change, &self.nodes[child].change) {
+            // The common fold, a merged node's one fresh child: straight into the pool.
+            (&Change::Merged(p), c) if !matches!(c, Change::Merged(_)) => {
+                let stride = self.stride();
+                let means = &self.means[child.index() * stride..(child.index() + 1) * stride];
+                let (em, vm) = means.split_at(d_e);
+                let fresh = Fresh::new(&self.nodes[child], em, vm);
+                self.deltas.fold_fresh(p, &fresh, (d_e, d_v), child.index())
+            }
+            _ => self.fold_through_scratch(parent, child),
+        };
+        let merged = Change::Merged(merged);
+        let grandparent = self.nodes[parent].parent;
+        {
+            let c = &mut self.nodes[child];
+            c.change = merged;
+            c.parent = grandparent;
+        }
+        self.nodes[parent].live_children = 0;
+        self.nodes.free(parent);
+        if self.root == parent {
+            self.root = child;
+        }
+    }
+
+    /// Fold `parent`'s and `child`'s entries in the scratch delta and pool the result,
+    /// releasing theirs.
+    fn fold_through_scratch(&mut self, parent: NodeId, child: NodeId) -> Pooled {
+        let (d_e, d_v) = (self.d_e, self.d_v);
         let mut scratch = std::mem::take(&mut self.scratch);
         scratch.clear();
         match self.entries(parent) {
@@ -383,19 +412,9 @@ impl Tree {
                 self.deltas.release(p, d_e, d_v);
             }
         }
-        let merged = Change::Merged(self.deltas.store(&scratch.as_ref(), Some(child.index())));
+        let merged = self.deltas.store(&scratch.as_ref(), Some(child.index()));
         self.scratch = scratch;
-        let grandparent = self.nodes[parent].parent;
-        {
-            let c = &mut self.nodes[child];
-            c.change = merged;
-            c.parent = grandparent;
-        }
-        self.nodes[parent].live_children = 0;
-        self.nodes.free(parent);
-        if self.root == parent {
-            self.root = child;
-        }
+        merged
     }
 
     /// Compact the pool of deltas once it holds many holes.
