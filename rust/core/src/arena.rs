@@ -49,6 +49,26 @@ pub(crate) fn shrink_slack<T>(v: &mut Vec<T>) {
     }
 }
 
+/// Give the allocator's free pages back to the system, after a step that freed much.
+/// glibc keeps what a worker thread frees in that thread's arena, resident though unused
+/// (at 1.36e6 leaves on 2 threads, 0.70 of the resident size was what `memory()` counts;
+/// benches/memory.py); `malloc_trim` returns the free pages of every arena. Elsewhere the
+/// allocator is left alone.
+pub(crate) fn trim_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn malloc_trim(pad: usize) -> std::ffi::c_int;
+        }
+        // SAFETY: glibc's `malloc_trim` takes no pointers and locks each arena it trims,
+        // so any thread may call it at any time; its result (whether memory was returned)
+        // is not needed.
+        unsafe {
+            malloc_trim(0);
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Arena<T> {
     items: Vec<Option<T>>,

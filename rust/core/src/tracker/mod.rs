@@ -36,6 +36,10 @@ pub(crate) use revival::Dormant;
 /// large step's are given back rather than held through the steps after it.
 const KEEP_CHILDREN: usize = 1 << 14;
 
+/// Bytes of children's buffers a parallel step must give back for the allocator's free
+/// memory to be returned to the system (which costs about a walk over the heap).
+const TRIM_AFTER: usize = 16 << 20;
+
 /// What one step did: every count is of children, before and after each test.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StepReport {
@@ -372,8 +376,15 @@ impl Tracker {
     /// tree's tables. What stays is what [`Tracker::memory`] counts.
     fn shrink(&mut self) {
         let stride = self.d_e.unwrap_or(0) + self.layout().width();
+        let mut given_back = 0;
         for shard in &mut self.workers.shards {
+            let before = shard.heap_bytes();
             shard.batch.release(KEEP_CHILDREN, stride);
+            given_back += before - shard.heap_bytes();
+        }
+        // The shards' buffers come from the worker threads' arenas, which keep them.
+        if given_back >= TRIM_AFTER && self.workers.shards.len() > 1 {
+            crate::arena::trim_allocator();
         }
         self.tree.shrink();
         crate::arena::shrink_slack(&mut self.leaves);
