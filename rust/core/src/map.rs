@@ -137,7 +137,7 @@ impl OpenIndex {
     }
 
     /// A slot of vertex `x` was explored (`true`) or made unexplored again (`false`).
-    #[inline]
+    #[inline(always)]
     fn explored(&mut self, x: u32, explored: bool) {
         let n = &mut self.unexplored[x as usize];
         if explored {
@@ -149,7 +149,7 @@ impl OpenIndex {
         self.set_open(x, open);
     }
 
-    #[inline]
+    #[inline(always)]
     fn set_open(&mut self, x: u32, open: bool) {
         let (word, bit) = (&mut self.open[x as usize / 64], 1u64 << (x % 64));
         if open {
@@ -446,7 +446,7 @@ impl Map {
     }
 
     /// Write slot `s`, keeping the index of open vertices.
-    #[inline]
+    #[inline(always)]
     fn write_slot(&mut self, s: u32, twin: u32, edge: u32) {
         let si = s as usize;
         let was = self.twin[si] != UNEXPLORED;
