@@ -108,15 +108,28 @@ impl OpenIndex {
             .map(|(_, b)| &b[..])
     }
 
-    /// Vertex `x`, formerly of degree `old` (or never made), is made with `degree` slots,
-    /// all unexplored.
-    fn create(&mut self, x: u32, old: u32, degree: u32) {
-        let (xi, w, bit) = (x as usize, x as usize / 64, 1u64 << (x % 64));
+    /// Vertex `x`, formerly of degree `old` (`None`: never made), is made with `degree`
+    /// slots, all unexplored.
+    #[inline]
+    fn create(&mut self, x: u32, old: Option<u32>, degree: u32) {
+        let xi = x as usize;
         if self.unexplored.len() <= xi {
             self.unexplored.resize(xi + 1, 0);
-            self.open.resize(w + 1, 0);
+            self.open.resize(xi / 64 + 1, 0);
         }
-        if let Some((_, b)) = self.by_degree.iter_mut().find(|(d, _)| *d == old) {
+        // Made again with its old degree (a sibling's), as most vertices are: its degree
+        // bit is set already.
+        if old != Some(degree) {
+            self.set_degree(x, old, degree);
+        }
+        self.unexplored[xi] = degree;
+        self.set_open(x, degree > 0);
+    }
+
+    /// Move vertex `x`'s bit from degree `old`'s bitset to `degree`'s.
+    fn set_degree(&mut self, x: u32, old: Option<u32>, degree: u32) {
+        let (w, bit) = (x as usize / 64, 1u64 << (x % 64));
+        if let Some((_, b)) = self.by_degree.iter_mut().find(|(d, _)| Some(*d) == old) {
             if let Some(word) = b.get_mut(w) {
                 *word &= !bit;
             }
@@ -132,8 +145,6 @@ impl OpenIndex {
             b.resize(w + 1, 0);
         }
         b[w] |= bit;
-        self.unexplored[xi] = degree;
-        self.set_open(x, degree > 0);
     }
 
     /// A slot of vertex `x` was explored (`true`) or made unexplored again (`false`).
@@ -366,13 +377,14 @@ impl Map {
     pub(crate) fn push_vertex(&mut self, x: u32, degree: u32) {
         debug_assert_eq!(x, self.extent.vertices);
         let (xi, off) = (x as usize, self.extent.slots);
-        if self.degree.len() <= xi {
+        let old = self.degree.get(xi).copied();
+        if old.is_none() {
             self.degree.resize(xi + 1, 0);
             self.offset.resize(xi + 1, 0);
             self.vcount.resize(xi + 1, 0);
             self.vmean.resize((xi + 1) * self.d_v, 0.0);
         }
-        self.open.create(x, self.degree[xi], degree);
+        self.open.create(x, old, degree);
         self.degree[xi] = degree;
         self.offset[xi] = off;
         let end = (off + degree) as usize;
@@ -381,10 +393,13 @@ impl Map {
             self.slot_edge.resize(end, UNEXPLORED);
             self.owner.resize(end, 0);
         }
-        for s in off as usize..end {
-            self.twin[s] = UNEXPLORED;
-            self.slot_edge[s] = UNEXPLORED;
-            self.owner[s] = x;
+        let slots = off as usize..end;
+        let (twin, edge) = (
+            &mut self.twin[slots.clone()],
+            &mut self.slot_edge[slots.clone()],
+        );
+        for ((t, e), o) in twin.iter_mut().zip(edge).zip(&mut self.owner[slots]) {
+            (*t, *e, *o) = (UNEXPLORED, UNEXPLORED, x);
         }
         self.extent.vertices = x + 1;
         self.extent.slots = end as u32;
