@@ -421,14 +421,18 @@ impl Map {
     }
 
     /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones
-    /// of an edge older than the mark. `from_slot` is `UNEXPLORED` for an existing edge,
-    /// whose first slot stays.
+    /// of an edge older than the mark. `from_slot` is `UNEXPLORED` for an existing edge
+    /// (`e < num_edges()`), whose first slot stays.
     pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64]) {
         let (d, ei) = (self.d_e, e as usize);
-        if self.ecount.len() <= ei {
-            self.ecount.resize(ei + 1, 0);
-            self.from_slot.resize(ei + 1, 0);
-            self.emean.resize((ei + 1) * d, 0.0);
+        if from_slot != UNEXPLORED {
+            if self.ecount.len() <= ei {
+                self.ecount.resize(ei + 1, 0);
+                self.from_slot.resize(ei + 1, 0);
+                self.emean.resize((ei + 1) * d, 0.0);
+            }
+            self.from_slot[ei] = from_slot;
+            self.extent.edges = self.extent.edges.max(e + 1);
         }
         let dst = &mut self.emean[ei * d..(ei + 1) * d];
         if e < self.base.edges {
@@ -440,10 +444,6 @@ impl Map {
         }
         copy_short(dst, mean);
         self.ecount[ei] = count;
-        if from_slot != UNEXPLORED {
-            self.from_slot[ei] = from_slot;
-        }
-        self.extent.edges = self.extent.edges.max(e + 1);
     }
 
     /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents of a
