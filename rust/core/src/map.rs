@@ -1,6 +1,12 @@
 //! The edge-ordered map (rotation system) of MODEL.md section 1, with its measurement
 //! statistics, as one mutable *working map* that the tree traversal moves between
 //! hypotheses: a node's changes are written with an undo log and taken back on the way up.
+//! Only elements that existed at the last mark are logged: what a node creates is taken
+//! back by restoring the map's sizes.
+//!
+//! The map keeps an index of the vertices with unexplored slots, by degree
+//! ([`Map::open_vertices`]), so that enumerating loop closures costs the open vertices of
+//! the measured degree rather than every place closed already.
 //!
 //! Slots are numbered globally: vertex `x` owns slots `offset[x] .. offset[x] + degree[x]`,
 //! local slot `j` being global slot `offset[x] + j`.
@@ -9,9 +15,20 @@
 pub const UNEXPLORED: u32 = u32::MAX;
 #[derive(Clone, Copy, Debug)]
 enum Undo {
-    Vertex { x: u32, count: u32 },
-    Edge { e: u32, count: u32, from_slot: u32 },
-    Slot { s: u32, twin: u32, edge: u32 },
+    Vertex {
+        x: u32,
+        count: u32,
+    },
+    /// An existing edge's first slot never changes: only its statistics are logged.
+    Edge {
+        e: u32,
+        count: u32,
+    },
+    Slot {
+        s: u32,
+        twin: u32,
+        edge: u32,
+    },
 }
 
 /// Sizes of the map, restored as a whole when a node is taken back.
@@ -35,6 +52,9 @@ pub struct Map {
     d_e: usize,
     d_v: usize,
     extent: Extent,
+    /// The sizes at the last mark or rewind: an element at or beyond them was created
+    /// since, after every mark still to be rewound to, so writing it needs no undo entry.
+    base: Extent,
     // per vertex
     degree: Vec<u32>,
     offset: Vec<u32>,
@@ -51,6 +71,149 @@ pub struct Map {
     // undo log
     undo: Vec<Undo>,
     undo_means: Vec<f64>,
+    open: OpenIndex,
+}
+
+/// Which vertices have unexplored slots and which have each degree, as bitsets over vertex
+/// ids, kept up to date by every slot write (logged or not, and undone). Bits of vertices
+/// beyond the map's extent are stale: iteration masks them and creating a vertex resets
+/// its own.
+#[derive(Clone, Debug, Default)]
+struct OpenIndex {
+    /// Per vertex, its unexplored slots.
+    unexplored: Vec<u32>,
+    /// Bit `x`: vertex `x` has an unexplored slot.
+    open: Vec<u64>,
+    /// Per degree met, bit `x`: vertex `x` has that degree (missing words are 0).
+    by_degree: Vec<(u32, Vec<u64>)>,
+}
+
+impl OpenIndex {
+    fn heap_bytes(&self) -> usize {
+        use crate::arena::heap_bytes;
+        heap_bytes(&self.unexplored)
+            + heap_bytes(&self.open)
+            + heap_bytes(&self.by_degree)
+            + self
+                .by_degree
+                .iter()
+                .map(|(_, b)| heap_bytes(b))
+                .sum::<usize>()
+    }
+
+    fn degree_bits(&self, degree: u32) -> Option<&[u64]> {
+        self.by_degree
+            .iter()
+            .find(|(d, _)| *d == degree)
+            .map(|(_, b)| &b[..])
+    }
+
+    /// Vertex `x`, formerly of degree `old` (`None`: never made), is made with `degree`
+    /// slots, all unexplored.
+    #[inline]
+    fn create(&mut self, x: u32, old: Option<u32>, degree: u32) {
+        let xi = x as usize;
+        if self.unexplored.len() <= xi {
+            self.unexplored.resize(xi + 1, 0);
+            self.open.resize(xi / 64 + 1, 0);
+        }
+        // Made again with its old degree (a sibling's), as most vertices are: its degree
+        // bit is set already.
+        if old != Some(degree) {
+            self.set_degree(x, old, degree);
+        }
+        self.unexplored[xi] = degree;
+        self.set_open(x, degree > 0);
+    }
+
+    /// Move vertex `x`'s bit from degree `old`'s bitset to `degree`'s.
+    fn set_degree(&mut self, x: u32, old: Option<u32>, degree: u32) {
+        let (w, bit) = (x as usize / 64, 1u64 << (x % 64));
+        if let Some((_, b)) = self.by_degree.iter_mut().find(|(d, _)| Some(*d) == old) {
+            if let Some(word) = b.get_mut(w) {
+                *word &= !bit;
+            }
+        }
+        let b = match self.by_degree.iter().position(|(d, _)| *d == degree) {
+            Some(i) => &mut self.by_degree[i].1,
+            None => {
+                self.by_degree.push((degree, Vec::new()));
+                &mut self.by_degree.last_mut().expect("just pushed").1
+            }
+        };
+        if b.len() <= w {
+            b.resize(w + 1, 0);
+        }
+        b[w] |= bit;
+    }
+
+    /// A slot of vertex `x` was explored (`true`) or made unexplored again (`false`).
+    #[inline(always)]
+    fn explored(&mut self, x: u32, explored: bool) {
+        let n = &mut self.unexplored[x as usize];
+        if explored {
+            *n -= 1;
+        } else {
+            *n += 1;
+        }
+        let open = *n > 0;
+        self.set_open(x, open);
+    }
+
+    #[inline(always)]
+    fn set_open(&mut self, x: u32, open: bool) {
+        let (word, bit) = (&mut self.open[x as usize / 64], 1u64 << (x % 64));
+        if open {
+            *word |= bit;
+        } else {
+            *word &= !bit;
+        }
+    }
+}
+
+/// The vertices below `end` set in `open` (and in `degree` when given), in increasing order.
+pub(crate) struct OpenVertices<'a> {
+    open: &'a [u64],
+    degree: Option<&'a [u64]>,
+    end: u32,
+    /// The next word to load, and the bits of the current one not yet yielded.
+    word: usize,
+    bits: u64,
+}
+
+impl OpenVertices<'_> {
+    /// Word `w` of the set, without the bits at or beyond `end`.
+    #[inline]
+    fn load(&self, w: usize) -> u64 {
+        let mut bits = self.open[w];
+        if let Some(d) = self.degree {
+            bits &= d.get(w).copied().unwrap_or(0);
+        }
+        let first = w as u64 * 64;
+        let end = u64::from(self.end);
+        if end < first + 64 {
+            bits &= (1u64 << (end - first)) - 1;
+        }
+        bits
+    }
+}
+
+impl Iterator for OpenVertices<'_> {
+    type Item = u32;
+
+    #[inline]
+    fn next(&mut self) -> Option<u32> {
+        while self.bits == 0 {
+            if self.word as u64 * 64 >= u64::from(self.end) {
+                return None;
+            }
+            self.bits = self.load(self.word);
+            self.word += 1;
+        }
+        let x = (self.word - 1) as u32 * 64 + self.bits.trailing_zeros();
+        self.bits &= self.bits - 1;
+        Some(x)
+    }
 }
 
 impl Map {
@@ -59,6 +222,7 @@ impl Map {
             d_e,
             d_v,
             extent: Extent::default(),
+            base: Extent::default(),
             degree: Vec::new(),
             offset: Vec::new(),
             vcount: Vec::new(),
@@ -71,6 +235,7 @@ impl Map {
             from_slot: Vec::new(),
             undo: Vec::new(),
             undo_means: Vec::new(),
+            open: OpenIndex::default(),
         }
     }
 
@@ -94,11 +259,13 @@ impl Map {
             + heap_bytes(&self.emean)
             + heap_bytes(&self.undo)
             + heap_bytes(&self.undo_means)
+            + self.open.heap_bytes()
     }
 
     /// Forget everything (keeps the allocations).
     pub(crate) fn clear(&mut self) {
         self.extent = Extent::default();
+        self.base = Extent::default();
         self.undo.clear();
         self.undo_means.clear();
     }
@@ -171,7 +338,8 @@ impl Map {
         self.from_slot[e as usize]
     }
 
-    pub(crate) fn mark(&self) -> Mark {
+    pub(crate) fn mark(&mut self) -> Mark {
+        self.base = self.extent;
         Mark {
             extent: self.extent,
             undo: self.undo.len(),
@@ -190,38 +358,33 @@ impl Map {
                     self.undo_means.truncate(n);
                     self.vcount[xi] = count;
                 }
-                Undo::Edge {
-                    e,
-                    count,
-                    from_slot,
-                } => {
+                Undo::Edge { e, count } => {
                     let (d, ei) = (self.d_e, e as usize);
                     let n = self.undo_means.len() - d;
                     copy_short(&mut self.emean[ei * d..(ei + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
                     self.ecount[ei] = count;
-                    self.from_slot[ei] = from_slot;
                 }
-                Undo::Slot { s, twin, edge } => {
-                    self.twin[s as usize] = twin;
-                    self.slot_edge[s as usize] = edge;
-                }
+                Undo::Slot { s, twin, edge } => self.write_slot(s, twin, edge),
             }
         }
         debug_assert_eq!(self.undo_means.len(), mark.undo_means);
         self.extent = mark.extent;
+        self.base = mark.extent;
     }
 
     /// Append vertex `x == num_vertices()` with `degree` unexplored slots.
     pub(crate) fn push_vertex(&mut self, x: u32, degree: u32) {
         debug_assert_eq!(x, self.extent.vertices);
         let (xi, off) = (x as usize, self.extent.slots);
-        if self.degree.len() <= xi {
+        let old = self.degree.get(xi).copied();
+        if old.is_none() {
             self.degree.resize(xi + 1, 0);
             self.offset.resize(xi + 1, 0);
             self.vcount.resize(xi + 1, 0);
             self.vmean.resize((xi + 1) * self.d_v, 0.0);
         }
+        self.open.create(x, old, degree);
         self.degree[xi] = degree;
         self.offset[xi] = off;
         let end = (off + degree) as usize;
@@ -230,66 +393,103 @@ impl Map {
             self.slot_edge.resize(end, UNEXPLORED);
             self.owner.resize(end, 0);
         }
-        for s in off as usize..end {
-            self.twin[s] = UNEXPLORED;
-            self.slot_edge[s] = UNEXPLORED;
-            self.owner[s] = x;
+        let slots = off as usize..end;
+        let (twin, edge) = (
+            &mut self.twin[slots.clone()],
+            &mut self.slot_edge[slots.clone()],
+        );
+        for ((t, e), o) in twin.iter_mut().zip(edge).zip(&mut self.owner[slots]) {
+            (*t, *e, *o) = (UNEXPLORED, UNEXPLORED, x);
         }
         self.extent.vertices = x + 1;
         self.extent.slots = end as u32;
     }
 
-    /// Set a vertex's statistics, logging the old ones.
+    /// Set a vertex's statistics, logging the old ones of a vertex older than the mark.
     pub(crate) fn set_vertex_stats(&mut self, x: u32, count: u32, mean: &[f64]) {
         let (d, xi) = (self.d_v, x as usize);
-        self.undo.push(Undo::Vertex {
-            x,
-            count: self.vcount[xi],
-        });
-        copy_logged(
-            &mut self.vmean[xi * d..(xi + 1) * d],
-            mean,
-            &mut self.undo_means,
-        );
+        let dst = &mut self.vmean[xi * d..(xi + 1) * d];
+        if x < self.base.vertices {
+            self.undo.push(Undo::Vertex {
+                x,
+                count: self.vcount[xi],
+            });
+            extend_short(&mut self.undo_means, dst);
+        }
+        copy_short(dst, mean);
         self.vcount[xi] = count;
     }
 
-    /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones.
-    /// `from_slot` is `UNEXPLORED` for an existing edge, whose first slot stays.
+    /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones
+    /// of an edge older than the mark. `from_slot` is `UNEXPLORED` for an existing edge
+    /// (`e < num_edges()`), whose first slot stays.
     pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64]) {
         let (d, ei) = (self.d_e, e as usize);
-        if self.ecount.len() <= ei {
-            self.ecount.resize(ei + 1, 0);
-            self.from_slot.resize(ei + 1, 0);
-            self.emean.resize((ei + 1) * d, 0.0);
-        }
-        self.undo.push(Undo::Edge {
-            e,
-            count: self.ecount[ei],
-            from_slot: self.from_slot[ei],
-        });
-        copy_logged(
-            &mut self.emean[ei * d..(ei + 1) * d],
-            mean,
-            &mut self.undo_means,
-        );
-        self.ecount[ei] = count;
         if from_slot != UNEXPLORED {
+            if self.ecount.len() <= ei {
+                self.ecount.resize(ei + 1, 0);
+                self.from_slot.resize(ei + 1, 0);
+                self.emean.resize((ei + 1) * d, 0.0);
+            }
             self.from_slot[ei] = from_slot;
+            self.extent.edges = self.extent.edges.max(e + 1);
         }
-        self.extent.edges = self.extent.edges.max(e + 1);
+        let dst = &mut self.emean[ei * d..(ei + 1) * d];
+        if e < self.base.edges {
+            self.undo.push(Undo::Edge {
+                e,
+                count: self.ecount[ei],
+            });
+            extend_short(&mut self.undo_means, dst);
+        }
+        copy_short(dst, mean);
+        self.ecount[ei] = count;
     }
 
-    /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents.
+    /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents of a
+    /// slot older than the mark.
     pub(crate) fn set_slot(&mut self, s: u32, twin: u32, edge: u32) {
         let si = s as usize;
-        self.undo.push(Undo::Slot {
-            s,
-            twin: self.twin[si],
-            edge: self.slot_edge[si],
-        });
+        if s < self.base.slots {
+            self.undo.push(Undo::Slot {
+                s,
+                twin: self.twin[si],
+                edge: self.slot_edge[si],
+            });
+        }
+        self.write_slot(s, twin, edge);
+    }
+
+    /// Write slot `s`, keeping the index of open vertices.
+    #[inline(always)]
+    fn write_slot(&mut self, s: u32, twin: u32, edge: u32) {
+        let si = s as usize;
+        let was = self.twin[si] != UNEXPLORED;
+        if was != (twin != UNEXPLORED) {
+            self.open.explored(self.owner[si], !was);
+        }
         self.twin[si] = twin;
         self.slot_edge[si] = edge;
+    }
+
+    /// The vertices with an unexplored slot, of `degree` slots when given, in increasing
+    /// order.
+    pub(crate) fn open_vertices(&self, degree: Option<u32>) -> OpenVertices<'_> {
+        let (degree, end) = match degree {
+            None => (None, self.extent.vertices),
+            Some(d) => match self.open.degree_bits(d) {
+                Some(b) => (Some(b), self.extent.vertices),
+                // No vertex of that degree: nothing to yield.
+                None => (None, 0),
+            },
+        };
+        OpenVertices {
+            open: &self.open.open,
+            degree,
+            end,
+            word: 0,
+            bits: 0,
+        }
     }
 }
 
@@ -297,21 +497,30 @@ impl Map {
 /// twin `(vertex, slot)`.
 pub type Rotation = Vec<Vec<Option<(u32, u32)>>>;
 
-/// Copy a short vector. Means are short (often one value), so an element loop beats the
-/// call to `memcpy` that a slice copy becomes.
-#[inline]
-pub(crate) fn copy_short(dst: &mut [f64], src: &[f64]) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        *d = s;
+/// Copy a short vector. Means are short (often one value), and a slice copy or an element
+/// loop becomes a call to `memcpy` that costs more than the copy: the shortest lengths are
+/// copied inline.
+#[inline(always)]
+pub(crate) fn copy_short<T: Copy>(dst: &mut [T], src: &[T]) {
+    match (dst, src) {
+        ([d], [s]) => *d = *s,
+        ([d0, d1], [s0, s1]) => (*d0, *d1) = (*s0, *s1),
+        (dst, src) => {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = s;
+            }
+        }
     }
 }
 
-/// Overwrite `dst` with `src`, saving the old values in `log`.
-#[inline]
-fn copy_logged(dst: &mut [f64], src: &[f64], log: &mut Vec<f64>) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        log.push(*d);
-        *d = s;
+/// Append a short vector, the shortest lengths inline (as [`copy_short`]).
+#[inline(always)]
+pub(crate) fn extend_short<T: Copy>(v: &mut Vec<T>, src: &[T]) {
+    match *src {
+        [] => {}
+        [a] => v.push(a),
+        [a, b] => v.extend_from_slice(&[a, b]),
+        _ => v.extend_from_slice(src),
     }
 }
 
@@ -368,5 +577,70 @@ impl Map {
             edge_counts: self.ecount[..ne as usize].to_vec(),
             edge_means: self.emean[..ne as usize * self.d_e].to_vec(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The open-vertex index answers as a scan of the map does, through vertex creation,
+    /// slot writes logged or not, marks and rewinds (a vertex id reused with another
+    /// degree), and past one word of vertices.
+    #[test]
+    fn open_vertices_match_a_scan_of_the_map() {
+        let mut map = Map::new(1, 1);
+        let mut marks = Vec::new();
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = |n: u32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % u64::from(n)) as u32
+        };
+        let scan = |map: &Map, degree: Option<u32>| -> Vec<u32> {
+            (0..map.num_vertices())
+                .filter(|&x| degree.is_none_or(|d| map.degree(x) == d))
+                .filter(|&x| {
+                    let off = map.offset(x);
+                    (off..off + map.degree(x)).any(|s| map.twin(s) == UNEXPLORED)
+                })
+                .collect()
+        };
+        for _ in 0..4000 {
+            match next(10) {
+                0..=3 if map.num_vertices() < 150 => {
+                    let x = map.num_vertices();
+                    map.push_vertex(x, next(4) + 1);
+                }
+                4..=6 => {
+                    let open: Vec<u32> = (0..map.num_slots())
+                        .filter(|&s| map.twin(s) == UNEXPLORED)
+                        .collect();
+                    if open.len() >= 2 {
+                        let a = open[next(open.len() as u32) as usize];
+                        let b = open[next(open.len() as u32) as usize];
+                        if a != b {
+                            map.set_slot(a, b, 0);
+                            map.set_slot(b, a, 0);
+                        }
+                    }
+                }
+                7 | 8 => marks.push(map.mark()),
+                _ => {
+                    if let Some(m) = marks.pop() {
+                        map.rewind(m);
+                    }
+                }
+            }
+            for degree in [None, Some(1), Some(2), Some(3), Some(4), Some(7)] {
+                let got: Vec<u32> = map.open_vertices(degree).collect();
+                assert_eq!(got, scan(&map, degree), "degree {degree:?}");
+            }
+        }
+        assert!(
+            map.open.unexplored.len() > 64,
+            "the test reaches a second word"
+        );
     }
 }
