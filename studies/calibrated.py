@@ -24,14 +24,12 @@ end, how often it survived, and how each failed run failed:
 from __future__ import annotations
 
 import argparse
-import csv
 import os
-import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from _runs import run_study
 
 from topo_slam import presets
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
@@ -177,16 +175,7 @@ def main() -> None:
         for config in args.configs
         for seed in range(args.seeds or CASES[c].seeds)
     ]
-    t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.workers) as pool:
-        rows = list(pool.map(run_one, jobs))
-    if args.csv:
-        with open(args.csv, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
-    print(table(rows))
-    print(f"\n{len(rows)} runs in {time.perf_counter() - t0:.0f} s on {args.workers} workers")
+    run_study(run_one, jobs, workers=args.workers, csv_path=args.csv, table=table)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from topo_slam.simulation import (
     voronoi_world,
 )
 from topo_slam.simulation.odometry import drawing_of, simulate_odometry
+from topo_slam.simulation.truth import TruthTracker
 
 TWO_PI = 2.0 * math.pi
 
@@ -575,7 +576,8 @@ def test_options_off_ignore_the_inputs():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_true_leaf_scores_odometry_and_shape_along_the_true_states(seed):
     # With the risky tests off the truth is a leaf; its odometry and junction terms are
-    # the sums over its true revisits, computed here from the true states alone.
+    # the sums over its true revisits, computed here from the true states alone, and
+    # step by step what TruthTracker's distances say.
     placed = default_placed_world()
     drift, sd = (0.05, 0.02), 0.05
     walk = make_walk(
@@ -598,6 +600,10 @@ def test_true_leaf_scores_odometry_and_shape_along_the_true_states(seed):
         initial_odometry=walk.odometry[0],
         initial_junction_angles=junction_angles_at(walk, 0),
     )
+    # The truth's distances as the experiments' runner follows them (TruthTracker): per
+    # step the true leaf gains -(d2_o + d2_J) / 2 on a revisit, nothing on a new place.
+    follower = TruthTracker(placed.world, walk, **NOISE, odometry_drift=drift, junction_sd=sd)
+    gain = 0.0
     for k, (u, deg, ze, zv) in enumerate(walk.steps(), start=1):
         plain.step(u, deg, ze, zv)
         ref.step(
@@ -609,6 +615,16 @@ def test_true_leaf_scores_odometry_and_shape_along_the_true_states(seed):
             distance=walk.distance[k],
             junction_angles=junction_angles_at(walk, k),
         )
+        follower.advance()
+        key = true_hypothesis(placed.world, walk, k).key()
+        (now,) = [h.log_likelihood for h in ref.leaves if h.key() == key]
+        (now0,) = [h.log_likelihood for h in plain.leaves if h.key() == key]
+        step_gain, gain = now - now0 - gain, now - now0
+        if math.isnan(follower.d2_odometry):
+            assert math.isnan(follower.d2_junction) and step_gain == 0.0
+        else:
+            want = -0.5 * (follower.d2_odometry + follower.d2_junction)
+            assert step_gain == pytest.approx(want, rel=1e-9, abs=1e-12)
     th = true_hypothesis(placed.world, walk)
     (truth,) = [h for h in ref.leaves if h.key() == th.key()]
     (truth0,) = [h for h in plain.leaves if h.key() == th.key()]
