@@ -14,6 +14,22 @@ import math
 
 import numpy as np
 
+from tests.reference_geometry import (
+    GeometryRecord,
+    StepInputs,
+    as_vector,
+    copy_geometry,
+    geometry_record,
+    junction_d2,
+    junction_log_det,
+    junction_new_log_density,
+    layout_term,
+    new_place_log_density,
+    odometry_residual,
+    rotate_junction,
+)
+from tests.reference_planarity import is_planar
+
 
 class TrackingLost(RuntimeError):
     """No leaf survives a step (and revival, if on, could not save it); the Reference,
@@ -35,11 +51,6 @@ def noise_matrix(noise, dim):
     return a.copy()
 
 
-def as_vector(z):
-    """A measurement (float or 1-D sequence) as a 1-D float array."""
-    return np.atleast_1d(np.asarray(z, dtype=float)).astype(float).copy()
-
-
 def mahalanobis2(z, mu, count, noise):
     """MODEL §4.2 / Eq. 5: d^2 = (z - mu)^T C^-1 (z - mu), with C = (1 + 1/M) R."""
     r = z - mu
@@ -58,55 +69,6 @@ def gaussian_logpdf(z, mean, cov):
     """log N(z; mean, cov) = -1/2 r^T cov^-1 r - 1/2 log det(2 pi cov), r = z - mean."""
     r = z - mean
     return -0.5 * float(r @ np.linalg.solve(cov, r)) - 0.5 * log_det_2pi(cov)
-
-
-def is_planar(slots):
-    """MODEL §4.3, the FULL check of an explored rotation system.
-
-    ``slots[x][s]`` is None (unexplored, a pendant stub that only keeps its place in the
-    cyclic order) or the twin ``(w, t)``. Faces are the orbits of
-    ``phi(x, s) = (w, succ_w(t))`` over explored half-edges, where ``(w, t)`` is the twin
-    of ``(x, s)`` and ``succ_w(t)`` is the next explored slot after ``t`` in increasing
-    cyclic order at ``w`` (``t`` itself if it is the only one). The map is connected, so it
-    is planar iff ``V - E + F == 2``, V counting vertices with at least one explored slot.
-    """
-    half_edges = []
-    for x in range(len(slots)):
-        for s in range(len(slots[x])):
-            if slots[x][s] is not None:
-                half_edges.append((x, s))
-    if not half_edges:
-        return True
-
-    def succ(w, t):
-        d = len(slots[w])
-        for i in range(1, d + 1):
-            c = (t + i) % d
-            if slots[w][c] is not None:
-                return c
-        raise AssertionError("unreachable: slot t itself is explored")
-
-    def phi(x, s):
-        w, t = slots[x][s]
-        return (w, succ(w, t))
-
-    seen = set()
-    faces = 0
-    for h in half_edges:
-        if h in seen:
-            continue
-        faces += 1
-        cur = h
-        while cur not in seen:
-            seen.add(cur)
-            cur = phi(*cur)
-
-    vertices = 0
-    for x in range(len(slots)):
-        if any(slot is not None for slot in slots[x]):
-            vertices += 1
-    edges = len(half_edges) // 2
-    return vertices - edges + faces == 2
 
 
 class RefHypothesis:
@@ -1010,150 +972,3 @@ class Reference:
                     increments.append(inc)
                     child.junction_means[old_vertex] = mu + (rotated - mu) / (count + 1)
         return increments, d2s
-
-
-# --------------------------------------------------------------------------------------
-# Odometry and junction shape (docs/model.md 8.10, 8.11), written from the model page
-# --------------------------------------------------------------------------------------
-
-TWO_PI = 2.0 * math.pi
-
-
-class StepInputs(tuple):
-    """A history entry ``(u, degree, z_e, z_v)`` that also carries the step's geometry
-    record (``geometry``; None for entries made by hand)."""
-
-    geometry = None
-
-
-class GeometryRecord:
-    """What the robot sensed beyond the paper at one time (8.10, 8.11): its odometry
-    position (2,) and heading, the distance counter, the path moments S1 (2,) and S2
-    (2, 2) of the odometry path since time 0 (each step a straight chord), and the
-    junction angles (deg,). Fields the robot did not report are None."""
-
-    def __init__(self, position=None, heading=None, distance=None, s1=None, s2=None, gaps=None):
-        self.position = position
-        self.heading = heading
-        self.distance = distance
-        self.s1 = s1
-        self.s2 = s2
-        self.gaps = gaps
-
-
-def geometry_record(previous, degree, odometry, distance, junction_angles):
-    """The record of a time from its inputs and the previous time's record (None for the
-    start). 8.10: the step's chord from a = previous position to b = this one, driven for
-    l = distance - previous distance, adds l (a + b) / 2 to S1 and
-    l ((a a^T + b b^T) / 3 + (a b^T + b a^T) / 6) to S2."""
-    record = GeometryRecord()
-    if odometry is not None:
-        pose = as_vector(odometry)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
-            raise ValueError("odometry must be a finite pose (x, y, theta)")
-        if distance is None:
-            raise ValueError("distance must be given with odometry")
-        s = float(distance)
-        if not math.isfinite(s):
-            raise ValueError("distance must be finite")
-        record.position, record.heading, record.distance = pose[:2].copy(), float(pose[2]), s
-        if previous is None:
-            record.s1, record.s2 = np.zeros(2), np.zeros((2, 2))
-        else:
-            if previous.position is None:
-                raise ValueError("odometry must be given from the start on")
-            length = s - previous.distance
-            if not length > 0:
-                raise ValueError(f"distance must increase strictly, got {s!r}")
-            a, b = previous.position, record.position
-            record.s1 = previous.s1 + length * (a + b) / 2.0
-            record.s2 = previous.s2 + length * (
-                (np.outer(a, a) + np.outer(b, b)) / 3.0 + (np.outer(a, b) + np.outer(b, a)) / 6.0
-            )
-    if junction_angles is not None:
-        gaps = as_vector(junction_angles)
-        if len(gaps) != degree or not np.all(np.isfinite(gaps)):
-            raise ValueError(f"junction_angles must be {degree} finite angles")
-        if abs(float(gaps.sum()) - TWO_PI) > 1e-6:
-            raise ValueError("junction_angles must sum to 2 pi")
-        record.gaps = gaps
-    return record
-
-
-def copy_geometry(source, clone):
-    """RefHypothesis.copy: the geometry statistics are owned copies too."""
-    if source.last_visit is not None:
-        clone.last_visit = list(source.last_visit)
-    if source.junction_means is not None:
-        clone.junction_means = [m.copy() for m in source.junction_means]
-
-
-def odometry_residual(then, now, drift):
-    """8.10: the residual r = p_k - p_j of a revisit at time k (``now``) of a place last
-    visited at time j (``then``) and its covariance
-    Sigma = sigma_t^2 D I + sigma_theta^2 (tr(M) I - M), D the distance driven between,
-    M = dS2 - dS1 c^T - c dS1^T + D c c^T the second moment of the path about c = p_j."""
-    sigma_t, sigma_theta = drift
-    d = now.distance - then.distance
-    c = then.position
-    ds1 = now.s1 - then.s1
-    m = now.s2 - then.s2 - np.outer(ds1, c) - np.outer(c, ds1) + d * np.outer(c, c)
-    cov = sigma_t**2 * d * np.eye(2) + sigma_theta**2 * (np.trace(m) * np.eye(2) - m)
-    return now.position - then.position, cov
-
-
-def odometry_d2(then, now, drift):
-    """8.10: the squared Mahalanobis distance r^T Sigma^-1 r of a revisit (chi^2_2)."""
-    r, cov = odometry_residual(then, now, drift)
-    return float(r @ np.linalg.solve(cov, r))
-
-
-def layout_term(then, now, drift, radius, outliers=None):
-    """8.10, layout: log(1 - h(1)), h(c) = rho^2 / sqrt(det S) exp(-1/2 r^T S^-1 r),
-    S = c Sigma + rho^2 I, for a new place at ``now`` and a known place last visited at
-    ``then``. With outliers ``(w, s)`` (8.12) the drift is the mixture, and the hole is
-    (1 - w) h(1) + w h(s^2)."""
-    r, cov = odometry_residual(then, now, drift)
-
-    def hole(scale):
-        s = scale * cov + radius**2 * np.eye(2)
-        q = float(r @ np.linalg.solve(s, r))
-        return radius**2 / math.sqrt(np.linalg.det(s)) * math.exp(-0.5 * q)
-
-    if outliers is None:
-        return math.log1p(-hole(1.0))
-    w, scale = outliers
-    return math.log1p(-((1.0 - w) * hole(1.0) + w * hole(scale**2)))
-
-
-def new_place_log_density(previous, now):
-    """8.10, predictive: a new place lies uniformly in the disc the step's corridor can
-    reach, log(1 / (pi l^2)), l the distance driven in the step."""
-    length = now.distance - previous.distance
-    return -math.log(math.pi * length**2)
-
-
-def rotate_junction(gaps, slot):
-    """8.11: angles measured on arrival by slot a, in the frame of slot 0: entry
-    (a + i) mod deg is measured angle i."""
-    return np.roll(gaps, slot)
-
-
-def junction_d2(rotated, mean, count, sd):
-    """8.11: d^2 = sum_i (e_i - mean(e))^2 / ((1 + 1/M) sd^2), e_i the cumulative sum of
-    the residual angles before slot i (e_0 = 0): chi^2 with deg - 1 degrees of freedom."""
-    r = rotated - mean
-    e = np.concatenate([[0.0], np.cumsum(r)[:-1]])
-    return float(np.sum((e - e.mean()) ** 2) / ((1.0 + 1.0 / count) * sd**2))
-
-
-def junction_log_det(deg, count, sd):
-    """8.11, predictive: log det(2 pi C) of the deg - 1 relative directions,
-    C = (1 + 1/M) sd^2 (I + 1 1^T), det(I + 1 1^T) = deg."""
-    return (deg - 1) * math.log(TWO_PI * (1.0 + 1.0 / count) * sd**2) + math.log(deg)
-
-
-def junction_new_log_density(deg):
-    """8.11, predictive: the deg - 1 ordered relative directions of a new place uniform on
-    their simplex: log((deg - 1)!) - (deg - 1) log(2 pi)."""
-    return math.lgamma(deg) - (deg - 1) * math.log(TWO_PI)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from tests.reference import (
-    Reference,
+from tests.reference import Reference
+from tests.reference_geometry import (
     geometry_record,
     junction_d2,
     layout_term,

@@ -14,8 +14,9 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import topo_slam
-from tests.reference import Reference, geometry_record, odometry_d2
+from tests.reference import Reference
 from tests.reference import TrackingLost as RefTrackingLost
+from tests.reference_geometry import geometry_record, odometry_d2
 from tests.test_engine_vs_reference import COUNTS, MAX_LEAVES, assert_same_leaves, identity
 from topo_slam import simulation
 from topo_slam.simulation import junction_angles_at, random_walk, voronoi_world

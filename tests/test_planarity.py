@@ -25,7 +25,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import topo_slam
-from tests.reference import is_planar as ref_is_planar
+from tests.reference_planarity import is_planar as ref_is_planar
 from topo_slam.simulation import (
     random_planar_world,
     random_walk,

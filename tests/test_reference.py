@@ -18,9 +18,9 @@ from tests.reference import (
     Reference,
     RefHypothesis,
     TrackingLost,
-    is_planar,
     noise_matrix,
 )
+from tests.reference_planarity import is_planar
 from topo_slam.simulation import (
     random_planar_world,
     random_walk,

@@ -30,9 +30,9 @@ pytest.importorskip("yaml")
 
 from scipy import stats  # noqa: E402
 
-from tests.reference import geometry_record  # noqa: E402
-from tests.reference import junction_d2 as ref_junction_d2  # noqa: E402
-from tests.reference import odometry_d2 as ref_odometry_d2  # noqa: E402
+from tests.reference_geometry import geometry_record  # noqa: E402
+from tests.reference_geometry import junction_d2 as ref_junction_d2  # noqa: E402
+from tests.reference_geometry import odometry_d2 as ref_odometry_d2  # noqa: E402
 from tests.test_robot_logs import DRIVE, FR101, LOGS, needs_logs, t_recording  # noqa: E402
 from topo_slam import logs, maps, revisits  # noqa: E402
 from topo_slam.robot import geometry as geo  # noqa: E402
