@@ -29,7 +29,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from _runs import run_study
+from _runs import outcome_cells, run_study
 
 from topo_slam import presets
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
@@ -148,15 +148,10 @@ def table(rows: list[dict]) -> str:
     ]
     for case, config in keys:
         rs = [r for r in rows if r["case"] == case and r["config"] == config]
-        n = len(rs)
-        peaks = [r["peak_leaves"] for r in rs]
-        search = sum(r["failure"] == "search" for r in rs)
-        model = sum(r["failure"] == "model" for r in rs)
-        seconds = np.median([r["wall_time"] for r in rs])
+        c = outcome_cells(rs, "wall_time")
         out.append(
-            f"| {case} | {config} | {sum(r['best_is_truth'] for r in rs)}/{n} "
-            f"| {sum(r['truth_survived'] for r in rs)}/{n} | {search} | {model} "
-            f"| {int(np.median(peaks))} / {max(peaks)} | {seconds:.2f} |"
+            f"| {case} | {config} | {c['best']} | {c['survived']} | {c['search']} | {c['model']}"
+            f" | {c['peaks']} | {c['seconds']} |"
         )
     return "\n".join(out)
 

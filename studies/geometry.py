@@ -35,7 +35,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from _runs import run_study
+from _runs import outcome_cells, run_study
 
 from topo_slam import presets
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
@@ -164,21 +164,16 @@ def table(rows: list[dict]) -> str:
             for r in rows
             if (r["case"], r["drift"], r["base"], r["geometry"]) == (case, drift, base, geometry)
         ]
-        n = len(rs)
-        peaks = [r["peak_leaves"] for r in rs]
         lost: dict[str, int] = {}
         for r in rs:
             if r["truth_lost_by"]:
                 lost[r["truth_lost_by"]] = lost.get(r["truth_lost_by"], 0) + 1
         by = ", ".join(f"{k} {v}" for k, v in sorted(lost.items())) or "-"
-        seconds = np.median([r["engine_time"] for r in rs])
-        search = sum(r["failure"] == "search" for r in rs)
-        model = sum(r["failure"] == "model" for r in rs)
+        c = outcome_cells(rs, "engine_time")
         out.append(
             f"| {case} | {base} | {drift if drift != '' else '-'} | {geometry}"
-            f" | {sum(r['best_is_truth'] for r in rs)}/{n}"
-            f" | {sum(r['truth_survived'] for r in rs)}/{n} | {by} | {search} / {model}"
-            f" | {int(np.median(peaks))} / {max(peaks)} | {seconds:.2f} |"
+            f" | {c['best']} | {c['survived']} | {by} | {c['search']} / {c['model']}"
+            f" | {c['peaks']} | {c['seconds']} |"
         )
     return "\n".join(out)
 

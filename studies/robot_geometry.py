@@ -133,6 +133,14 @@ def engine_rows(name: str, log) -> list[str]:
     return rows
 
 
+def _table(header: str, rows: list[str]) -> None:
+    """A markdown table: ``header``, its rule, ``rows``; a blank line before it."""
+    print()
+    print(header)
+    print("|---" * (header.count("|") - 1) + "|")
+    print("\n".join(rows))
+
+
 def main(argv=None) -> int:
     here = Path(__file__).resolve().parents[1]
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -190,37 +198,30 @@ def main(argv=None) -> int:
                 f" {res['peak']} | {res['stopped'] or '-'} | {res['seconds']:.0f} s |"
             )
             print(f"{name} {label}: {res}", file=sys.stderr)
-    print(
+    _table(
         "| log | odometry revisits | sigma_t (m/sqrt(m)) | sigma_theta (rad/sqrt(m)) |"
         " outlier weight | median d2_o | d2_o > 16 | junction revisits | sigma_J (rad) |"
-        " outlier weight | mean d2_J / dof | d2_J > chi2 1e-4 |"
+        " outlier weight | mean d2_J / dof | d2_J > chi2 1e-4 |",
+        fits,
     )
-    print("|---" * 12 + "|")
-    print("\n".join(fits))
-    print()
-    print(
+    _table(
         "| log | times | directions | median error vs graph (rad) | 90th percentile |"
         " expected median, 0.674 sqrt(2) sigma_J | ratio | fallbacks | order mismatches |"
-        " arrival offset median (m) | time |"
+        " arrival offset median (m) | time |",
+        checks,
     )
-    print("|---" * 11 + "|")
-    print("\n".join(checks))
     if engine:
-        print()
-        print(
+        _table(
             "| log | geometry terms | steps tracked | truth a leaf at the end |"
-            " truth lost at step | final rank | peak leaves | cut by the limit | time |"
+            " truth lost at step | final rank | peak leaves | cut by the limit | time |",
+            engine,
         )
-        print("|---" * 9 + "|")
-        print("\n".join(engine))
     if tracks:
-        print()
-        print(
+        _table(
             "| log | geometry terms | steps | truth lost at step | final rank | peak leaves |"
-            " stopped | time |"
+            " stopped | time |",
+            tracks,
         )
-        print("|---" * 8 + "|")
-        print("\n".join(tracks))
     return 0
 
 
