@@ -91,6 +91,21 @@ impl Layout {
         self.visit.then(|| stats[self.d_v] as usize)
     }
 
+    /// The last visit as stored, checked: `usize::MAX` (later than any step) for a value no
+    /// step writes (negative, fractional, not finite), which the plain cast of
+    /// [`Layout::last_visit`] would saturate into a valid-looking time. For what leaves the
+    /// engine (hypotheses, a checkpoint's checks), not the scoring's hot path.
+    pub fn recorded_visit(&self, stats: &[f64]) -> Option<usize> {
+        self.visit.then(|| {
+            let j = stats[self.d_v];
+            if j >= 0.0 && j.fract() == 0.0 && j < usize::MAX as f64 {
+                j as usize
+            } else {
+                usize::MAX
+            }
+        })
+    }
+
     /// The junction means (all `JUNCTION_DEGREE_LIMIT` of them, padding included).
     pub fn junction_means<'s>(&self, stats: &'s [f64]) -> Option<&'s [f64]> {
         let start = self.d_v + usize::from(self.visit);

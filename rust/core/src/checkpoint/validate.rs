@@ -210,6 +210,54 @@ mod tests {
         assert!(err.to_string().contains("distance: must increase"), "{err}");
     }
 
+    /// A checkpoint whose checksum is right but whose last visit of a place is no time a
+    /// step writes (negative, fractional, not finite, after the last step) is refused: a
+    /// saturating cast must not turn it into a valid-looking one (found in review).
+    #[test]
+    fn a_last_visit_no_step_writes_is_refused() {
+        use crate::checkpoint::seal_as;
+        use crate::scoring::{NewPlace, Prior};
+        use crate::Sensed;
+        // Values chosen so that the new place's last visit, 1.0, is the payload's only 1.0.
+        let noise = || Noise::isotropic("n", 0.9).unwrap();
+        let options = Options {
+            odometry_drift: Some((0.1, 0.02)),
+            prior: Prior::Arrival {
+                new_place: NewPlace::Learned { a: 2.0, b: 3.0 },
+            },
+            ..Options::new(noise(), noise())
+        };
+        let start = Sensed {
+            odometry: Some([0.0; 3]),
+            distance: None,
+            junction_angles: None,
+        };
+        let mut t = Tracker::with_start(3, &[0.3], &start, options).unwrap();
+        let step = Sensed {
+            odometry: Some([2.5, 0.0, 0.0]),
+            distance: Some(2.5),
+            junction_angles: None,
+        };
+        t.step_sensed(0, 1, &[0.7], &[0.2], &step, &mut || false)
+            .unwrap();
+        let bytes = t.to_bytes();
+        let (version, payload) = (4, bytes[24..bytes.len() - 8].to_vec());
+        let one = 1.0f64.to_le_bytes();
+        let at: Vec<usize> = (0..payload.len() - 7)
+            .filter(|&i| payload[i..i + 8] == one)
+            .collect();
+        assert_eq!(at.len(), 1, "the last visit is the payload's only 1.0");
+        assert!(Tracker::from_bytes(&seal_as(payload.clone(), version), 1).is_ok());
+        for bad in [0.5, -1.0, f64::NAN, f64::INFINITY, 2.0] {
+            let mut damaged = payload.clone();
+            damaged[at[0]..at[0] + 8].copy_from_slice(&bad.to_le_bytes());
+            let err = Tracker::from_bytes(&seal_as(damaged, version), 1)
+                .err()
+                .unwrap_or_else(|| panic!("last visit {bad} accepted"));
+            assert!(err.to_string().contains("checkpoint"), "{err}");
+        }
+    }
+
     /// A checkpoint whose checksum is right but whose leaf records a larger map than its
     /// changes build (found in review: the next step indexed past the map) is refused.
     #[test]

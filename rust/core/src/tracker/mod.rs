@@ -563,9 +563,11 @@ impl Tracker {
             let stats = std::mem::take(&mut map.vertex_means);
             let rows = stats.chunks(layout.width());
             map.vertex_means = rows.clone().flat_map(|r| &r[..self.d_v]).copied().collect();
-            last_visits = layout
-                .visit
-                .then(|| rows.clone().filter_map(|r| layout.last_visit(r)).collect());
+            last_visits = layout.visit.then(|| {
+                rows.clone()
+                    .filter_map(|r| layout.recorded_visit(r))
+                    .collect()
+            });
             junction_means = layout.junction.then(|| {
                 rows.zip(&map.slots)
                     .map(|(r, slots)| {
