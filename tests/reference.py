@@ -18,8 +18,11 @@ from tests.reference_geometry import (
     GeometryRecord,
     StepInputs,
     as_vector,
+    check_geometry_options,
     copy_geometry,
     geometry_record,
+    heading_filter,
+    heading_measurement_variance,
     junction_d2,
     junction_log_det,
     junction_new_log_density,
@@ -27,6 +30,8 @@ from tests.reference_geometry import (
     new_place_log_density,
     odometry_residual,
     rotate_junction,
+    slot_zero_direction,
+    wrap,
 )
 from tests.reference_planarity import is_planar
 
@@ -107,10 +112,12 @@ class RefHypothesis:
         # The log-likelihood of the leaf this one was expanded from (set by a pass; not
         # copied): the collapse test reads it (BEYOND, "Revival when the fit collapses").
         self.parent_log_likelihood = None
-        # docs/model.md 8.10 / 8.11, None when off: per vertex the step of its last visit,
-        # and its mean junction angles in the frame of its slot 0.
+        # docs/model.md 8.10 / 8.11 / 8.13, None when off: per vertex the step of its last
+        # visit, its mean junction angles in the frame of its slot 0, and its slot 0's
+        # filtered direction in the odometry frame with its variance, (mh, P).
         self.last_visit = None
         self.junction_means = None
+        self.heading = None
 
     @property
     def degrees(self):
@@ -226,7 +233,9 @@ class Reference:
     - ``odometry_drift=(sigma_t, sigma_theta)``, ``layout_radius=rho`` and
       ``junction_sd=sd`` (docs/model.md 8.10, 8.11): odometry revisits, the layout of new
       places and junction shape, from ``initial_odometry``/``initial_distance``/
-      ``initial_junction_angles`` and ``step(..., odometry=, distance=, junction_angles=)``.
+      ``initial_junction_angles`` and ``step(..., odometry=, distance=, junction_angles=)``;
+      ``heading=True`` (8.13, needs both with a heading drift > 0): the heading of every
+      place's slot 0, filtered per vertex.
     """
 
     def __init__(
@@ -257,6 +266,7 @@ class Reference:
         odometry_drift=None,
         layout_radius=None,
         junction_sd=None,
+        heading=False,
         initial_odometry=None,
         initial_distance=0.0,
         initial_junction_angles=None,
@@ -344,9 +354,7 @@ class Reference:
         )
         self.leaves = [root]
         self._init_geometry(
-            odometry_drift,
-            layout_radius,
-            junction_sd,
+            check_geometry_options(odometry_drift, layout_radius, junction_sd, heading),
             initial_degree,
             initial_odometry,
             initial_distance,
@@ -860,33 +868,15 @@ class Reference:
 
     def _init_geometry(
         self,
-        odometry_drift,
-        layout_radius,
-        junction_sd,
+        options,
         initial_degree,
         initial_odometry,
         initial_distance,
         initial_junction_angles,
     ):
-        """Check the geometry options and the start's inputs; give the root its last visit
-        (step 0) and junction angles."""
-        if odometry_drift is not None:
-            sigma_t, sigma_theta = (float(v) for v in odometry_drift)
-            if not (math.isfinite(sigma_t) and sigma_t > 0):
-                raise ValueError(f"odometry_drift translation must be > 0, got {sigma_t!r}")
-            if not (math.isfinite(sigma_theta) and sigma_theta >= 0):
-                raise ValueError(f"odometry_drift heading must be >= 0, got {sigma_theta!r}")
-            odometry_drift = (sigma_t, sigma_theta)
-        if layout_radius is not None:
-            layout_radius = float(layout_radius)
-            if not (math.isfinite(layout_radius) and layout_radius > 0):
-                raise ValueError(f"layout_radius must be > 0, got {layout_radius!r}")
-            if odometry_drift is None:
-                raise ValueError("layout_radius needs odometry_drift")
-        if junction_sd is not None:
-            junction_sd = float(junction_sd)
-            if not (math.isfinite(junction_sd) and junction_sd > 0):
-                raise ValueError(f"junction_sd must be > 0, got {junction_sd!r}")
+        """Take the checked geometry options and check the start's inputs; give the root
+        its last visit (step 0), junction angles and heading state."""
+        odometry_drift, layout_radius, junction_sd, self.heading = options
         self.odometry_drift = odometry_drift
         self.layout_radius = layout_radius
         self.junction_sd = junction_sd
@@ -900,6 +890,10 @@ class Reference:
             root.last_visit = [0]
         if junction_sd is not None:
             root.junction_means = [self.initial_geometry.gaps.copy()]
+        if self.heading:
+            # 8.13: the start need not face away from a corridor: slot 0's direction is
+            # unknown (P = inf) until the root's first revisit.
+            root.heading = [(wrap(self.initial_geometry.heading + math.pi), math.inf)]
 
     def _require_geometry(self, record, when):
         if self.odometry_drift is not None and record.position is None:
@@ -922,9 +916,9 @@ class Reference:
         return self.initial_geometry if j == 0 else history[j - 1].geometry
 
     def _geometry_terms(self, parent, child, old_vertex, m, history):
-        """docs/model.md 8.10, 8.11 for one child of step m: its increments (odometry, then
-        junction shape) and the d^2 of what it revisits (for the gate). Updates the
-        child's last visits and junction means."""
+        """docs/model.md 8.10, 8.11, 8.13 for one child of step m: its increments
+        (odometry, junction shape, then heading) and the d^2 of what it revisits (for the
+        gate). Updates the child's last visits, junction means and heading states."""
         now = self._geometry_at(history, m)
         predictive = self.likelihood == "predictive"
         increments, d2s = [], []
@@ -971,4 +965,32 @@ class Reference:
                         inc -= 0.5 * junction_log_det(len(gaps), count, self.junction_sd)
                     increments.append(inc)
                     child.junction_means[old_vertex] = mu + (rotated - mu) / (count + 1)
+        if self.heading:
+            more, d2 = self._heading_term(parent, child, old_vertex, now, history)
+            increments += more
+            d2s += d2
         return increments, d2s
+
+    def _heading_term(self, parent, child, old_vertex, now, history):
+        """docs/model.md 8.13 for one child: ``([increment], [d2])`` (empty lists for what
+        it does not add) and the child's heading state updated."""
+        predictive = self.likelihood == "predictive"
+        if old_vertex is None:  # discovered by its slot 0: its direction is theta + pi
+            child.heading.append((wrap(now.heading + math.pi), 0.0))
+            return ([-math.log(2.0 * math.pi)] if predictive else []), []
+        if len(parent.slots[old_vertex]) != len(now.gaps):  # as the junction term: not it
+            return [-math.inf], [math.inf]
+        slot = child.arrival_edge
+        phi = slot_zero_direction(now.heading, now.gaps, slot)
+        variance = heading_measurement_variance(slot, self.junction_sd)
+        mean, var = parent.heading[old_vertex]
+        if var == math.inf:  # the root's first revisit: nothing to compare
+            child.heading[old_vertex] = (wrap(phi), variance)
+            return [-math.log(2.0 * math.pi) if predictive else 0.0], [0.0]
+        then = self._geometry_at(history, parent.last_visit[old_vertex])
+        drift = self.odometry_drift[1] ** 2 * (now.distance - then.distance)
+        d2, s, child.heading[old_vertex] = heading_filter((mean, var), phi, variance, drift)
+        inc = self._fit(d2, 1)
+        if predictive:
+            inc -= 0.5 * math.log(2.0 * math.pi * s)
+        return [inc], [d2]

@@ -1,6 +1,7 @@
-"""The odometry and junction-shape part of the pure-Python reference (docs/model.md 8.10,
-8.11), written from the model page: what a time's sensing records, the revisit residual
-and its covariance, the layout term, the junction rotation and distance. ``Reference``
+"""The odometry, junction-shape and heading part of the pure-Python reference (docs/model.md
+8.10, 8.11, 8.13), written from the model page: the options' checks, what a time's sensing
+records, the revisit residual and its covariance, the layout term, the junction rotation
+and distance, the heading of a place's slot 0 and its filter. ``Reference``
 (tests/reference.py) scores with these; tests compare the engine against them."""
 
 import math
@@ -14,6 +15,36 @@ def as_vector(z):
 
 
 TWO_PI = 2.0 * math.pi
+
+
+def check_geometry_options(odometry_drift, layout_radius, junction_sd, heading):
+    """The geometry options (8.10, 8.11, 8.13) checked and normalised, or ValueError naming
+    the option: ``(odometry_drift, layout_radius, junction_sd, heading)``."""
+    if odometry_drift is not None:
+        sigma_t, sigma_theta = (float(v) for v in odometry_drift)
+        if not (math.isfinite(sigma_t) and sigma_t > 0):
+            raise ValueError(f"odometry_drift translation must be > 0, got {sigma_t!r}")
+        if not (math.isfinite(sigma_theta) and sigma_theta >= 0):
+            raise ValueError(f"odometry_drift heading must be >= 0, got {sigma_theta!r}")
+        odometry_drift = (sigma_t, sigma_theta)
+    if layout_radius is not None:
+        layout_radius = float(layout_radius)
+        if not (math.isfinite(layout_radius) and layout_radius > 0):
+            raise ValueError(f"layout_radius must be > 0, got {layout_radius!r}")
+        if odometry_drift is None:
+            raise ValueError("layout_radius needs odometry_drift")
+    if junction_sd is not None:
+        junction_sd = float(junction_sd)
+        if not (math.isfinite(junction_sd) and junction_sd > 0):
+            raise ValueError(f"junction_sd must be > 0, got {junction_sd!r}")
+    heading = bool(heading)
+    # 8.13: the filter's process noise is the heading drift, its measurement the shape.
+    if heading and (odometry_drift is None or odometry_drift[1] == 0 or junction_sd is None):
+        raise ValueError(
+            "heading needs odometry_drift with a heading drift > 0 and junction_sd: pass"
+            " both, or heading=False"
+        )
+    return odometry_drift, layout_radius, junction_sd, heading
 
 
 class StepInputs(tuple):
@@ -83,6 +114,8 @@ def copy_geometry(source, clone):
         clone.last_visit = list(source.last_visit)
     if source.junction_means is not None:
         clone.junction_means = [m.copy() for m in source.junction_means]
+    if source.heading is not None:
+        clone.heading = list(source.heading)  # (mh, P) tuples, immutable
 
 
 def odometry_residual(then, now, drift):
@@ -154,3 +187,39 @@ def junction_new_log_density(deg):
     """8.11, predictive: the deg - 1 ordered relative directions of a new place uniform on
     their simplex: log((deg - 1)!) - (deg - 1) log(2 pi)."""
     return math.lgamma(deg) - (deg - 1) * math.log(TWO_PI)
+
+
+def wrap(x):
+    """8.13: an angle in [-pi, pi), ((x + pi) mod 2 pi) - pi."""
+    return (x + math.pi) % math.tau - math.pi
+
+
+def slot_zero_direction(heading, gaps, slot):
+    """8.13: phi = theta + pi + g_0 + ... + g_{m-1}, m = (deg - a) mod deg: the measured
+    direction of the place's slot 0 in the odometry frame on arrival by slot a (the
+    corridor behind the robot points at theta + pi), summed in that order, not wrapped."""
+    deg = len(gaps)
+    phi = heading + math.pi
+    for i in range((deg - slot) % deg):
+        phi += float(gaps[i])
+    return phi
+
+
+def heading_measurement_variance(slot, sd):
+    """8.13: v(a) = 0 by slot 0 (the corridor behind the robot is its heading's), else
+    2 sd^2 (the difference of two measured corridor directions)."""
+    return 0.0 if slot == 0 else 2.0 * sd**2
+
+
+def heading_filter(state, phi, variance, drift_variance):
+    """8.13: a revisit of a vertex of heading state ``(mh, P)`` (P finite) measuring its
+    slot 0 at ``phi`` with ``variance``, the heading having drifted by ``drift_variance``
+    (sigma_theta^2 D) since the last visit: ``(d2, S, (mh', P'))`` with Q = P + sigma_theta^2 D,
+    S = Q + v, h = wrap(phi - mh), d2 = h^2 / S, K = Q / S, mh' = wrap(mh + K h),
+    P' = Q v / S."""
+    mean, var = state
+    q = var + drift_variance
+    s = q + variance
+    h = wrap(phi - mean)
+    d2 = h * h / s
+    return d2, s, (wrap(mean + q / s * h), q * variance / s)

@@ -1,4 +1,5 @@
-"""The odometry and junction-shape distances of a revisit (docs/model.md 8.10, 8.11).
+"""The odometry, junction-shape and heading distances of a revisit (docs/model.md 8.10,
+8.11, 8.13).
 
 The formulas the tracker's geometry terms are built on, for code that scores or fits
 them outside the tracker (the noise estimates of ``topo_slam.robot``); the pure-Python
@@ -11,21 +12,28 @@ tests check that the two agree.
   ``D I`` and ``tr(M) I - M``, so that ``Sigma = sigma_t^2 D I + sigma_theta^2 (tr(M) I -
   M)`` is cheap for many drift values; ``odometry_d2`` the distance ``r^T Sigma^-1 r``;
 - ``rotate_junction`` and ``junction_d2``: 8.11's rotation into the frame of slot 0 and
-  the distance of measured angles from a vertex's mean.
+  the distance of measured angles from a vertex's mean;
+- ``wrap_angle``, ``slot_zero_direction`` and ``heading_revisit``: 8.13's measured
+  direction of a place's slot 0 in the odometry frame and the per-vertex filter of it.
 
 Only numpy is needed.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
+    "heading_revisit",
     "junction_d2",
     "odometry_d2",
     "odometry_residual",
     "rotate_junction",
+    "slot_zero_direction",
     "step_moments",
+    "wrap_angle",
 ]
 
 
@@ -91,3 +99,37 @@ def junction_d2(rotated, mean, count: int, sd: float) -> float:
     r = np.asarray(rotated, dtype=np.float64) - np.asarray(mean, dtype=np.float64)
     e = np.concatenate([[0.0], np.cumsum(r)[:-1]])
     return float(np.sum((e - e.mean()) ** 2) / ((1.0 + 1.0 / count) * sd**2))
+
+
+def wrap_angle(x: float) -> float:
+    """8.13: ``x`` in ``[-pi, pi)``, ``((x + pi) mod 2 pi) - pi``."""
+    return (x + math.pi) % math.tau - math.pi
+
+
+def slot_zero_direction(heading: float, angles, slot: int, sd: float) -> tuple[float, float]:
+    """8.13: ``(phi, v)``, the direction of a place's slot 0 in the odometry frame measured
+    on arrival by its slot ``a`` at odometry ``heading`` with the junction ``angles`` (in
+    the arrival frame), ``phi = heading + pi + g_0 + ... + g_{m-1}``, ``m = (deg - a) mod
+    deg`` (summed in that order, not wrapped), and its variance ``v``: 0 by slot 0 (the
+    corridor behind the robot), else ``2 sd^2`` (two measured corridor directions)."""
+    deg = len(angles)
+    phi = float(heading) + math.pi
+    for i in range((deg - int(slot)) % deg):
+        phi += float(angles[i])
+    return phi, 0.0 if slot == 0 else 2.0 * sd**2
+
+
+def heading_revisit(state, phi: float, v: float, drift: float):
+    """8.13: a revisit of a place whose heading state is ``(mh, P)``, measured at ``(phi,
+    v)`` (``slot_zero_direction``), the heading having drifted by ``drift = sigma_theta^2
+    D`` since the last visit: ``(d2, S, (mh', P'))`` with ``Q = P + drift``, ``S = Q + v``,
+    ``h = wrap(phi - mh)``, ``d2 = h^2 / S`` (chi-square with 1 degree of freedom under the
+    model), ``mh' = wrap(mh + (Q / S) h)``, ``P' = Q v / S``. ``P = inf`` (the start's place
+    before its first revisit) gives ``(0, inf, (wrap(phi), v))``: nothing to compare."""
+    mean, var = state
+    if var == math.inf:
+        return 0.0, math.inf, (wrap_angle(phi), v)
+    q = var + drift
+    s = q + v
+    h = wrap_angle(phi - mean)
+    return h * h / s, s, (wrap_angle(mean + q / s * h), q * v / s)

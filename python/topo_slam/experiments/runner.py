@@ -234,6 +234,7 @@ def run_tracker(
         vertex_noise,
         odometry_drift=options.get("odometry_drift"),
         junction_sd=options.get("junction_sd"),
+        heading=options.get("heading", False),
     )
     cols: dict[str, list] = {k: [] for k in COLUMNS}
     state: dict[str, Any] = {"present": True, "lost_step": None, "lost_by": None, "aborted": None}
@@ -315,6 +316,17 @@ def run_tracker(
     return Record(columns, out), slam
 
 
+def _truth_d2s(truth: TruthTracker) -> tuple[float, ...]:
+    """The truth's distances the gate saw this step (NaN: nothing revisited)."""
+    return (
+        truth.d2_edge,
+        truth.d2_vertex,
+        truth.d2_odometry,
+        truth.d2_junction,
+        truth.d2_heading,
+    )
+
+
 def _blame(
     truth: TruthTracker, options: TrackerOptions, report, *, slam=None, truth_ll=None, k=None
 ) -> str:
@@ -323,11 +335,7 @@ def _blame(
     ``max_hypotheses``), ``"posterior|limit"`` (one of the two; see
     :func:`_posterior_or_limit`), another ``|``-joined set of the tests that removed
     leaves this step, or ``"unknown"``."""
-    d2 = [
-        x
-        for x in (truth.d2_edge, truth.d2_vertex, truth.d2_odometry, truth.d2_junction)
-        if not math.isnan(x)
-    ]
+    d2 = [x for x in _truth_d2s(truth) if not math.isnan(x)]
     tau = options.posterior_threshold
     gate = options.gate
     if gate is not None and options.get("outlier_rate", 0.0) > 0:
@@ -386,7 +394,7 @@ def _posterior_or_limit(truth, options, report, slam, truth_ll, k) -> str:
     ):
         return "posterior|limit"
     ll = truth_ll
-    for d2 in (truth.d2_edge, truth.d2_vertex, truth.d2_odometry, truth.d2_junction):
+    for d2 in _truth_d2s(truth):
         if not math.isnan(d2):
             ll -= 0.5 * d2
     lk = math.log(k)

@@ -4,7 +4,7 @@ A run that ends with a wrong map fails either by a *search error* (the truth was
 yet the model scores it above the best map found) or by a *model error* (a map found
 scores at least as high as the truth). Telling them apart needs the truth's score even
 after the tracker dropped it: :func:`truth_score` follows the path actually driven and
-adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3, 8.7, 8.10 and 8.11) for
+adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3, 8.7, 8.10, 8.11 and 8.13) for
 the one hypothesis that is true (section 7.4), without any tracker.
 """
 
@@ -18,11 +18,14 @@ import numpy as np
 
 from topo_slam.options import DEFAULTS
 from topo_slam.revisits import (
+    heading_revisit,
     junction_d2,
     odometry_d2,
     odometry_residual,
     rotate_junction,
+    slot_zero_direction,
     step_moments,
+    wrap_angle,
 )
 from topo_slam.simulation.odometry import junction_angles_by_time
 from topo_slam.simulation.walk import Walk
@@ -84,9 +87,9 @@ class _Kind:
 
 
 class _Geometry:
-    """The odometry (``docs/model.md`` 8.10) and junction-shape (8.11) terms along the true
-    path, per world vertex: its last visit, the world slot it was found by, its mean
-    angles in that slot's frame."""
+    """The odometry (``docs/model.md`` 8.10), junction-shape (8.11) and heading (8.13) terms
+    along the true path, per world vertex: its last visit, the world slot it was found by,
+    its mean angles in that slot's frame, its slot 0's heading state."""
 
     def __init__(self, walk: Walk, opt: Mapping[str, Any], predictive: bool):
         self.walk, self.predictive = walk, predictive
@@ -107,6 +110,13 @@ class _Geometry:
             self.angles = junction_angles_by_time(walk)
             self.first = {v0: a0}
             self.mean = {v0: np.asarray(self.angles[0], float)}
+        self.heading = None
+        if opt["heading"]:
+            if self.drift is None or not self.drift[1] > 0 or self.sd is None:
+                raise ValueError(
+                    "heading needs odometry_drift with a heading drift > 0 and junction_sd"
+                )
+            self.heading = {v0: (wrap_angle(float(self.odometry[0, 2]) + math.pi), math.inf)}
 
     def _revisit(self, x: int, k: int):
         """``(d2, log N(r; 0, Sigma))`` of a revisit of ``x`` at time ``k``."""
@@ -120,6 +130,8 @@ class _Geometry:
         ``count`` earlier measurements of ``w`` (0: a new place), ``visited`` the places
         known (``w`` last if new)."""
         out = 0.0
+        # The heading's term is added after the junction's; it reads the last visit first.
+        heading = 0.0 if self.heading is None else self._heading(k, w, slot, count)
         if self.drift is not None:
             if count:
                 d2, log_density, _, _ = self._revisit(w, k)
@@ -151,7 +163,22 @@ class _Geometry:
                 self.first[w], self.mean[w] = slot, angles
                 if self.predictive:
                     out += math.lgamma(deg) - (deg - 1) * math.log(2.0 * math.pi)
-        return out
+        return out + heading
+
+    def _heading(self, k: int, w: int, slot: int, count: int) -> float:
+        """8.13's term of arriving at ``w`` by world ``slot`` at time ``k``."""
+        theta = float(self.odometry[k, 2])
+        uniform = -math.log(2.0 * math.pi) if self.predictive else 0.0
+        if not count:  # found by the slot arrived by: its slot 0
+            self.heading[w] = (wrap_angle(theta + math.pi), 0.0)
+            return uniform
+        angles = self.angles[k]
+        phi, v = slot_zero_direction(theta, angles, (slot - self.first[w]) % len(angles), self.sd)
+        drift = self.drift[1] ** 2 * float(self.distance[k] - self.distance[self.last[w]])
+        d2, s, self.heading[w] = heading_revisit(self.heading[w], phi, v, drift)
+        if not math.isfinite(s):  # the start's first revisit: nothing to compare
+            return uniform
+        return -0.5 * d2 - (0.5 * math.log(2.0 * math.pi * s) if self.predictive else 0.0)
 
 
 def _slip_log_prob(p: float, degree: int, slip: int) -> float:

@@ -19,11 +19,14 @@ import numpy as np
 
 from topo_slam._arrays import fields_equal, readonly
 from topo_slam.revisits import (
+    heading_revisit,
     junction_d2,
     odometry_d2,
     odometry_residual,
     rotate_junction,
+    slot_zero_direction,
     step_moments,
+    wrap_angle,
 )
 from topo_slam.simulation.odometry import junction_angles_by_time
 from topo_slam.simulation.walk import Walk
@@ -97,8 +100,11 @@ class TruthTracker:
     tracker's options, docs/model.md 8.10, 8.11) ``d2_odometry`` / ``d2_junction`` are the
     revisit distances of the truth's odometry and junction shape at the last step (NaN
     for a new vertex, or with the option off), from the walk's odometry and junction
-    angles. Raises ValueError if the walk is not a walk in ``world``, or lacks the inputs
-    an option needs.
+    angles; with ``heading`` too (8.13) ``d2_heading`` is the distance of its slot 0's
+    heading (NaN for a new vertex, with the option off, and at the first revisit of the
+    start's place, whose heading was unknown: the tracker's 0 there, which no gate
+    exceeds). Raises ValueError if the walk is not a walk in ``world``, or lacks the
+    inputs an option needs.
     """
 
     def __init__(
@@ -110,6 +116,7 @@ class TruthTracker:
         *,
         odometry_drift=None,
         junction_sd=None,
+        heading=False,
     ):
         tv, ts = walk.true_vertices, walk.true_slots
         v0, a0 = int(tv[0]), int(ts[0])
@@ -144,6 +151,7 @@ class TruthTracker:
         self.d2_vertex = math.nan
         self.d2_odometry = math.nan
         self.d2_junction = math.nan
+        self.d2_heading = math.nan
         self._key: tuple | None = None
         self._odometry = None
         if odometry_drift is not None:
@@ -159,6 +167,15 @@ class TruthTracker:
             self._angles = junction_angles_by_time(walk)
             # Per hypothesis vertex: mean angles in the frame of its slot 0 (8.11).
             self._junction_mean = [np.asarray(self._angles[0], dtype=np.float64)]
+        self._heading = None
+        if heading:
+            if self._odometry is None or not self._odometry[0][1] > 0 or junction_sd is None:
+                raise ValueError(
+                    "heading needs odometry_drift with a heading drift > 0 and junction_sd"
+                )
+            # Per hypothesis vertex: its slot 0's direction and variance (8.13); the
+            # start's is unknown.
+            self._heading = [(wrap_angle(float(walk.odometry[0, 2]) + math.pi), math.inf)]
 
     @property
     def num_vertices(self) -> int:
@@ -225,9 +242,11 @@ class TruthTracker:
         self._key = None
 
     def _geometry(self, y: int, slot: int, count: int, k: int) -> None:
-        """``d2_odometry``, ``d2_junction`` of arriving at hypothesis vertex ``y`` by its
-        ``slot`` at time ``k`` (``count`` earlier measurements of ``y``: 0 for a new
-        vertex), and the vertex's geometry state after it."""
+        """``d2_odometry``, ``d2_junction``, ``d2_heading`` of arriving at hypothesis vertex
+        ``y`` by its ``slot`` at time ``k`` (``count`` earlier measurements of ``y``: 0 for
+        a new vertex), and the vertex's geometry state after it."""
+        if self._heading is not None:  # before the last visit moves on
+            self._heading_revisit(y, slot, count, k)
         if self._odometry is not None:
             drift, moments = self._odometry
             walk = self.walk
@@ -248,6 +267,18 @@ class TruthTracker:
             else:
                 self.d2_junction = math.nan
                 self._junction_mean.append(rotated)
+
+    def _heading_revisit(self, y: int, slot: int, count: int, k: int) -> None:
+        theta = float(self.walk.odometry[k, 2])
+        if not count:
+            self.d2_heading = math.nan
+            self._heading.append((wrap_angle(theta + math.pi), 0.0))
+            return
+        (drift, _), distance = self._odometry, self.walk.distance
+        phi, v = slot_zero_direction(theta, self._angles[k], slot, self._junction_sd)
+        d = float(distance[k] - distance[self._last_visit[y]])
+        d2, s, self._heading[y] = heading_revisit(self._heading[y], phi, v, drift[1] ** 2 * d)
+        self.d2_heading = d2 if math.isfinite(s) else math.nan
 
     def hypothesis(self) -> TrueHypothesis:
         """The true hypothesis after the steps taken so far."""
