@@ -77,7 +77,14 @@ BASES = {
         "prior": "none",
     },
 }
-GEOMETRIES = ("none", "odometry", "odometry+junction", "odometry+junction+layout")
+GEOMETRIES = (
+    "none",
+    "odometry",
+    "odometry+junction",
+    "odometry+junction+layout",
+    "odometry+junction+heading",
+    "odometry+junction+layout+heading",
+)
 
 
 def options_of(case: Case, base: str, geometry: str, drift: float) -> TrackerOptions:
@@ -90,6 +97,8 @@ def options_of(case: Case, base: str, geometry: str, drift: float) -> TrackerOpt
         kw["junction_sd"] = JUNCTION_SD
     if "layout" in geometry:
         kw["layout_radius"] = case.layout_radius
+    if "heading" in geometry:
+        kw["heading"] = True
     return TrackerOptions.from_kwargs(kw)
 
 

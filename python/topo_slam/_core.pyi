@@ -46,6 +46,7 @@ class _DefaultOptions(TypedDict):
     odometry_drift: tuple[float, float] | None
     layout_radius: float | None
     junction_sd: float | None
+    heading: bool
     initial_odometry: NDArray[np.float64] | None
     initial_distance: float | None
     initial_junction_angles: NDArray[np.float64] | None
@@ -177,6 +178,14 @@ class Hypothesis:
 
         ``None`` without ``junction_sd`` (docs/model.md 8.11).
         """
+    @property
+    def headings(self) -> NDArray[np.float64] | None:
+        """``(num_vertices, 2)``: per vertex, the direction of its slot 0 in the odometry
+        frame (rad, in ``[-pi, pi)``) and that direction's variance (``inf`` until the
+        start is revisited).
+
+        ``None`` without ``heading`` (docs/model.md 8.13).
+        """
     def key(
         self,
     ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], int, int]:
@@ -224,6 +233,7 @@ class TopoSlam:
         odometry_drift: tuple[float, float] | None = None,
         layout_radius: float | None = None,
         junction_sd: float | None = None,
+        heading: bool = False,
         initial_odometry: ArrayLike | None = None,
         initial_distance: float | None = None,
         initial_junction_angles: ArrayLike | None = None,
@@ -390,6 +400,9 @@ class TopoSlam:
     @property
     def junction_sd(self) -> float | None:
         """The sd of a measured corridor direction in radians, or ``None`` (off)."""
+    @property
+    def heading(self) -> bool:
+        """Whether a revisit scores the heading of the place's slot 0 (docs/model.md 8.13)."""
     @property
     def initial_odometry(self) -> NDArray[np.float64] | None:
         """The start's odometry pose ``(x, y, theta)``, or ``None`` without ``odometry_drift``."""

@@ -256,6 +256,16 @@ OPTIONS: tuple[Option, ...] = (
         "(docs/model.md 8.11; needs the inputs' junction angles; 'none': off)",
         label="junction sd",
     ),
+    Option(
+        "heading",
+        False,
+        "--heading",
+        onoff,
+        metavar="on|off",
+        help="with --odometry-drift and --junction-shape: score the odometry heading of a "
+        "revisited place's corridors (docs/model.md 8.13)",
+        label="heading",
+    ),
     # The start's inputs for the options above (docs/model.md 8.10, 8.11): not options,
     # but keywords of the constructor, so ``TopoSlam.options`` gives them back too.
     Option("initial_odometry", None, label="initial odometry"),

@@ -1,13 +1,15 @@
-//! Odometry and junction shape (docs/model.md 8.10, 8.11): what the robot sensed at every
-//! time beyond the paper's measurements ([`Track`], shared by every hypothesis), the
-//! per-vertex state a hypothesis keeps for them, and one step's increments
+//! Odometry, junction shape and heading (docs/model.md 8.10, 8.11, 8.13): what the robot
+//! sensed at every time beyond the paper's measurements ([`Track`], shared by every
+//! hypothesis), the per-vertex state a hypothesis keeps for them, and one step's increments
 //! ([`StepGeometry`]).
 //!
 //! The per-vertex state lives in the vertex's statistics vector, after the `d_v` means of
 //! its measurement: the time of its last visit (with `odometry_drift`), then its mean
 //! junction angles in the frame of its slot 0, padded with zeros to
-//! [`JUNCTION_DEGREE_LIMIT`] (with `junction_sd`). So a child shares it with its parent
-//! like every other statistic, and the tree stores it without knowing what it is.
+//! [`JUNCTION_DEGREE_LIMIT`] (with `junction_sd`), then the filtered direction of its slot 0
+//! in the odometry frame and that direction's variance (with `heading`). So a child shares
+//! it with its parent like every other statistic, and the tree stores it without knowing
+//! what it is.
 
 use crate::error::{Error, Result};
 use crate::options::Options;
@@ -18,6 +20,7 @@ use crate::scoring::{Likelihood, Mixture};
 pub const JUNCTION_DEGREE_LIMIT: u32 = 8;
 
 const TWO_PI: f64 = std::f64::consts::TAU;
+const PI: f64 = std::f64::consts::PI;
 /// `log(2 pi)`.
 const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
@@ -56,12 +59,14 @@ pub(crate) const STEP: Names = Names {
     degree: "degree",
 };
 
-/// Where a vertex's statistics hold what: `[means (d_v) | last visit | junction means]`.
+/// Where a vertex's statistics hold what:
+/// `[means (d_v) | last visit | junction means | heading, its variance]`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Layout {
     pub d_v: usize,
     pub visit: bool,
     pub junction: bool,
+    pub heading: bool,
 }
 
 impl Layout {
@@ -70,12 +75,13 @@ impl Layout {
             d_v,
             visit: options.odometry_drift.is_some(),
             junction: options.junction_sd.is_some(),
+            heading: options.heading,
         }
     }
 
     /// Values per vertex.
     pub fn width(&self) -> usize {
-        self.d_v + usize::from(self.visit) + self.junction_width()
+        self.d_v + usize::from(self.visit) + self.junction_width() + 2 * usize::from(self.heading)
     }
 
     fn junction_width(&self) -> usize {
@@ -113,8 +119,21 @@ impl Layout {
             .then(|| &stats[start..start + self.junction_width()])
     }
 
-    /// The statistics of a vertex first seen at time `k`: measured `z_v`, angles `angles`.
-    pub fn fresh(&self, z_v: &[f64], k: usize, angles: Option<&[f64]>) -> Vec<f64> {
+    /// The heading state `(direction of slot 0, its variance)` (docs/model.md 8.13).
+    pub fn heading_state<'s>(&self, stats: &'s [f64]) -> Option<&'s [f64]> {
+        let start = self.d_v + usize::from(self.visit) + self.junction_width();
+        self.heading.then(|| &stats[start..start + 2])
+    }
+
+    /// The statistics of a vertex first seen at time `k`: measured `z_v`, angles `angles`,
+    /// odometry heading `theta` (read with `heading`).
+    pub fn fresh(
+        &self,
+        z_v: &[f64],
+        k: usize,
+        angles: Option<&[f64]>,
+        theta: Option<f64>,
+    ) -> Vec<f64> {
         let mut stats = z_v.to_vec();
         if self.visit {
             stats.push(k as f64);
@@ -123,6 +142,13 @@ impl Layout {
             let end = stats.len() + self.junction_width();
             stats.extend_from_slice(angles.unwrap_or(&[]));
             stats.resize(end, 0.0);
+        }
+        if self.heading {
+            // A place is discovered by its slot 0, straight behind the robot; the start
+            // need not face away from a corridor, so its direction waits for a revisit.
+            let theta = theta.expect("heading needs the odometry");
+            stats.push(wrap(theta + PI));
+            stats.push(if k == 0 { f64::INFINITY } else { 0.0 });
         }
         stats
     }
@@ -351,10 +377,12 @@ pub(crate) struct StepGeometry<'a> {
     radius2: Option<f64>,
     /// `sigma_J^2`.
     junction_var: Option<f64>,
-    /// The outlier mixture (docs/model.md 8.12) of the odometry residual (dimension 2) and
-    /// of this step's junction shape (dimension `deg - 1`); `None` when `outlier_rate` is 0.
+    /// The outlier mixture (docs/model.md 8.12) of the odometry residual (dimension 2), of
+    /// this step's junction shape (dimension `deg - 1`) and of the heading (dimension 1);
+    /// `None` when `outlier_rate` is 0.
     odometry_mixture: Option<Mixture>,
     junction_mixture: Option<Mixture>,
+    heading_mixture: Option<Mixture>,
     /// `(w, s^2)` for the layout term's outlier hole, when `outlier_rate` > 0.
     outliers: Option<(f64, f64)>,
     /// The statistics of a new vertex at this step, without its measurement means.
@@ -369,7 +397,8 @@ impl<'a> StepGeometry<'a> {
             return None;
         }
         let angles = layout.junction.then(|| track.angles_at(k));
-        let fresh_tail = layout.fresh(&[], k, angles);
+        let theta = track.poses.get(k).map(|p| p[2]);
+        let fresh_tail = layout.fresh(&[], k, angles, theta);
         let outliers = (options.outlier_rate > 0.0).then_some((
             options.outlier_rate,
             options.outlier_scale * options.outlier_scale,
@@ -384,6 +413,7 @@ impl<'a> StepGeometry<'a> {
             junction_var: options.junction_sd.map(|s| s * s),
             odometry_mixture: layout.visit.then(|| Mixture::new(options, 2)).flatten(),
             junction_mixture: angles.and_then(|a| Mixture::new(options, a.len() - 1)),
+            heading_mixture: layout.heading.then(|| Mixture::new(options, 1)).flatten(),
             outliers,
             fresh_tail,
         })
@@ -468,6 +498,10 @@ impl<'a> StepGeometry<'a> {
             let ln_factorial: f64 = (2..deg).map(|i| (i as f64).ln()).sum();
             ll += ln_factorial - (deg - 1) as f64 * LN_2PI;
         }
+        if self.layout.heading && self.predictive {
+            // A new place's slot 0 points anywhere: uniform on the circle.
+            ll -= LN_2PI;
+        }
         ll
     }
 
@@ -518,6 +552,66 @@ impl<'a> StepGeometry<'a> {
         (d2, inc)
     }
 
+    /// `d^2_h` and `Delta_h` of arriving by local slot `arrival` at a vertex of `degree`
+    /// slots whose statistics are `stats`, and its new heading state into `out`
+    /// (docs/model.md 8.13): a Kalman filter on the direction of the place's slot 0, whose
+    /// drift since the last visit is the heading drift's.
+    pub fn heading(
+        &self,
+        stats: &[f64],
+        arrival: u32,
+        degree: u32,
+        out: &mut [f64; 2],
+    ) -> (f64, f64) {
+        let layout = &self.layout;
+        let state = layout.heading_state(stats).expect("heading is on");
+        out.copy_from_slice(state);
+        let gaps = self.track.angles_at(self.k);
+        let deg = gaps.len();
+        if degree as usize != deg {
+            return (f64::INFINITY, f64::NEG_INFINITY);
+        }
+        let (_, sh2) = self.drift.expect("heading needs odometry_drift");
+        let var_j = self.junction_var.expect("heading needs junction_sd");
+        let a = arrival as usize % deg;
+        let mut phi = self.track.poses[self.k][2] + PI;
+        for g in &gaps[..(deg - a) % deg] {
+            phi += g;
+        }
+        let v = if a == 0 { 0.0 } else { 2.0 * var_j };
+        let (mean, p) = (state[0], state[1]);
+        if p == f64::INFINITY {
+            // The start's direction, seen for the first time: nothing to compare.
+            *out = [wrap(phi), v];
+            let inc = if self.predictive { -LN_2PI } else { 0.0 };
+            return (0.0, inc);
+        }
+        let j = layout
+            .last_visit(stats)
+            .expect("heading needs odometry_drift");
+        let t = self.track;
+        let q = p + sh2 * (t.distances[self.k] - t.distances[j]);
+        let s = q + v;
+        let h = wrap(phi - mean);
+        // Not a number only from a damaged state; such a vertex cannot be this place.
+        let d2 = match h * h / s {
+            q if q.is_nan() => f64::INFINITY,
+            q => q,
+        };
+        let mut inc = fit(self.heading_mixture.as_ref(), d2);
+        if self.predictive {
+            inc -= 0.5 * (TWO_PI * s).ln();
+        }
+        *out = [wrap(mean + q / s * h), q * v / s];
+        (d2, inc)
+    }
+
+    /// The heading part of a vertex's statistics, for [`StepGeometry::heading`] to fill.
+    pub fn heading_part<'s>(&self, stats: &'s mut [f64]) -> &'s mut [f64] {
+        let start = self.layout.d_v + usize::from(self.layout.visit) + self.layout.junction_width();
+        &mut stats[start..start + 2]
+    }
+
     /// The statistics tail of a vertex visited now: last visit `k`, the junction means
     /// (already in `out`'s junction part when junction_sd is on).
     pub fn stamp(&self, stats: &mut [f64]) {
@@ -529,13 +623,19 @@ impl<'a> StepGeometry<'a> {
     /// The junction part of a vertex's statistics, for [`StepGeometry::junction`] to fill.
     pub fn junction_part<'s>(&self, stats: &'s mut [f64]) -> &'s mut [f64] {
         let start = self.layout.d_v + usize::from(self.layout.visit);
-        &mut stats[start..]
+        &mut stats[start..start + self.layout.junction_width()]
     }
 
     /// A new vertex's statistics after its measurement means.
     pub fn fresh_tail(&self) -> &[f64] {
         &self.fresh_tail
     }
+}
+
+/// An angle in `[-pi, pi)`.
+#[inline]
+fn wrap(x: f64) -> f64 {
+    (x + PI).rem_euclid(TWO_PI) - PI
 }
 
 /// A revisit's fit at `d2`: `-d^2/2`, or with outliers the mixture's log-ratio.
@@ -612,7 +712,7 @@ mod tests {
         let o = options(None, Some(0.1), false);
         let shape = [1.0, 2.0, TWO_PI - 3.0];
         let layout = Layout::of(&o, 1);
-        let stats = layout.fresh(&[0.0], 0, Some(&shape));
+        let stats = layout.fresh(&[0.0], 0, Some(&shape), None);
         let mut track = Track::default();
         for a in 0..3usize {
             let seen: Vec<f64> = (0..3).map(|i| shape[(i + a) % 3]).collect();
@@ -673,7 +773,7 @@ mod tests {
                 track.push(&plain, 3, &sensed, STEP).unwrap();
             }
             let layout = Layout::of(&plain, 1);
-            let stats = layout.fresh(&[0.0], 0, Some(&shape));
+            let stats = layout.fresh(&[0.0], 0, Some(&shape), None);
             let (g0, g) = (
                 StepGeometry::new(&plain, &track, 1, 2).unwrap(),
                 StepGeometry::new(&robust, &track, 1, 2).unwrap(),

@@ -54,6 +54,9 @@ pub struct Options {
     pub layout_radius: Option<f64>,
     /// The sd of a measured corridor direction, scoring junction shape (8.11); `None`: off.
     pub junction_sd: Option<f64>,
+    /// Score the heading of a place's slot 0 at every revisit (8.13; needs `odometry_drift`
+    /// with a heading drift > 0 and `junction_sd`).
+    pub heading: bool,
 }
 
 /// What a step does when it would leave more than `max_hypotheses` leaves.
@@ -91,6 +94,7 @@ impl Options {
             odometry_drift: None,
             layout_radius: None,
             junction_sd: None,
+            heading: false,
         }
     }
 
@@ -181,7 +185,7 @@ impl Options {
         self.validate_geometry()
     }
 
-    /// The rules of docs/model.md 8.10 and 8.11.
+    /// The rules of docs/model.md 8.10, 8.11 and 8.13.
     fn validate_geometry(&self) -> Result<()> {
         if let Some((t, h)) = self.odometry_drift {
             if !(t.is_finite() && t > 0.0 && h.is_finite() && h >= 0.0) {
@@ -206,6 +210,13 @@ impl Options {
                     format!("is the sd of a measured corridor direction in radians, finite and > 0; got {s}"),
                 ));
             }
+        }
+        let turns = self.odometry_drift.is_some_and(|(_, h)| h > 0.0);
+        if self.heading && !(turns && self.junction_sd.is_some()) {
+            return Err(Error::invalid(
+                "heading",
+                "needs odometry_drift with a heading drift > 0 (the headings it compares) and junction_sd (the directions of the slots): pass both, or heading=False",
+            ));
         }
         Ok(())
     }

@@ -132,6 +132,19 @@ impl Hypothesis {
             .map(|rows| PyTuple::new(py, rows.iter().map(|r| PyArray1::from_slice(py, r))))
             .transpose()
     }
+    /// ``(num_vertices, 2)``: per vertex, the direction of its slot 0 in the odometry frame
+    /// (rad, in ``[-pi, pi)``) and that direction's variance (``inf`` until the start is
+    /// revisited).
+    ///
+    /// ``None`` without ``heading`` (docs/model.md 8.13).
+    #[getter]
+    fn headings<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray2<f64>>>> {
+        self.h
+            .headings
+            .as_ref()
+            .map(|rows| matrix(py, rows.as_flattened(), 2))
+            .transpose()
+    }
     /// ``(slots, vertex, arrival_edge)``: the identity of map and state, hashable.
     fn key<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
         let py = slf.py();

@@ -37,6 +37,7 @@ pub struct Keywords<'py> {
     pub odometry_drift: Given<'py>,
     pub layout_radius: Given<'py>,
     pub junction_sd: Given<'py>,
+    pub heading: Given<'py>,
 }
 
 impl Keywords<'_> {
@@ -113,6 +114,7 @@ impl Keywords<'_> {
         let junction_sd = self
             .junction_sd
             .optional(|v| convert::real(v, "junction_sd"))?;
+        let heading = switch(self.heading, "heading", paper.heading)?;
         Ok(core::Options {
             edge_noise: paper.edge_noise,
             vertex_noise: paper.vertex_noise,
@@ -135,6 +137,7 @@ impl Keywords<'_> {
             odometry_drift,
             layout_radius,
             junction_sd,
+            heading,
         })
     }
 }
@@ -212,6 +215,7 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
         odometry_drift,
         layout_radius,
         junction_sd,
+        heading,
     } = options;
     let (edge_prior, vertex_prior) = match likelihood {
         core::Likelihood::Paper => (None, None),
@@ -248,6 +252,7 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     d.set_item("odometry_drift", odometry_drift)?;
     d.set_item("layout_radius", layout_radius)?;
     d.set_item("junction_sd", junction_sd)?;
+    d.set_item("heading", heading)?;
     Ok(d)
 }
 

@@ -60,9 +60,9 @@ impl TopoSlam {
                         outlier_rate = Given::Default, outlier_scale = Given::Default,
                         threads = Given::Default, odometry_drift = Given::Default,
                         layout_radius = Given::Default, junction_sd = Given::Default,
-                        initial_odometry = None, initial_distance = None,
+                        heading = Given::Default, initial_odometry = None, initial_distance = None,
                         initial_junction_angles = None),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None, odometry_drift=None, layout_radius=None, junction_sd=None, initial_odometry=None, initial_distance=None, initial_junction_angles=None)")]
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None, odometry_drift=None, layout_radius=None, junction_sd=None, heading=False, initial_odometry=None, initial_distance=None, initial_junction_angles=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
         initial_degree: &Bound<'py, PyAny>,
@@ -91,6 +91,7 @@ impl TopoSlam {
         odometry_drift: Given<'py>,
         layout_radius: Given<'py>,
         junction_sd: Given<'py>,
+        heading: Given<'py>,
         initial_odometry: Option<&Bound<'py, PyAny>>,
         initial_distance: Option<&Bound<'py, PyAny>>,
         initial_junction_angles: Option<&Bound<'py, PyAny>>,
@@ -122,6 +123,7 @@ impl TopoSlam {
             odometry_drift,
             layout_radius,
             junction_sd,
+            heading,
         }
         .options()?;
         let names = [
@@ -463,6 +465,11 @@ impl TopoSlam {
     #[getter]
     fn junction_sd(&self) -> Option<f64> {
         self.tracker.options().junction_sd
+    }
+    /// Whether a revisit scores the heading of the place's slot 0 (docs/model.md 8.13).
+    #[getter]
+    fn heading(&self) -> bool {
+        self.tracker.options().heading
     }
     /// The start's odometry pose ``(x, y, theta)``, or ``None`` without ``odometry_drift``.
     #[getter]

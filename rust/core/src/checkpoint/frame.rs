@@ -6,7 +6,12 @@ use super::codec::corrupt;
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
-pub const VERSION: u32 = 4;
+/// The newest version: version 5 adds the `heading` option to version 4; only a tracker
+/// with it on writes 5.
+pub const VERSION: u32 = 5;
+/// What a tracker with odometry or junction shape but without `heading` writes: version
+/// 4's bytes, which older builds read too.
+pub const GEOMETRY_VERSION: u32 = 4;
 /// What a tracker without odometry and junction shape writes: version 3's bytes, which
 /// older builds read too (version 4 adds only those options and their inputs).
 pub const PLAIN_VERSION: u32 = 3;

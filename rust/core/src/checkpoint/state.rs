@@ -19,8 +19,10 @@ impl Tracker {
         let o = &self.options;
         let geometric =
             o.odometry_drift.is_some() || o.layout_radius.is_some() || o.junction_sd.is_some();
-        let version = if geometric {
+        let version = if o.heading {
             frame::VERSION
+        } else if geometric {
+            frame::GEOMETRY_VERSION
         } else {
             frame::PLAIN_VERSION
         };
@@ -162,6 +164,9 @@ fn encode_options(out: &mut Encoder, o: &Options, version: u32) {
         out.u8(u8::from(o.junction_sd.is_some()));
         out.f64(o.junction_sd.unwrap_or(0.0));
     }
+    if version >= 5 {
+        out.u8(u8::from(o.heading));
+    }
 }
 
 /// An optional `f64` (version 4 on): `u8` present, `f64` value.
@@ -232,10 +237,12 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Resu
     } else {
         (None, None, None)
     };
+    let heading = version >= 5 && input.u8()? != 0;
     let options = Options {
         odometry_drift,
         layout_radius,
         junction_sd,
+        heading,
         edge_noise,
         vertex_noise,
         gate,

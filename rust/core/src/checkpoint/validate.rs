@@ -161,6 +161,10 @@ impl Tracker {
                     .flatten()
                     .flatten()
                     .all(|m| m.is_finite())
+                && h.headings
+                    .iter()
+                    .flatten()
+                    .all(|&[m, p]| m.is_finite() && p >= 0.0)
                 && !h.log_likelihood.is_nan()
                 && h.log_likelihood < f64::INFINITY;
             if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {

@@ -592,13 +592,15 @@ impl Expansion<'_> {
     }
 }
 
-/// The geometry of one revisit (docs/model.md 8.10, 8.11): `(d^2, increment)` of the
-/// odometry and of the junction shape, each when its option is on, and the vertex's new
-/// junction means.
+/// The geometry of one revisit (docs/model.md 8.10, 8.11, 8.13): `(d^2, increment)` of
+/// the odometry, of the junction shape and of the heading, each when its option is on, and
+/// the vertex's new junction means and heading state.
 struct Revisit {
     odometry: Option<(f64, f64)>,
     junction: Option<(f64, f64)>,
+    heading: Option<(f64, f64)>,
     means: [f64; JUNCTION_DEGREE_LIMIT as usize],
+    direction: [f64; 2],
 }
 
 impl Revisit {
@@ -620,29 +622,44 @@ impl Revisit {
         let junction = layout
             .junction
             .then(|| g.junction(stats, count, arrival, degree, &mut means));
+        let mut direction = [0.0; 2];
+        let heading = layout
+            .heading
+            .then(|| g.heading(stats, arrival, degree, &mut direction));
         Revisit {
             odometry,
             junction,
+            heading,
             means,
+            direction,
         }
     }
 
     /// The gate on each `d^2` (scaled with outliers, as the edge's and vertex's,
-    /// docs/model.md 8.12), and the increments added in order: odometry, then junction.
+    /// docs/model.md 8.12), and the increments added in order: odometry, junction, heading.
     #[inline]
     fn apply(&self, tests: &Tests, verdict: &mut Verdict, log_lik: &mut f64) {
-        for (d2, inc) in self.odometry.iter().chain(&self.junction) {
+        let terms = self
+            .odometry
+            .iter()
+            .chain(&self.junction)
+            .chain(&self.heading);
+        for (d2, inc) in terms {
             *verdict = verdict.then(tests.gate(*d2));
             *log_lik += inc;
         }
     }
 
-    /// The vertex's new state after its means in `stats`: visited now, its junction means.
+    /// The vertex's new state after its means in `stats`: visited now, its junction means
+    /// and heading state.
     #[inline]
     fn write(&self, g: &StepGeometry<'_>, stats: &mut [f64]) {
         g.stamp(stats);
         if self.junction.is_some() {
             g.junction_part(stats).copy_from_slice(&self.means);
+        }
+        if self.heading.is_some() {
+            g.heading_part(stats).copy_from_slice(&self.direction);
         }
     }
 }

@@ -93,6 +93,9 @@ pub struct Hypothesis {
     /// Per vertex, its mean junction angles in the frame of its slot 0 (one per slot);
     /// with `junction_sd` only.
     pub junction_means: Option<Vec<Vec<f64>>>,
+    /// Per vertex, `[direction of slot 0 in the odometry frame, its variance]` (the
+    /// variance infinite until the start is revisited); with `heading` only.
+    pub headings: Option<Vec<[f64; 2]>>,
 }
 
 /// The odometry and junction angles of a sequence of steps ([`Tracker::run_sensed`]), each
@@ -178,7 +181,9 @@ impl Tracker {
             .track
             .push(&options, degree, start, geometry::START)?;
         let layout = Layout::of(&options, z_v0.len());
-        let root = layout.fresh(z_v0, 0, layout.junction.then(|| history.track.angles_at(0)));
+        let track = &history.track;
+        let angles = layout.junction.then(|| track.angles_at(0));
+        let root = layout.fresh(z_v0, 0, angles, track.poses.first().map(|p| p[2]));
         let tree = Tree::new(degree, &root, d_e.unwrap_or(0));
         Ok(Tracker {
             leaves: vec![tree.root()],
@@ -557,7 +562,7 @@ impl Tracker {
         let node = self.tree.node(tip);
         let mut map = cursor.map().snapshot();
         let layout = self.layout();
-        let (mut last_visits, mut junction_means) = (None, None);
+        let (mut last_visits, mut junction_means, mut headings) = (None, None, None);
         if layout.width() > self.d_v {
             // The statistics beyond the measurement means are the geometry's state.
             let stats = std::mem::take(&mut map.vertex_means);
@@ -566,6 +571,11 @@ impl Tracker {
             last_visits = layout.visit.then(|| {
                 rows.clone()
                     .filter_map(|r| layout.recorded_visit(r))
+                    .collect()
+            });
+            headings = layout.heading.then(|| {
+                rows.clone()
+                    .filter_map(|r| layout.heading_state(r).map(|h| [h[0], h[1]]))
                     .collect()
             });
             junction_means = layout.junction.then(|| {
@@ -588,6 +598,7 @@ impl Tracker {
             map,
             last_visits,
             junction_means,
+            headings,
         }
     }
 
