@@ -1,5 +1,5 @@
-"""The engine's odometry drift, layout term and junction shape (docs/model.md 8.10, 8.11)
-against the pure-Python reference (tests/reference.py), on simulated Voronoi worlds with
+"""The engine's odometry drift, layout term, junction shape and heading (docs/model.md 8.10,
+8.11, 8.13) against the pure-Python reference (tests/reference.py), on simulated Voronoi worlds with
 look-alike places and walks whose odometry drifts and whose junction angles are noisy:
 the same leaves, order, log-posteriors, pruning counts and geometry state. Also the
 inputs' checks, ``run`` against ``step``, and checkpoints of a tracker that uses them."""
@@ -66,7 +66,7 @@ def sensed(walk, k):
 
 
 def assert_same_geometry(slam, ref):
-    """Every leaf's last visits and junction means are the reference's."""
+    """Every leaf's last visits, junction means and heading states are the reference's."""
     ours = sorted(slam.hypotheses(), key=identity)
     theirs = sorted(ref.leaves, key=identity)
     for h, r in zip(ours, theirs):
@@ -80,6 +80,15 @@ def assert_same_geometry(slam, ref):
             assert len(h.junction_means) == len(r.junction_means)
             for a, b in zip(h.junction_means, r.junction_means):
                 np.testing.assert_allclose(a, b, atol=1e-12)
+        if not ref.heading:
+            assert h.headings is None
+        else:
+            theirs = np.array(r.heading).reshape(-1, 2)
+            assert h.headings.shape == theirs.shape
+            # Directions on the circle: -pi and pi - 1e-16 are neighbours.
+            turn = (h.headings[:, 0] - theirs[:, 0] + math.pi) % TWO_PI - math.pi
+            np.testing.assert_allclose(turn, 0.0, atol=1e-9)
+            np.testing.assert_allclose(h.headings[:, 1], theirs[:, 1], rtol=1e-9, atol=1e-15)
 
 
 def step_both(slam, ref, walk, k):
@@ -115,6 +124,7 @@ def step_both(slam, ref, walk, k):
     odometry=st.booleans(),
     layout=st.sampled_from([None, 0.5, 3.0]),
     junction_sd=st.sampled_from([None, 0.05, 0.3]),
+    heading=st.booleans(),
     gate=st.sampled_from([None, 16.0, 4.0]),
     tau=st.sampled_from([0.0, 1e-6, 0.02]),
     likelihood=st.sampled_from(["paper", "predictive"]),
@@ -131,6 +141,7 @@ def test_geometry_agrees_with_reference(
     odometry,
     layout,
     junction_sd,
+    heading,
     gate,
     tau,
     likelihood,
@@ -139,6 +150,8 @@ def test_geometry_agrees_with_reference(
     outlier_rate,
     outlier_scale,
 ):
+    if heading:  # 8.13 reads both (every drift here has a heading drift > 0)
+        odometry, junction_sd = True, junction_sd or 0.05
     walk = drifting_walk(seed, sites, steps, drift, junction_sd or 0.05)
     options = dict(
         edge_noise=0.04,
@@ -154,6 +167,7 @@ def test_geometry_agrees_with_reference(
         odometry_drift=drift if odometry else None,
         layout_radius=layout if odometry else None,
         junction_sd=junction_sd,
+        heading=heading,
     )
     start = start_of(walk)
     slam = topo_slam.TopoSlam(
@@ -167,7 +181,10 @@ def test_geometry_agrees_with_reference(
             break
         if len(ref.leaves) > MAX_LEAVES:
             break
-    event(f"odometry {odometry}, junction {junction_sd is not None}, outliers {outlier_rate}")
+    event(
+        f"odometry {odometry}, junction {junction_sd is not None}, heading"
+        f" {options['heading']}, outliers {outlier_rate}"
+    )
 
 
 def mixture_increment(d2, d, w, s):
@@ -379,6 +396,14 @@ START = dict(initial_odometry=[0.0, 0.0, 0.0], initial_junction_angles=[1.0, 2.0
             "^initial_junction_angles: must sum",
         ),
         (dict(initial_junction_angles=[TWO_PI]), ValueError, "^initial_junction_angles: has 1"),
+        # 8.13: the heading filter's drift and measurements.
+        (dict(heading=True, junction_sd=None), ValueError, "^heading: needs odometry_drift"),
+        (dict(heading=True, odometry_drift=None), ValueError, "^heading: needs odometry_drift"),
+        (
+            dict(heading=True, odometry_drift=(0.1, 0.0)),
+            ValueError,
+            "^heading: needs odometry_drift with a heading drift > 0",
+        ),
     ],
 )
 def test_bad_options_and_start_name_the_argument(options, error, match):

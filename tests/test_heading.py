@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+import topo_slam
 from tests.reference import Reference
 from topo_slam.simulation import (
     aliased_world,
@@ -240,6 +241,48 @@ def test_reference_heading_needs_its_inputs():
             Reference(1, [1.0], **NOISE, **options, **start, heading=True)
     Reference(1, [1.0], **NOISE, **GEO, **start, heading=True)
     assert Reference(1, [1.0], **NOISE, **GEO, **start).leaves[0].heading is None
+
+
+@pytest.mark.parametrize("outlier_rate", [0.0, 0.05])
+@pytest.mark.parametrize("likelihood", ["paper", "predictive"])
+@pytest.mark.parametrize("walk", ["T", "loop"])
+def test_the_engine_scores_the_hand_made_walks_as_the_reference(walk, likelihood, outlier_rate):
+    # The start's first revisit (P = inf), revisits by slot 0 and by others, directions
+    # next to the wrap at +-pi, the wrong slot gated: leaf by leaf the reference's scores
+    # and heading states.
+    steps = T_WALK if walk == "T" else LOOP
+    options = dict(
+        **NOISE,
+        **GEO,
+        heading=True,
+        likelihood=likelihood,
+        outlier_rate=outlier_rate,
+        outlier_scale=5.0,
+        initial_odometry=[0.0, 0.0, 0.0],
+        initial_junction_angles=[TWO_PI],
+    )
+    if likelihood == "predictive":
+        options.update(edge_prior=(10.0, 4.0), vertex_prior=(1.0, 1.0))
+    slam = topo_slam.TopoSlam(1, [1.0], **options)  # both start at a dead end
+    ref = Reference(1, [1.0], **options)
+    for u, degree, pose, distance, angles in steps:
+        inputs = dict(odometry=pose, distance=distance, junction_angles=angles)
+        report = slam.step(u, degree, [10.0], [1.0], **inputs)
+        expected = ref.step(u, degree, [10.0], [1.0], **inputs)
+        assert (report.created, report.pruned_gate, report.leaves) == (
+            expected["created"],
+            expected["pruned_gate"],
+            expected["leaves"],
+        )
+        ours = {h.key(): h for h in slam.hypotheses()}
+        theirs = {h.key(): h for h in ref.leaves}
+        assert ours.keys() == theirs.keys()
+        for key, h in ours.items():
+            r = theirs[key]
+            assert h.log_likelihood == pytest.approx(r.log_likelihood, abs=1e-12)
+            np.testing.assert_allclose(h.headings, np.array(r.heading), rtol=1e-12, atol=1e-15)
+    # The T walk comes back to the start (its variance now finite); the loop gates a leaf.
+    assert slam.best().headings[0, 1] < math.inf if walk == "T" else report.pruned_gate == 1
 
 
 # --------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """truth_score: the true hypothesis's log-likelihood and log-prior from the world and the
 walk alone, against the engine's leaf for the truth on exhaustive runs (gate and threshold
 off, so the truth is always a leaf: docs/model.md section 7.3), with and without the
-geometry of sections 8.10 and 8.11."""
+geometry of sections 8.10, 8.11 and 8.13."""
 
 import numpy as np
 import pytest
@@ -94,10 +94,11 @@ def test_truth_score_refuses_steps_beyond_the_walk():
     steps=st.integers(0, 8),
     likelihood=st.sampled_from(["paper", "predictive"]),
     prior=st.sampled_from(["bic", "none"]),
-    geometry=st.sampled_from(["odometry", "layout", "junction", "all"]),
+    geometry=st.sampled_from(["odometry", "layout", "junction", "all", "heading"]),
 )
 def test_truth_score_follows_the_geometry(seed, steps, likelihood, prior, geometry):
-    # docs/model.md 8.10, 8.11: odometry revisits, the layout of new places, junction shape.
+    # docs/model.md 8.10, 8.11, 8.13: odometry revisits, the layout of new places, junction
+    # shape, the heading of slot 0 (with the two it reads).
     rng = np.random.default_rng(seed)
     placed = default_placed_world()
     walk = make_walk(
@@ -106,12 +107,13 @@ def test_truth_score_follows_the_geometry(seed, steps, likelihood, prior, geomet
     options = dict(
         gate=None, posterior_threshold=0.0, planarity=False, prior=prior, likelihood=likelihood
     )
-    if geometry in ("odometry", "layout", "all"):
+    if geometry in ("odometry", "layout", "all", "heading"):
         options["odometry_drift"] = (0.05, 0.02)
     if geometry in ("layout", "all"):
         options["layout_radius"] = 0.5
-    if geometry in ("junction", "all"):
+    if geometry in ("junction", "all", "heading"):
         options["junction_sd"] = 0.05
+    options["heading"] = geometry == "heading"
     noise = dict(edge_noise=0.04, vertex_noise=0.04)
     initial, sensed = geometry_inputs(walk, options)
     slam = topo_slam.TopoSlam(
