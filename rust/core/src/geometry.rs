@@ -737,6 +737,67 @@ mod tests {
         }
     }
 
+    /// docs/model.md 8.13: at a cross, whose shape looks the same from every side, only
+    /// the heading tells which slot the robot arrived by. A place discovered with heading
+    /// `0.3` has its slot 0 at `0.3 + pi`; arriving with heading `0.3 + pi/2` is arriving by
+    /// slot 1 (a quarter turn counter-clockwise), and the Kalman update is the hand one.
+    /// The start's direction is unknown until its first revisit, which is not compared.
+    #[test]
+    fn the_heading_tells_the_slots_of_a_symmetric_junction_apart() {
+        let (sh, sj) = (0.01, 0.1);
+        let o = Options {
+            heading: true,
+            ..options(Some((0.1, sh)), Some(sj), false)
+        };
+        o.validate().unwrap();
+        let cross = [PI / 2.0; 4];
+        let mut track = Track::default();
+        for (i, theta) in [0.0, 0.3, 0.3 + PI / 2.0].into_iter().enumerate() {
+            let sensed = Sensed {
+                odometry: Some([0.0, 0.0, theta]),
+                distance: Some(10.0 * i as f64),
+                junction_angles: Some(&cross),
+            };
+            track
+                .push(&o, 4, &sensed, if i == 0 { START } else { STEP })
+                .unwrap();
+        }
+        let layout = Layout::of(&o, 1);
+        let place = layout.fresh(&[0.0], 1, Some(&cross), Some(0.3));
+        assert_eq!(
+            layout.heading_state(&place).unwrap(),
+            [0.3 + PI - TWO_PI, 0.0]
+        );
+        let g = StepGeometry::new(&o, &track, 1, 2).unwrap();
+        let mut out = [0.0; 2];
+        for by in 0..4u32 {
+            let (d2, inc) = g.heading(&place, by, 4, &mut out);
+            if by == 1 {
+                let (q, v) = (sh * sh * 10.0, 2.0 * sj * sj);
+                assert!(d2 < 1e-20, "{d2}");
+                assert!((out[1] - q * v / (q + v)).abs() < 1e-15, "{out:?}");
+                assert_eq!(inc, -0.5 * d2);
+            } else {
+                assert!(d2 > 100.0, "arrived by {by}: {d2}");
+            }
+        }
+        assert_eq!(g.heading(&place, 1, 3, &mut out).0, f64::INFINITY);
+        let root = layout.fresh(&[0.0], 0, Some(&cross), Some(0.0));
+        assert_eq!(layout.heading_state(&root).unwrap()[1], f64::INFINITY);
+        assert_eq!(g.heading(&root, 3, 4, &mut out), (0.0, 0.0));
+        assert_eq!(out[1], 2.0 * sj * sj);
+        let without = Options {
+            junction_sd: None,
+            ..o.clone()
+        };
+        assert!(without.validate().is_err());
+        let straight = Options {
+            odometry_drift: Some((0.1, 0.0)),
+            ..o
+        };
+        assert!(straight.validate().is_err());
+    }
+
     /// docs/model.md 8.12 on 8.10 and 8.11: with outliers the odometry and junction
     /// increments are the mixture written out, of dimensions 2 and `deg - 1`, in both
     /// likelihoods; the layout hole is the mixture of the inlier's and the outlier's.

@@ -179,15 +179,23 @@ impl Tracker {
 mod tests {
     use crate::{Noise, Options, Tracker};
 
-    /// A version 4 checkpoint round-trips its odometry and junction angles, and one whose
-    /// odometry no robot could report (a distance counter going back) is refused.
+    /// A version 4 checkpoint round-trips its odometry and junction angles, a version 5 one
+    /// its heading too, and one whose odometry no robot could report (a distance counter
+    /// going back) is refused.
     #[test]
     fn sensed_geometry_round_trips_and_is_checked() {
+        for heading in [false, true] {
+            sensed_geometry_round_trips(heading);
+        }
+    }
+
+    fn sensed_geometry_round_trips(heading: bool) {
         use crate::Sensed;
         let noise = || Noise::isotropic("n", 1.0).unwrap();
         let options = Options {
             odometry_drift: Some((0.1, 0.02)),
             junction_sd: Some(0.1),
+            heading,
             ..Options::new(noise(), noise())
         };
         let tau = std::f64::consts::TAU;
@@ -207,6 +215,8 @@ mod tests {
         let back = Tracker::from_bytes(&t.to_bytes(), 1).unwrap();
         assert_eq!(back.to_bytes(), t.to_bytes());
         assert_eq!(back.history.track, t.history.track);
+        assert_eq!(back.options().heading, heading);
+        assert_eq!(t.to_bytes()[8], if heading { 5 } else { 4 }, "the version");
         t.history.track.distances[1] = -1.0;
         let err = Tracker::from_bytes(&t.to_bytes(), 1)
             .err()
