@@ -13,6 +13,7 @@ from scipy import stats
 
 import topo_slam
 from tests.reference import Reference
+from topo_slam.experiments.truth_score import truth_score
 from topo_slam.simulation import (
     aliased_world,
     default_placed_world,
@@ -283,6 +284,23 @@ def test_the_engine_scores_the_hand_made_walks_as_the_reference(walk, likelihood
             np.testing.assert_allclose(h.headings, np.array(r.heading), rtol=1e-12, atol=1e-15)
     # The T walk comes back to the start (its variance now finite); the loop gates a leaf.
     assert slam.best().headings[0, 1] < math.inf if walk == "T" else report.pruned_gate == 1
+
+
+def test_the_truth_needs_the_headings_inputs():
+    placed = default_placed_world()
+    walk = random_walk(placed.world, 3, np.random.default_rng(0), geometry=placed, drift=0.02)
+    sensed = random_walk(
+        placed.world, 3, np.random.default_rng(0), geometry=placed, drift=0.02, junction_sd=0.05
+    )
+    for w, options in (
+        (walk, dict(odometry_drift=(0.02, 0.005))),  # no junction angles to read
+        (sensed, dict(odometry_drift=(0.02, 0.0), junction_sd=0.05)),
+        (sensed, dict(junction_sd=0.05)),
+    ):
+        with pytest.raises(ValueError, match="^heading needs odometry_drift with a heading"):
+            TruthTracker(placed.world, w, **options, heading=True)
+        with pytest.raises(ValueError, match="^heading needs odometry_drift with a heading"):
+            truth_score(placed.world, w, dict(options, heading=True), **NOISE)
 
 
 # --------------------------------------------------------------------------------------

@@ -4,8 +4,8 @@ A run that ends with a wrong map fails either by a *search error* (the truth was
 yet the model scores it above the best map found) or by a *model error* (a map found
 scores at least as high as the truth). Telling them apart needs the truth's score even
 after the tracker dropped it: :func:`truth_score` follows the path actually driven and
-adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3, 8.7, 8.10, 8.11 and 8.13) for
-the one hypothesis that is true (section 7.4), without any tracker.
+adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3, 8.7, 8.10, 8.11 and
+8.13) for the one hypothesis that is true (section 7.4), without any tracker.
 """
 
 from __future__ import annotations

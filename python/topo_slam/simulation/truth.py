@@ -245,7 +245,7 @@ class TruthTracker:
         """``d2_odometry``, ``d2_junction``, ``d2_heading`` of arriving at hypothesis vertex
         ``y`` by its ``slot`` at time ``k`` (``count`` earlier measurements of ``y``: 0 for
         a new vertex), and the vertex's geometry state after it."""
-        if self._heading is not None:  # before the last visit moves on
+        if self._heading is not None:
             self._heading_revisit(y, slot, count, k)
         if self._odometry is not None:
             drift, moments = self._odometry
@@ -269,6 +269,8 @@ class TruthTracker:
                 self._junction_mean.append(rotated)
 
     def _heading_revisit(self, y: int, slot: int, count: int, k: int) -> None:
+        """``d2_heading`` of arriving at ``y`` by its ``slot`` at time ``k`` (8.13) and its
+        heading state after it; reads the last visit before the odometry moves it on."""
         theta = float(self.walk.odometry[k, 2])
         if not count:
             self.d2_heading = math.nan
