@@ -131,7 +131,7 @@ class _Geometry:
         known (``w`` last if new)."""
         out = 0.0
         # The heading's term is added after the junction's; it reads the last visit first.
-        heading = 0.0 if self.heading is None else self._heading(k, w, slot, count)
+        heading = 0.0 if self.heading is None else self._heading(self.heading, k, w, slot, count)
         if self.drift is not None:
             if count:
                 d2, log_density, _, _ = self._revisit(w, k)
@@ -165,17 +165,18 @@ class _Geometry:
                     out += math.lgamma(deg) - (deg - 1) * math.log(2.0 * math.pi)
         return out + heading
 
-    def _heading(self, k: int, w: int, slot: int, count: int) -> float:
-        """8.13's term of arriving at ``w`` by world ``slot`` at time ``k``."""
+    def _heading(self, states: dict, k: int, w: int, slot: int, count: int) -> float:
+        """8.13's term of arriving at ``w`` by world ``slot`` at time ``k``; ``states`` per
+        world vertex its slot 0's ``(direction, variance)``."""
         theta = float(self.odometry[k, 2])
         uniform = -math.log(2.0 * math.pi) if self.predictive else 0.0
         if not count:  # found by the slot arrived by: its slot 0
-            self.heading[w] = (wrap_angle(theta + math.pi), 0.0)
+            states[w] = (wrap_angle(theta + math.pi), 0.0)
             return uniform
         angles = self.angles[k]
         phi, v = slot_zero_direction(theta, angles, (slot - self.first[w]) % len(angles), self.sd)
         drift = self.drift[1] ** 2 * float(self.distance[k] - self.distance[self.last[w]])
-        d2, s, self.heading[w] = heading_revisit(self.heading[w], phi, v, drift)
+        d2, s, states[w] = heading_revisit(states[w], phi, v, drift)
         if not math.isfinite(s):  # the start's first revisit: nothing to compare
             return uniform
         return -0.5 * d2 - (0.5 * math.log(2.0 * math.pi * s) if self.predictive else 0.0)

@@ -86,6 +86,32 @@ def noise_matrix(noise, dim: int) -> np.ndarray:
     return arr
 
 
+@dataclass
+class _Headings:
+    """The truth's heading of slot 0 per hypothesis vertex (docs/model.md 8.13): the heading
+    drift's variance per metre, the junction sd, the odometry headings and distances of
+    times ``0..K``, and per vertex ``(direction, variance)``."""
+
+    drift: float
+    sd: float
+    theta: np.ndarray
+    distance: np.ndarray
+    states: list[tuple[float, float]]
+
+    def visit(self, y: int, slot: int, count: int, k: int, angles, last: int) -> float:
+        """``d2_heading`` of arriving at vertex ``y`` by its ``slot`` at time ``k`` with the
+        junction ``angles``, ``count`` earlier visits (0: new), ``last`` the time of the
+        last one; the state updated. NaN when there is nothing to compare."""
+        theta = float(self.theta[k])
+        if not count:
+            self.states.append((wrap_angle(theta + math.pi), 0.0))
+            return math.nan
+        phi, v = slot_zero_direction(theta, angles, slot, self.sd)
+        drift = self.drift * float(self.distance[k] - self.distance[last])
+        d2, s, self.states[y] = heading_revisit(self.states[y], phi, v, drift)
+        return d2 if math.isfinite(s) else math.nan
+
+
 class TruthTracker:
     """The true hypothesis of a walk, built step by step (MODEL.md section 6).
 
@@ -167,15 +193,21 @@ class TruthTracker:
             self._angles = junction_angles_by_time(walk)
             # Per hypothesis vertex: mean angles in the frame of its slot 0 (8.11).
             self._junction_mean = [np.asarray(self._angles[0], dtype=np.float64)]
-        self._heading = None
+        self._heading: _Headings | None = None
         if heading:
             if self._odometry is None or not self._odometry[0][1] > 0 or junction_sd is None:
                 raise ValueError(
                     "heading needs odometry_drift with a heading drift > 0 and junction_sd"
                 )
-            # Per hypothesis vertex: its slot 0's direction and variance (8.13); the
-            # start's is unknown.
-            self._heading = [(wrap_angle(float(walk.odometry[0, 2]) + math.pi), math.inf)]
+            poses = np.asarray(walk.odometry, dtype=np.float64)
+            self._heading = _Headings(
+                self._odometry[0][1] ** 2,
+                float(junction_sd),
+                poses[:, 2],
+                np.asarray(walk.distance, dtype=np.float64),
+                # The start's slot 0 direction is unknown (8.13).
+                [(wrap_angle(float(poses[0, 2]) + math.pi), math.inf)],
+            )
 
     @property
     def num_vertices(self) -> int:
@@ -245,8 +277,10 @@ class TruthTracker:
         """``d2_odometry``, ``d2_junction``, ``d2_heading`` of arriving at hypothesis vertex
         ``y`` by its ``slot`` at time ``k`` (``count`` earlier measurements of ``y``: 0 for
         a new vertex), and the vertex's geometry state after it."""
-        if self._heading is not None:
-            self._heading_revisit(y, slot, count, k)
+        if self._heading is not None:  # before the last visit moves on
+            self.d2_heading = self._heading.visit(
+                y, slot, count, k, self._angles[k], self._last_visit[y] if count else k
+            )
         if self._odometry is not None:
             drift, moments = self._odometry
             walk = self.walk
@@ -267,20 +301,6 @@ class TruthTracker:
             else:
                 self.d2_junction = math.nan
                 self._junction_mean.append(rotated)
-
-    def _heading_revisit(self, y: int, slot: int, count: int, k: int) -> None:
-        """``d2_heading`` of arriving at ``y`` by its ``slot`` at time ``k`` (8.13) and its
-        heading state after it; reads the last visit before the odometry moves it on."""
-        theta = float(self.walk.odometry[k, 2])
-        if not count:
-            self.d2_heading = math.nan
-            self._heading.append((wrap_angle(theta + math.pi), 0.0))
-            return
-        (drift, _), distance = self._odometry, self.walk.distance
-        phi, v = slot_zero_direction(theta, self._angles[k], slot, self._junction_sd)
-        d = float(distance[k] - distance[self._last_visit[y]])
-        d2, s, self._heading[y] = heading_revisit(self._heading[y], phi, v, drift[1] ** 2 * d)
-        self.d2_heading = d2 if math.isfinite(s) else math.nan
 
     def hypothesis(self) -> TrueHypothesis:
         """The true hypothesis after the steps taken so far."""
