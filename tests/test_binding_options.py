@@ -47,6 +47,7 @@ PAPER = {
     "odometry_drift": None,
     "layout_radius": None,
     "junction_sd": None,
+    "heading": False,
     "initial_odometry": None,
     "initial_distance": None,
     "initial_junction_angles": None,

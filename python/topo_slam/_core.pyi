@@ -180,9 +180,10 @@ class Hypothesis:
         """
     @property
     def headings(self) -> NDArray[np.float64] | None:
-        """``(num_vertices, 2)``: per vertex, the direction of its slot 0 in the odometry
-        frame (rad, in ``[-pi, pi)``) and that direction's variance (``inf`` until the
-        start is revisited).
+        """``(num_vertices, 2)``: per vertex, the direction of its slot 0 and its variance.
+
+        The direction is in the odometry frame (rad, in ``[-pi, pi)``); the variance is
+        ``inf`` until the start is revisited.
 
         ``None`` without ``heading`` (docs/model.md 8.13).
         """

@@ -132,9 +132,10 @@ impl Hypothesis {
             .map(|rows| PyTuple::new(py, rows.iter().map(|r| PyArray1::from_slice(py, r))))
             .transpose()
     }
-    /// ``(num_vertices, 2)``: per vertex, the direction of its slot 0 in the odometry frame
-    /// (rad, in ``[-pi, pi)``) and that direction's variance (``inf`` until the start is
-    /// revisited).
+    /// ``(num_vertices, 2)``: per vertex, the direction of its slot 0 and its variance.
+    ///
+    /// The direction is in the odometry frame (rad, in ``[-pi, pi)``); the variance is
+    /// ``inf`` until the start is revisited.
     ///
     /// ``None`` without ``heading`` (docs/model.md 8.13).
     #[getter]
