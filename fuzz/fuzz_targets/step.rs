@@ -1,5 +1,7 @@
 //! The tracker's step on arbitrary options and inputs: it may refuse them, but it must never
 //! panic, and what it accepts must leave normalised leaves whose maps are rotation systems.
+//! The geometry options (odometry, layout, junction shape) and their sensed inputs, the map
+//! priors, bounded-mass pruning and the outlier mixture are fuzzed too.
 
 #![no_main]
 
@@ -7,13 +9,42 @@ mod bytes;
 
 use bytes::Bytes;
 use libfuzzer_sys::fuzz_target;
-use topo_slam_core::{Gaussian, Likelihood, Noise, OnLimit, Options, Tracker};
+use topo_slam_core::{
+    Gaussian, Likelihood, NewPlace, Noise, OnLimit, Options, Prior, Sensed, Tracker,
+};
 
 fn noise(b: &mut Bytes, name: &'static str, dim: usize) -> Option<Noise> {
     match b.u8() % 3 {
         0 => Noise::isotropic(name, b.f64()).ok(),
         1 => Noise::diagonal(name, &(0..dim).map(|_| b.f64()).collect::<Vec<_>>()).ok(),
         _ => Noise::matrix(name, dim, &(0..dim * dim).map(|_| b.f64()).collect::<Vec<_>>()).ok(),
+    }
+}
+
+/// Sensed inputs for a step: present or not, and arbitrary where present (the tracker must
+/// refuse what no robot reports: a counter going back, angles not summing to a turn).
+fn sensed<'a>(b: &mut Bytes, angles: &'a mut Vec<f64>, geometry: u8) -> Sensed<'a> {
+    let odometry = (geometry & 1 != 0).then(|| [b.f64(), b.f64(), b.f64()]);
+    let distance = (geometry & 2 != 0).then(|| b.f64());
+    angles.clear();
+    let junction_angles = if geometry & 4 != 0 {
+        let n = 1 + b.u8() as usize % 5;
+        if b.u8() % 2 == 0 {
+            // Valid gaps: positive and summing to a full turn.
+            let raw: Vec<f64> = (0..n).map(|_| 1.0 + f64::from(b.u8())).collect();
+            let total: f64 = raw.iter().sum();
+            angles.extend(raw.iter().map(|g| g / total * std::f64::consts::TAU));
+        } else {
+            angles.extend((0..n).map(|_| b.f64()));
+        }
+        Some(angles.as_slice())
+    } else {
+        None
+    };
+    Sensed {
+        odometry,
+        distance,
+        junction_angles,
     }
 }
 
@@ -56,9 +87,33 @@ fuzz_target!(|data: &[u8]| {
         threads: 1 + b.u8() as usize % 2,
         ..Options::new(edge_noise, vertex_noise)
     };
+    let more = b.u8();
+    let options = Options {
+        prior: match more % 4 {
+            0 => Prior::Bic,
+            1 => Prior::None,
+            2 => Prior::Arrival { new_place: NewPlace::Fixed(b.f64()) },
+            _ => Prior::Arrival { new_place: NewPlace::Learned { a: b.f64(), b: b.f64() } },
+        },
+        prune_mass: if more & 4 != 0 { b.f64() } else { 0.0 },
+        outlier_rate: if more & 8 != 0 { b.f64() } else { 0.0 },
+        outlier_scale: if more & 16 != 0 { b.f64() } else { 10.0 },
+        odometry_drift: (more & 32 != 0).then(|| (b.f64(), b.f64())),
+        layout_radius: (more & 64 != 0).then(|| b.f64()),
+        junction_sd: (more & 128 != 0).then(|| b.f64()),
+        ..options
+    };
+    // Which sensed inputs every call carries: mostly what the options read, sometimes not.
+    let geometry = if b.u8() % 4 == 0 {
+        b.u8()
+    } else {
+        (u8::from(more & 32 != 0) * 3) | (u8::from(more & 128 != 0) * 4)
+    };
     let degree0 = i64::from(b.u8() % 7) - 1;
     let z_v0: Vec<f64> = (0..d_v).map(|_| b.f64()).collect();
-    let Ok(mut t) = Tracker::new(degree0, &z_v0, options) else {
+    let mut angles = Vec::new();
+    let start = sensed(&mut b, &mut angles, geometry);
+    let Ok(mut t) = Tracker::with_start(degree0, &z_v0, &start, options) else {
         return;
     };
     for _ in 0..40 {
@@ -69,7 +124,8 @@ fuzz_target!(|data: &[u8]| {
         let degree = if b.u8() % 8 == 0 { b.i64() } else { 1 + i64::from(b.u8() % 4) };
         let z_e: Vec<f64> = (0..d_e).map(|_| b.f64()).collect();
         let z_v: Vec<f64> = (0..d_v).map(|_| b.f64()).collect();
-        if t.step(u, degree, &z_e, &z_v).is_err() {
+        let input = sensed(&mut b, &mut angles, geometry);
+        if t.step_sensed(u, degree, &z_e, &z_v, &input, &mut || false).is_err() {
             continue;
         }
         let leaves = t.hypotheses(None);
