@@ -1,6 +1,6 @@
 //! The tracker's step on arbitrary options and inputs: it may refuse them, but it must never
 //! panic, and what it accepts must leave normalised leaves whose maps are rotation systems.
-//! The geometry options (odometry, layout, junction shape) and their sensed inputs, the map
+//! The geometry options (odometry, layout, junction shape, heading) and their sensed inputs, the map
 //! priors, bounded-mass pruning and the outlier mixture are fuzzed too.
 
 #![no_main]
@@ -101,6 +101,7 @@ fuzz_target!(|data: &[u8]| {
         odometry_drift: (more & 32 != 0).then(|| (b.f64(), b.f64())),
         layout_radius: (more & 64 != 0).then(|| b.f64()),
         junction_sd: (more & 128 != 0).then(|| b.f64()),
+        heading: b.u8() % 2 == 0,
         ..options
     };
     // Which sensed inputs every call carries: mostly what the options read, sometimes not.
