@@ -722,6 +722,7 @@ def test_run_options_reach_the_tracker(tmp_path):
         "odometry_drift": None,
         "layout_radius": None,
         "junction_sd": None,
+        "heading": False,
     }
     assert sum(r.pruned_limit for r in reports) > 0
 
