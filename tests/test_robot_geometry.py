@@ -305,6 +305,14 @@ def test_real_log_geometry(tmp_path, path):
     # is not.
     assert log.meta["tracker"]["odometry_drift"] == meta["odometry_drift"]
     assert "junction_sd" not in log.meta["tracker"]
+    # The odometry calibration (topo_slam.robot.odometry): a wheeled robot's heading bias
+    # of a few hundredths of a radian per metre (measured 0.054 on Intel, 0.018 on
+    # Freiburg 101), scales within a few per cent, a small share of the drive repaired.
+    cal = meta["odometry_calibration"]
+    assert 0.005 < cal["heading_per_m"] < 0.1
+    assert abs(cal["turn_scale"]) < 0.05 and abs(cal["distance_scale"] - 1.0) < 0.05
+    assert cal["windows_kept"] >= 0.95 * cal["windows"] > 50
+    assert cal["repaired_m"] < 0.02 * cal["driven_m"]
     st, sh = meta["odometry_drift"]
     sj = meta["junction_sd"]
     # A wheeled robot's odometry: a few per cent to tens of per cent of the distance.

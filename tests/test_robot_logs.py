@@ -422,6 +422,19 @@ def test_measurements_from_the_sensors(t_world):
     ]
 
 
+def test_a_place_passed_in_few_scans_gets_the_least_scans(t_world):
+    rec = t_world[0]
+    # A visit span with no scan (two places reached at one reading) and one with a single
+    # scan: both widened to the 5 scans nearest in time, not one position's view.
+    for lo in (int(rec.scan_odom[10]) + 1, int(rec.scan_odom[10])):
+        got = measure._visit_scans(rec, lo, lo, rec.poses[10, :2], 2.0, 5)
+        assert got.tolist() == [8, 9, 10, 11, 12]
+    # A span with enough scans keeps its own.
+    lo, hi = int(rec.scan_odom[10]), int(rec.scan_odom[16])
+    got = measure._visit_scans(rec, lo, hi, rec.poses[13, :2], 2.0, 5)
+    assert set(got.tolist()) <= set(range(10, 17)) and len(got) >= 5
+
+
 def test_noise_estimate_by_hand():
     # Two places and one corridor driven four times: innovations by hand.
     world_log = logs.MeasurementLog(

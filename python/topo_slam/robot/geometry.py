@@ -613,7 +613,8 @@ def geometry_summary(log: MeasurementLog, gvg: GvgMap, route: Route, counts: dic
     return {
         "odometry_drift": fit["odometry_drift"],
         "junction_sd": fit["junction_sd"],
-        "odometry": "raw odometry pose (moved to the place's vertex) and distance counter at"
+        "odometry": "raw odometry pose, calibrated (odometry_calibration), moved to the"
+        " place's vertex, and its distance counter at"
         " the first closest approach to the place on arrival",
         "junction_angles": "laser free-space openings at the place, counter-clockwise from"
         " the corridor arrived by",

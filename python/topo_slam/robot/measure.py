@@ -90,13 +90,17 @@ def _check(params: dict) -> dict:
 
 def _visit_scans(recording: Recording, lo: int, hi: int, point, near: float, least: int):
     """Scans between readings ``lo`` and ``hi`` within ``near`` of ``point``, or the
-    ``least`` closest ones in that span if fewer are (the closest in time if none is in
-    the span)."""
+    ``least`` closest ones if fewer are; a span of fewer than ``least`` scans is widened
+    by the scans just before and after it (the scan closest in time if it has none)."""
     a = int(np.searchsorted(recording.scan_odom, lo, side="left"))
     b = int(np.searchsorted(recording.scan_odom, hi, side="right"))
     if b <= a:
-        mid = (lo + hi) // 2
-        return np.array([int(np.argmin(np.abs(recording.scan_odom - mid)))])
+        a = int(np.argmin(np.abs(recording.scan_odom - (lo + hi) // 2)))
+        b = a + 1
+    # A place passed in a few scans (two places reached at one sample): one position's
+    # view of it is no clearance (Freiburg 079, docs/robot-logs.md).
+    while b - a < least and (a > 0 or b < len(recording)):
+        a, b = max(a - 1, 0), min(b + 1, len(recording))
     idx = np.arange(a, b)
     d = np.hypot(*(recording.poses[idx, :2] - point).T)
     close = idx[d <= near]

@@ -35,6 +35,7 @@ from topo_slam.robot.geometry import (
 )
 from topo_slam.robot.grid import GRID_DEFAULTS, build_grid, write_map
 from topo_slam.robot.measure import MEASURE_DEFAULTS, estimate_noise, measurement_log
+from topo_slam.robot.odometry import CALIBRATION_DEFAULTS, calibrate_odometry
 from topo_slam.robot.recording import Recording
 from topo_slam.robot.route import ROUTE_DEFAULTS, match_route
 
@@ -140,6 +141,7 @@ def process_log(
     route: dict | None = None,
     measure: dict | None = None,
     junction: dict | None = None,
+    odometry: dict | None = None,
     figure: bool = True,
 ) -> dict:
     """Process the robot log ``path`` into ``out_dir`` (created) as the module docstring
@@ -147,7 +149,8 @@ def process_log(
 
     ``reader`` (options of the reader), ``grid`` (``GRID_DEFAULTS``), ``gvg``
     (``topo_slam.maps.DEFAULTS``), ``route`` (``ROUTE_DEFAULTS``) and ``measure``
-    (``MEASURE_DEFAULTS``) override the defaults of each stage; ``progress`` shows tqdm
+    (``MEASURE_DEFAULTS``), ``junction`` (``GEOMETRY_DEFAULTS``) and ``odometry``
+    (``odometry.CALIBRATION_DEFAULTS``) override the defaults of each stage; ``progress`` shows tqdm
     bars on stderr (the stages, the grid's chunks) when it is a terminal. Raises
     ``ValueError`` for an unreadable log or one whose drive yields no graph or no place,
     ``OSError`` if ``out_dir`` cannot be written.
@@ -159,6 +162,7 @@ def process_log(
     route_p = _params(route, ROUTE_DEFAULTS, "route")
     measure_p = _params(measure, MEASURE_DEFAULTS, "measure")
     junction_p = _params(junction, GEOMETRY_DEFAULTS, "junction")
+    odometry_p = _params(odometry, CALIBRATION_DEFAULTS, "odometry")
     path = Path(path)
     name = log_name(path) if name is None else name
     out = Path(out_dir)
@@ -190,7 +194,11 @@ def process_log(
         t = lap("route", t)
         log = measurement_log(recording, graph, matched, **measure_p)
         noise = estimate_noise(log, graph.world)
-        odometry, distance = arrival_odometry(recording, graph, matched)
+        # The drift term's odometry: the raw one less its systematic errors and slips.
+        calibrated, calibration = calibrate_odometry(recording, **odometry_p)
+        arrivals, distance = arrival_odometry(
+            dataclasses.replace(recording, odometry=calibrated), graph, matched
+        )
         clearances = np.concatenate([log.initial_vertex_measurement, log.vertex_measurements[:, 0]])
         angles, junction_counts = junction_angles(
             recording, graph, matched, clearances, log_odds, **junction_p
@@ -222,11 +230,12 @@ def process_log(
             meta=meta,
             true_vertices=log.true_vertices,
             true_slots=log.true_slots,
-            odometry=odometry,
+            odometry=arrivals,
             distance=distance,
             junction_angles=angles,
         )
         geo = geometry_summary(log, graph, matched, junction_counts, junction_p)
+        geo["odometry_calibration"] = calibration
         tracker = recommend(noise, self_loops, geo)
         log = dataclasses.replace(log, meta={**log.meta, "tracker": tracker, "geometry": geo})
         log_path = out / f"{name}.jsonl"

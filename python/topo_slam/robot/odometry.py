@@ -1,0 +1,197 @@
+"""The raw odometry calibrated against the drive's corrected poses, for the drift term.
+
+docs/model.md 8.10 scores the odometry as a zero-mean random walk per metre. A wheeled
+robot's odometry also has *systematic* errors (docs/robot-logs.md, *Odometry
+calibration*): a heading bias per metre driven (wheels of unequal size: 0.054 rad/m on the
+Intel log, 27 rad over its 500 m), a scale on the rotation and one on the distance. Left
+in, they make the revisits' residuals grow with the loop, the fitted drift absorbs them
+(sigma_theta 0.2 rad/sqrt(m) on Intel) and the drift term then cannot tell places 20 m
+apart. And the wheels sometimes slip: a few scan intervals where they and the laser
+disagree far beyond the noise, an error that every revisit spanning it carries.
+
+``calibrate_odometry`` fits the three systematic terms from the log itself, as any robot's
+odometry calibration does: per scan interval the raw increment and the corrected one (the
+SLAM's poses, which the grid and the route use too), summed over windows of ``window``
+metres of motion (distance plus one metre per radian turned: a single interval is too
+short, its raw rotation's own noise biases the fit), the heading discrepancy regressed on
+the forward distance and the rotation, the distance scale from the windows' chords, with
+windows beyond 5 robust sd left out (three rounds).
+
+A *slip* is a scan interval whose heading or translation discrepancy, after the
+calibration, exceeds ``slip`` robust sd (MAD) of all intervals; a *fault* a window whose
+discrepancy exceeds 5 robust sd of all windows (the fit's own cut: the wheels off for
+metres, each interval within the noise). Their readings take the corrected trajectory's
+increments (the laser's motion where the wheels failed). Three numbers for the whole
+drive and the repaired stretches (0 to 1.6 % of the distance on the three logs) are all
+the corrected poses give the odometry; everything else is the wheels'.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from topo_slam.robot.recording import Recording, between, integrate, wrap_angle
+
+__all__ = ["CALIBRATION_DEFAULTS", "calibrate_odometry"]
+
+CALIBRATION_DEFAULTS = {
+    "window": 5.0,  # m of motion (distance + 1 m per radian) per window of the fit
+    "slip": 6.0,  # robust sd beyond which a scan interval is a slip; None: no repairs
+}
+
+_MAD = 1.4826
+_ROUNDS = 3
+_KEEP = 5.0  # robust sd: windows beyond are faults, not calibration
+# Below any odometry's resolution (rad, m): a spread this small is rounding, as when the
+# corrected poses are the raw odometry itself.
+_FLOOR = 1e-6
+
+
+def _check(params: dict) -> dict:
+    unknown = set(params) - set(CALIBRATION_DEFAULTS)
+    if unknown:
+        raise TypeError(f"calibrate_odometry got unknown parameters {sorted(unknown)}")
+    p = {**CALIBRATION_DEFAULTS, **params}
+    if not (isinstance(p["window"], (int, float)) and math.isfinite(p["window"])):
+        raise ValueError(f"window must be a finite number > 0, got {p['window']!r}")
+    if p["window"] <= 0:
+        raise ValueError(f"window must be a finite number > 0, got {p['window']!r}")
+    slip = p["slip"]
+    if slip is not None and not (
+        isinstance(slip, (int, float)) and math.isfinite(slip) and slip > 0
+    ):
+        raise ValueError(f"slip must be a finite number > 0 or None, got {slip!r}")
+    return p
+
+
+def _windows(raw: np.ndarray, window: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, last)``: window ``i`` holds the scan intervals ``first[i] .. last[i] - 1``
+    (poses ``first[i] .. last[i]``), ``window`` metres of motion each."""
+    motion = np.hypot(raw[:, 0], raw[:, 1]) + np.abs(raw[:, 2])
+    group = (np.cumsum(motion) // window).astype(np.int64)
+    n = int(group[-1]) + 1
+    first = np.searchsorted(group, np.arange(n), side="left")
+    last = np.searchsorted(group, np.arange(n), side="right")
+    used = last > first
+    return first[used], last[used]
+
+
+def _fit(raw, corrected, odo, poses, first, last):
+    """``(heading_per_m, turn_scale, distance_scale, kept)`` from the scan intervals' raw
+    (summed over their readings) and corrected increments, summed over the windows
+    ``first``/``last``, and the raw and corrected poses per scan ``odo``, ``poses`` (see
+    the module docstring)."""
+    e = wrap_angle(corrected[:, 2] - raw[:, 2])
+    sums = np.cumsum(np.vstack([np.zeros((1, 3)), np.stack([e, raw[:, 0], raw[:, 2]], 1)]), 0)
+    heading, forward, turn = (sums[last] - sums[first]).T
+    a = np.stack([forward, turn], axis=1)
+    keep = np.ones(len(first), dtype=bool)
+    coef = np.zeros(2)
+    for _ in range(_ROUNDS):
+        if keep.sum() < 3:
+            return 0.0, 0.0, 1.0, int(keep.sum())
+        coef = np.linalg.lstsq(a[keep], heading[keep], rcond=None)[0]
+        res = np.abs(heading - a @ coef)
+        keep = res <= _KEEP * max(_MAD * float(np.median(res[keep])), _FLOOR)
+    # Chords: the windows' displacements, whose lengths do not depend on either frame.
+    d_raw = np.hypot(*between(odo[first], odo[last])[:, :2].T)[keep]
+    d_cor = np.hypot(*between(poses[first], poses[last])[:, :2].T)[keep]
+    scale = float(np.sum(d_cor * d_raw) / np.sum(d_raw**2)) if np.any(d_raw > 0) else 1.0
+    return float(coef[0]), float(coef[1]), scale, int(keep.sum())
+
+
+def _beyond(err: np.ndarray, k: float) -> np.ndarray:
+    """``err > k`` robust sd (MAD about 0) of ``err``."""
+    return err > k * max(_MAD * float(np.median(err)), _FLOOR)
+
+
+def _errors(odo: np.ndarray, poses: np.ndarray, first, last) -> tuple[np.ndarray, np.ndarray]:
+    """The heading and translation discrepancies of the odometry poses ``odo`` against the
+    corrected ``poses`` (one per scan) from ``first`` to ``last``."""
+    a, b = between(odo[first], odo[last]), between(poses[first], poses[last])
+    return np.abs(wrap_angle(b[:, 2] - a[:, 2])), np.hypot(*(b[:, :2] - a[:, :2]).T)
+
+
+def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict]:
+    """``(odometry (M, 3), info)``: ``recording``'s raw odometry with the systematic errors
+    fitted on its scan intervals removed and its slips and faults repaired (module
+    docstring), and what was done: ``heading_per_m`` (rad per metre forward),
+    ``turn_scale`` (the corrected rotation is ``1 + turn_scale`` times the raw one),
+    ``distance_scale``, ``windows`` / ``windows_kept`` (by the fit), ``slips`` (intervals
+    repaired) of ``intervals``, ``faults`` (windows repaired), the distance driven in the
+    repaired stretches (``repaired_m``, of ``driven_m``), and the parameters. A recording
+    whose corrected poses are its raw odometry (a bag without a map frame) comes back
+    unchanged, to rounding."""
+    p = _check(params)
+    poses = recording.poses
+    inc = between(recording.odometry[:-1], recording.odometry[1:])
+    # Per scan interval: the raw forward distance and rotation summed over its readings
+    # (as the calibration applies), and the corrected increment.
+    sums = np.vstack([np.zeros((1, 3)), np.cumsum(inc, axis=0)])[recording.scan_odom]
+    raw = np.diff(sums, axis=0)
+    corrected = between(poses[:-1], poses[1:])
+    info = {
+        "heading_per_m": 0.0,
+        "turn_scale": 0.0,
+        "distance_scale": 1.0,
+        "windows": 0,
+        "windows_kept": 0,
+        "intervals": len(raw),
+        "slips": 0,
+        "faults": 0,
+        "repaired_m": 0.0,
+        "driven_m": float(np.abs(raw[:, 0]).sum()),
+        **p,
+    }
+    if len(raw) == 0:
+        return recording.odometry.copy(), info
+    first, last = _windows(raw, p["window"])
+    odo = recording.odometry[recording.scan_odom]
+    per_m, turn, scale, kept = _fit(raw, corrected, odo, poses, first, last)
+    info.update(
+        heading_per_m=per_m,
+        turn_scale=turn,
+        distance_scale=scale,
+        windows=len(first),
+        windows_kept=kept,
+    )
+    fixed = np.stack(
+        [scale * inc[:, 0], scale * inc[:, 1], (1.0 + turn) * inc[:, 2] + per_m * inc[:, 0]],
+        axis=1,
+    )
+
+    def chain() -> np.ndarray:
+        return np.vstack([recording.odometry[:1], integrate(fixed, recording.odometry[0])])
+
+    if p["slip"] is None:
+        return chain(), info
+    # The corrected trajectory's increments: the raw ones between scans, and at each
+    # scan's reading the step onto its corrected pose.
+    trajectory = recording.trajectory()
+    laser = between(trajectory[:-1], trajectory[1:])
+    repaired = np.zeros(len(raw), dtype=bool)  # per scan interval
+
+    def repair(lo_scan: np.ndarray, hi_scan: np.ndarray) -> None:
+        for a, b in zip(lo_scan.tolist(), hi_scan.tolist()):
+            fixed[recording.scan_odom[a] : recording.scan_odom[b]] = laser[
+                recording.scan_odom[a] : recording.scan_odom[b]
+            ]
+            repaired[a:b] = True
+
+    steps = np.arange(len(raw))
+    heading, shift = _errors(chain()[recording.scan_odom], poses, steps, steps + 1)
+    slips = _beyond(heading, p["slip"]) | _beyond(shift, p["slip"])
+    repair(steps[slips], steps[slips] + 1)
+    # A fault spread over a window (the wheels off for metres, each interval within the
+    # noise): the windows the fit would leave out, by the same 5 robust sd.
+    heading, shift = _errors(chain()[recording.scan_odom], poses, first, last)
+    faults = _beyond(heading, _KEEP) | _beyond(shift, _KEEP)
+    repair(first[faults], last[faults])
+    info.update(
+        slips=int(slips.sum()),
+        faults=int(faults.sum()),
+        repaired_m=float(np.abs(raw[repaired, 0]).sum()),
+    )
+    return chain(), info
