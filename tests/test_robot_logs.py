@@ -466,11 +466,33 @@ def test_noise_estimate_by_hand():
     assert v["revisits"] == 3 and v["readings"] == 5 and v["elements"] == 2
 
 
-def test_recommend_turns_the_outlier_mixture_on():
-    def noise(revisits, rate, sd, widest):
-        return {"revisits": revisits, "outlier_rate": rate, "sd": sd, "max_abs_innovation": widest}
+def test_fit_mixture_recovers_a_contaminated_normal():
+    rng = np.random.default_rng(5)
+    n, sd, w = 4000, 0.3, 0.1
+    wide = rng.random(n) < w
+    x = rng.normal(0.0, np.where(wide, measure.OUTLIER_SCALE * sd, sd))
+    got_sd, got_w = measure.fit_mixture(x)
+    # Maximum likelihood on 4000 draws: a few per cent (measured 0.3 % and 0.004 when
+    # written).
+    assert got_sd == pytest.approx(sd, rel=0.05) and got_w == pytest.approx(w, abs=0.02)
+    # Without outliers the weight goes to 0 and the sd to the root mean square.
+    clean = rng.normal(0.0, sd, n)
+    got_sd, got_w = measure.fit_mixture(clean)
+    assert got_w < 0.01 and got_sd == pytest.approx(np.sqrt(np.mean(clean**2)), rel=0.01)
+    assert measure.fit_mixture([0.3, -0.4]) == (pytest.approx(math.sqrt(0.125)), 0.0)
+    assert measure.fit_mixture([]) == (None, None)
 
-    # 3 of 100 corridor revisits and 10 of 50 place revisits beyond 4 robust sd: 13 / 150.
+
+def test_recommend_turns_the_outlier_mixture_on():
+    def noise(revisits, weight, sd, widest):
+        return {
+            "revisits": revisits,
+            "mixture_weight": weight,
+            "mixture_sd": sd,
+            "max_abs_innovation": widest,
+        }
+
+    # Mixture weights 0.03 over 100 corridor revisits and 0.2 over 50 place revisits: 13 / 150.
     # The widest innovation, 30 sd, passes the gate 25 s^2 from s = 30 / 5 = 6 up: 10 stays.
     got = pipeline.recommend(
         {"edge": noise(100, 0.03, 0.5, 15.0), "vertex": noise(50, 0.2, 0.1, 1.0)}, False
@@ -491,7 +513,7 @@ def test_recommend_turns_the_outlier_mixture_on():
 
 
 def test_recommend_takes_the_fitted_drift_not_the_junction_sd():
-    noise = {"revisits": 10, "outlier_rate": 0.0, "sd": 0.5, "max_abs_innovation": 1.0}
+    noise = {"revisits": 10, "mixture_weight": 0.0, "mixture_sd": 0.5, "max_abs_innovation": 1.0}
     kinds = {"edge": noise, "vertex": noise}
     fitted = {"odometry_drift": (0.09, 0.2), "junction_sd": 0.35}
     got = pipeline.recommend(kinds, False, fitted)
@@ -541,7 +563,10 @@ def test_pipeline_on_freiburg_101(tmp_path):
         assert world.rotation[v][beta] == (int(tv[k + 1]), int(log.true_slots[k + 1]))
     logs.true_hypothesis(log)
     meta = log.meta
-    assert meta["edge_noise"] == meta["tracker"]["edge_noise"] == meta["noise"]["edge"]["sd"] ** 2
+    edge = meta["noise"]["edge"]
+    assert meta["edge_noise"] == meta["tracker"]["edge_noise"] == edge["mixture_sd"] ** 2
+    # The mixture's inlier sd lies between the robust and the root-mean-square spreads.
+    assert edge["robust_sd"] * 0.8 < edge["mixture_sd"] <= edge["sd"] * (1 + 1e-6)
     assert meta["route"]["places"] == summary["route"]["places"] == len(set(tv.tolist()))
     assert meta["tracker"]["allow_self_loops"] in (True, False)
     # Corridors are disjoint stretches of the drive: their lengths add up to less than it.

@@ -79,7 +79,8 @@ def _noise_line(kind: str, n: dict) -> str:
         return f"{kind} no revisit{short}"
     return (
         f"{kind} sd {n['sd']:.3g} m over {n['revisits']} revisits (robust {n['robust_sd']:.3g},"
-        f" outliers {n['outlier_rate']:.0%}{short}; bias vs the graph {n['bias_vs_map']:+.3g})"
+        f" outliers {n['outlier_rate']:.0%}{short}; mixture {n['mixture_sd']:.3g}, weight"
+        f" {n['mixture_weight']:.2f}; bias vs the graph {n['bias_vs_map']:+.3g})"
     )
 
 

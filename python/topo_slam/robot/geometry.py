@@ -58,7 +58,7 @@ from topo_slam.revisits import (
     step_moments,
 )
 from topo_slam.robot.grid import LogOddsGrid
-from topo_slam.robot.measure import _visit_scans
+from topo_slam.robot.measure import MAX_OUTLIER_WEIGHT, OUTLIER_SCALE, _visit_scans
 from topo_slam.robot.recording import Recording, between, compose
 from topo_slam.robot.route import Route, geometry
 from topo_slam.simulation.odometry import junction_angles_by_time
@@ -89,12 +89,6 @@ GEOMETRY_DEFAULTS = {
     "approach": 1.5,  # m: the drive's bearings are taken this much beyond its closest approach
     "match": math.radians(45.0),  # rad: an opening this close to a drive bearing is its
 }
-
-# The outlier component's sd, in units of the model's sd (docs/model.md 8.12's default).
-OUTLIER_SCALE = 10.0
-# Outliers are a minority: without a cap the wide component can take half the revisits and
-# the model's sd fits only the best few (docs/robot-logs.md, "Odometry and junction shape").
-MAX_OUTLIER_WEIGHT = 0.2
 
 
 def arrival_odometry(

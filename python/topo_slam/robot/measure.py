@@ -17,8 +17,10 @@ the laser: the degrees, the offsets ``u`` and the ground truth are the route's.
 
 ``estimate_noise`` measures the noise the way the tracker sees it: every revisit of an edge
 or a place gives an innovation ``z - mean of the earlier readings`` with variance
-``(1 + 1/M) R``; their robust spread (MAD) is the variance estimate, and the share beyond
-4 sd (the paper's gate) the outlier rate.
+``(1 + 1/M) R``; their root mean square, their robust spread (MAD), the share beyond 4
+robust sd, and the sd and weight of the outlier mixture the tracker scores with
+(docs/model.md 8.12: a contaminated normal, the wide part ``OUTLIER_SCALE`` times the sd)
+fitted by maximum likelihood: the variance to give a tracker that has the mixture on.
 """
 
 from __future__ import annotations
@@ -33,7 +35,15 @@ from topo_slam.maps import GvgMap
 from topo_slam.robot.recording import Recording
 from topo_slam.robot.route import Route, geometry, project
 
-__all__ = ["MEASURE_DEFAULTS", "estimate_noise", "measurement_log", "place_clearance"]
+__all__ = [
+    "MAX_OUTLIER_WEIGHT",
+    "MEASURE_DEFAULTS",
+    "OUTLIER_SCALE",
+    "estimate_noise",
+    "fit_mixture",
+    "measurement_log",
+    "place_clearance",
+]
 
 MEASURE_DEFAULTS = {
     "near": 2.0,  # m: scans taken this close to the place measure its clearance
@@ -45,6 +55,11 @@ MEASURE_DEFAULTS = {
 
 # Normal-consistent MAD factor.
 _MAD = 1.4826
+# The outlier component's sd, in units of the model's sd (docs/model.md 8.12's default).
+OUTLIER_SCALE = 10.0
+# Outliers are a minority: without a cap the wide component can take half the revisits and
+# the model's sd fits only the best few (docs/robot-logs.md, "Odometry and junction shape").
+MAX_OUTLIER_WEIGHT = 0.2
 
 
 def place_clearance(recording: Recording, scans, point, *, bins: int = 72, quantile=0.05):
@@ -194,6 +209,40 @@ def _innovations(groups: dict) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def fit_mixture(innovations) -> tuple[float | None, float | None]:
+    """``(sd, weight)`` maximising ``sum log((1 - w) N(x; 0, sd) + w N(x; 0, OUTLIER_SCALE
+    sd))`` over ``innovations``, ``w`` in ``[0, MAX_OUTLIER_WEIGHT]``: the outlier mixture
+    of docs/model.md 8.12 fitted to them. With fewer than 3, their root mean square and no
+    outliers; ``(None, None)`` without any."""
+    x = np.asarray(innovations, dtype=np.float64)
+    if x.size == 0:
+        return None, None
+    rms = float(np.sqrt(np.mean(x**2)))
+    if x.size < 3 or rms == 0.0:
+        return rms, 0.0
+    from scipy.optimize import minimize
+
+    # Innovations nearly all equal would let the sd shrink without end.
+    floor = 1e-3 * rms
+    lw = math.log(OUTLIER_SCALE)
+
+    def params(p):
+        return max(math.exp(p[0]), floor), MAX_OUTLIER_WEIGHT / (1.0 + math.exp(-p[1]))
+
+    def nll(p):
+        sd, w = params(p)
+        core = -0.5 * (x / sd) ** 2 - math.log(sd)
+        wide = -0.5 * (x / (OUTLIER_SCALE * sd)) ** 2 - math.log(sd) - lw
+        return -float(np.sum(np.logaddexp(math.log1p(-w) + core, math.log(w) + wide)))
+
+    robust = max(_MAD * float(np.median(np.abs(x))), floor)
+    starts = [(math.log(s), z) for s in (rms, robust) for z in (-3.0, 0.0)]
+    fits = [minimize(nll, np.array(x0), method="Nelder-Mead") for x0 in starts]
+    best = min(fits, key=lambda r: r.fun)
+    sd, w = params(best.x)
+    return float(sd), float(w)
+
+
 def _spread(groups: dict, truth: dict) -> dict:
     innov = _innovations(groups)
     n = len(innov)
@@ -214,6 +263,7 @@ def _spread(groups: dict, truth: dict) -> dict:
     else:
         out["outlier_rate"] = 0.0 if n else None
     out["max_abs_innovation"] = float(np.max(np.abs(innov))) if n else None
+    out["mixture_sd"], out["mixture_weight"] = fit_mixture(innov)
     return out
 
 
@@ -221,7 +271,8 @@ def estimate_noise(log: MeasurementLog, world) -> dict:
     """The noise of ``log``'s measurements against its own ground truth in ``world`` (the
     world the route was matched on): per kind (``edge``, ``vertex``) the elements and
     readings, the revisits, the innovation sd (root mean square) and its robust version
-    (MAD), the outlier rate (innovations beyond 4 robust sd), and the mean and sd of the
+    (MAD), the outlier rate (innovations beyond 4 robust sd), the outlier mixture's
+    ``mixture_sd`` and ``mixture_weight`` (``fit_mixture``), and the mean and sd of the
     readings against the map's own features (length, clearance); for edges also
     ``short_readings``, corridors driven in under half their length less 0.5 m."""
     if log.true_vertices is None or log.true_slots is None:

@@ -72,35 +72,34 @@ def log_name(path) -> str:
 
 
 def recommend(noise: dict, self_loops: bool, geometry: dict | None = None) -> dict:
-    """The tracker options recommended for a log with the estimated ``noise``: the
-    variances of the innovations (root mean square, outliers included, so the Gaussian
-    likelihood is not overconfident), a 5-sigma gate, a low posterior threshold with a
-    cap on the leaves, loop closures onto the current place when the route drove a
-    self-loop (without them its true map cannot be represented), and the outlier mixture
-    (docs/model.md 8.12): ``outlier_rate`` the share of revisits beyond 4 robust sd over
-    both kinds, clipped to [0.01, 0.2], and ``outlier_scale`` 10, or wide enough that the
-    largest innovation seen passes the gate (``|innovation| <= 5 s sd``). With the
-    ``geometry`` estimates (``meta["geometry"]``), the odometry drift term at the fitted
-    ``odometry_drift`` (docs/model.md 8.10, under the same mixture): on the three real logs
-    it keeps the truth longer or ranks it higher (docs/robot-logs.md, *The engine with the
-    geometry terms*). Not the junction shape: at the laser's 0.35-0.6 rad it adds little
-    beside the odometry and lowers Freiburg 101's final rank."""
+    """The tracker options recommended for a log with the estimated ``noise``: the outlier
+    mixture (docs/model.md 8.12) fitted to the revisits' innovations
+    (``measure.fit_mixture``): its sd squared the variances, ``outlier_rate`` its weights
+    averaged over both kinds by their revisits, clipped to [0.01, 0.2]; ``outlier_scale``
+    10, or wide enough that the largest innovation seen passes the gate (``|innovation| <=
+    5 s sd``); a 5-sigma gate, a low posterior threshold with a cap on the leaves, loop
+    closures onto the current place when the route drove a self-loop (without them its
+    true map cannot be represented). With the ``geometry`` estimates (``meta["geometry"]``),
+    the odometry drift term at the fitted ``odometry_drift`` (docs/model.md 8.10, under the
+    same mixture). Not the junction shape: at the laser's 0.35-0.6 rad it adds little beside
+    the odometry and loses Freiburg 079's truth (docs/robot-logs.md, *The engine with the
+    geometry terms*)."""
 
     def variance(kind: str) -> float:
-        sd = noise[kind]["sd"]
+        sd = noise[kind]["mixture_sd"]
         return float(sd) ** 2 if sd else 0.01
 
     gate = 25.0
     revisits = sum(noise[k]["revisits"] for k in ("edge", "vertex"))
     outliers = sum(
-        noise[k]["revisits"] * (noise[k]["outlier_rate"] or 0.0) for k in ("edge", "vertex")
+        noise[k]["revisits"] * (noise[k]["mixture_weight"] or 0.0) for k in ("edge", "vertex")
     )
     rate = outliers / revisits if revisits else 0.0
     scale = 10.0
     for kind in ("edge", "vertex"):
-        if noise[kind]["sd"]:
-            widest = noise[kind]["max_abs_innovation"] / noise[kind]["sd"] / math.sqrt(gate)
-            scale = max(scale, math.ceil(widest))
+        if noise[kind]["mixture_sd"]:
+            widest = noise[kind]["max_abs_innovation"] / noise[kind]["mixture_sd"]
+            scale = max(scale, math.ceil(widest / math.sqrt(gate)))
     return {
         "edge_noise": variance("edge"),
         "vertex_noise": variance("vertex"),
