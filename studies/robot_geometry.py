@@ -1,17 +1,17 @@
 """The geometry inputs of the real robot logs (docs/model.md 8.10, 8.11; issues 13, 14).
 
 For each CARMEN log in LOGS (default ../shared/logs): ``topo_slam.robot.process_log`` into
-OUT/NAME (no figure), then the estimates its meta records under ``geometry``: the drift
-``(sigma_t, sigma_theta)`` and the junction sd fitted on the true revisits, the shares of
-true revisits beyond the gates at those estimates, and the laser's corridor directions
-against the Voronoi graph's. Prints the two markdown tables of docs/robot-logs.md,
-"Odometry and junction shape".
+OUT/NAME (no figure), then the estimates its meta records under ``geometry``: the odometry
+calibration (``robot.odometry``), the drift ``(sigma_t, sigma_theta)`` and the junction sd
+fitted on the true revisits, the shares of true revisits beyond the gates at those
+estimates, and the laser's corridor directions against the Voronoi graph's. Prints the
+three markdown tables of docs/robot-logs.md, "Odometry and junction shape".
 
 With ``--engine``, also the engine (``topo_slam.robot.track.track_truth``) over each log
 with the meta's tracker options, without and with the geometry terms at the meta's
-estimates (the odometry, the junction shape, both, both with a layout radius of 1 m),
-following the true map; the table of docs/robot-logs.md, *The engine with the geometry
-terms* (about 2 minutes).
+estimates (the odometry, the junction shape, both, both with a layout radius of 1 m), and
+with the uncalibrated odometry at the drift fitted on it, following the true map; the
+table of docs/robot-logs.md, *The engine with the geometry terms* (about 2 minutes).
 
 With ``--reference``, also a further table: the pure-Python reference (``tests/reference.py``,
 which has the 8.10/8.11 terms the engine does not have yet) over each log with the meta's
@@ -27,14 +27,18 @@ Run from the repository's root (it imports ``tests.reference``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
 from pathlib import Path
 
-from topo_slam import logs
+from topo_slam import logs, maps
 from topo_slam.logs import true_hypothesis
 from topo_slam.robot import process_log
+from topo_slam.robot.geometry import arrival_odometry, estimate_geometry
+from topo_slam.robot.pipeline import read_recording
+from topo_slam.robot.route import match_route
 from topo_slam.robot.track import track_truth
 from topo_slam.simulation import junction_angles_at
 
@@ -106,22 +110,38 @@ def reference_track(log, geometry: dict, cap: int, budget: float) -> dict:
     }
 
 
-def engine_rows(name: str, log) -> list[str]:
+def uncalibrated(path: Path, summary: dict, log):
+    """``log`` with the arrival odometry of the raw, uncalibrated odometry (as before
+    ``robot.odometry``), and the drift fitted on it."""
+    recording = read_recording(path)
+    graph = maps.load_world(summary["files"]["world"])
+    matched = match_route(graph, recording.trajectory())
+    assert [v.vertex for v in matched.visits] == log.true_vertices.tolist()
+    odometry, distance = arrival_odometry(recording, graph, matched)
+    raw = dataclasses.replace(log, odometry=odometry, distance=distance)
+    return raw, estimate_geometry(raw)["odometry_drift"]
+
+
+def engine_rows(name: str, log, raw=None) -> list[str]:
     """The engine over ``log`` with its meta's tracker options, without and with the
-    geometry terms at the meta's estimates: one table row per variant."""
+    geometry terms at the meta's estimates, and, given ``raw`` (``uncalibrated``'s), with
+    the uncalibrated odometry at its own fitted drift: one table row per variant."""
     tracker = {k: v for k, v in log.meta["tracker"].items() if k != "odometry_drift"}
     g = log.meta["geometry"]
     drift = {"odometry_drift": tuple(g["odometry_drift"])}
     shape = {"junction_sd": g["junction_sd"]}
+    variants = [
+        ("none", log, {}),
+        ("odometry (meta)", log, drift),
+        ("junction", log, shape),
+        ("both", log, {**drift, **shape}),
+        ("both, layout 1 m", log, {**drift, **shape, "layout_radius": 1.0}),
+    ]
+    if raw is not None:
+        variants.append(("odometry uncalibrated", raw[0], {"odometry_drift": tuple(raw[1])}))
     rows = []
-    for label, terms in (
-        ("none", {}),
-        ("odometry (meta)", drift),
-        ("junction", shape),
-        ("both", {**drift, **shape}),
-        ("both, layout 1 m", {**drift, **shape, "layout_radius": 1.0}),
-    ):
-        res = track_truth(log, **tracker, **terms)
+    for label, which, terms in variants:
+        res = track_truth(which, **tracker, **terms)
         lost = "-" if res["lost_at"] is None else str(res["lost_at"])
         rank = "-" if res["rank"] is None else str(res["rank"])
         rows.append(
@@ -153,7 +173,7 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=float, default=120.0)
     args = ap.parse_args(argv)
 
-    fits, checks, engine, tracks = [], [], [], []
+    fits, checks, engine, tracks, calibrations = [], [], [], [], []
     for name in NAMES:
         path = args.logs / f"{name}-corrected.log.gz"
         summary = process_log(path, args.out / name, progress=not args.no_progress, figure=False)
@@ -165,6 +185,13 @@ def main(argv=None) -> int:
             f" {o['outlier_weight']:.2f} | {o['median_d2']:.2f} | {o['beyond_16']:.1%} |"
             f" {j['revisits']} | {_pm(j['sd'], j['se'], 3)} | {j['outlier_weight']:.2f} |"
             f" {j['mean_d2_per_dof']:.2f} | {j['beyond_1e-4']:.1%} |"
+        )
+        c = g["odometry_calibration"]
+        calibrations.append(
+            f"| {name} | {c['heading_per_m']:.4f} | {c['turn_scale']:+.4f} |"
+            f" {c['distance_scale']:.4f} | {c['windows_kept']} of {c['windows']} |"
+            f" {c['slips']} of {c['intervals']} | {c['faults']} |"
+            f" {c['repaired_m']:.1f} of {c['driven_m']:.0f} |"
         )
         vs = g["junction_vs_map"]
         expected = 0.674 * math.sqrt(2) * j["sd"]
@@ -179,7 +206,7 @@ def main(argv=None) -> int:
             continue
         log = logs.read_log(summary["files"]["log"])
         if args.engine:
-            engine += engine_rows(name, log)
+            engine += engine_rows(name, log, uncalibrated(path, summary, log))
         if not args.reference:
             continue
         drift = {"odometry_drift": tuple(g["odometry_drift"])}
@@ -198,6 +225,11 @@ def main(argv=None) -> int:
                 f" {res['peak']} | {res['stopped'] or '-'} | {res['seconds']:.0f} s |"
             )
             print(f"{name} {label}: {res}", file=sys.stderr)
+    _table(
+        "| log | heading bias (rad/m) | turn scale | distance scale | windows kept |"
+        " slips (intervals) | faults (windows) | repaired (m of m driven) |",
+        calibrations,
+    )
     _table(
         "| log | odometry revisits | sigma_t (m/sqrt(m)) | sigma_theta (rad/sqrt(m)) |"
         " outlier weight | median d2_o | d2_o > 16 | junction revisits | sigma_J (rad) |"

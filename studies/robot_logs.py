@@ -23,6 +23,20 @@ from topo_slam.robot.track import PAPER_OPTIONS, track_truth
 NAMES = ("intel", "freiburg-079", "freiburg-101")
 
 
+def _rms_noise(meta: dict) -> dict:
+    """The noise recommended before the mixture was fitted: the innovations' root mean
+    square, and the share of revisits beyond 4 robust sd as the outlier rate."""
+    noise = meta["noise"]
+    kinds = [noise[k] for k in ("edge", "vertex")]
+    revisits = sum(n["revisits"] for n in kinds)
+    rate = sum(n["revisits"] * (n["outlier_rate"] or 0.0) for n in kinds) / max(revisits, 1)
+    return {
+        "edge_noise": noise["edge"]["sd"] ** 2,
+        "vertex_noise": noise["vertex"]["sd"] ** 2,
+        "outlier_rate": round(min(max(rate, 0.01), 0.2), 4),
+    }
+
+
 def configs(meta: dict) -> dict:
     loops = {"allow_self_loops": meta["tracker"]["allow_self_loops"]}
     # The meta's recommendation less the odometry term (docs/robot-logs.md, the geometry).
@@ -37,18 +51,14 @@ def configs(meta: dict) -> dict:
             "revival": 256,
             **loops,
         },
-        # Loose with the outlier mixture (docs/model.md 8.12).
+        # Loose with the outlier mixture (docs/model.md 8.12) fitted to the revisits.
         "robust": robust,
-        # The same with the robust (MAD) variances: the mixture, not the noise, takes the
-        # outliers.
-        "robust, MAD noise": {
-            **robust,
-            "edge_noise": meta["noise"]["edge"]["robust_sd"] ** 2,
-            "vertex_noise": meta["noise"]["vertex"]["robust_sd"] ** 2,
-        },
         # The meta's recommendation: robust with the odometry drift term (8.10) at the
-        # drift fitted on the log.
+        # drift fitted on the log's calibrated odometry.
         "robust + odometry (meta)": dict(meta["tracker"]),
+        # The same with the noise of the root mean square (the recommendation before
+        # measure.fit_mixture).
+        "robust + odometry, RMS noise": {**meta["tracker"], **_rms_noise(meta)},
     }
 
 
@@ -70,9 +80,10 @@ def main(argv=None) -> int:
             f"| {name} | {summary['scans']} | {summary['distance_m']:.0f} |"
             f" {summary['gvg']['vertices']} | {st['places']} | {st['steps']} |"
             f" {st['revisits']} | {st['excursions']} |"
-            f" {ne['sd']:.2f} / {ne['robust_sd']:.2f} | {ne['outlier_rate']:.0%} |"
-            f" {ne['short_readings']} | {nv['sd']:.3f} / {nv['robust_sd']:.3f} |"
-            f" {nv['outlier_rate']:.0%} | {nv['bias_vs_map']:+.2f} |"
+            f" {ne['sd']:.2f} / {ne['robust_sd']:.2f} / {ne['mixture_sd']:.2f} |"
+            f" {ne['outlier_rate']:.0%} / {ne['mixture_weight']:.2f} | {ne['short_readings']} |"
+            f" {nv['sd']:.3f} / {nv['robust_sd']:.3f} / {nv['mixture_sd']:.3f} |"
+            f" {nv['outlier_rate']:.0%} / {nv['mixture_weight']:.2f} | {nv['bias_vs_map']:+.2f} |"
             f" {summary['seconds']['total']:.0f} s |"
         )
         for label, opts in configs(log.meta).items():
@@ -87,8 +98,9 @@ def main(argv=None) -> int:
             print(f"{name} {label}: {res}", file=sys.stderr)
     print(
         "| log | scans | driven (m) | GVG places | places visited | steps | revisits |"
-        " excursions | z_e sd / robust (m) | z_e outliers | z_e short | z_v sd / robust (m) |"
-        " z_v outliers | z_v bias (m) | time |"
+        " excursions | z_e sd / robust / mixture (m) | z_e outliers / mixture weight |"
+        " z_e short | z_v sd / robust / mixture (m) | z_v outliers / mixture weight |"
+        " z_v bias (m) | time |"
     )
     print("|---" * 15 + "|")
     print("\n".join(routes))

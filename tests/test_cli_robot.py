@@ -155,7 +155,7 @@ def test_run_tracks_with_the_logs_recommended_options(fr101, tmp_path):
     expected = track_truth(log, **recommended)
     assert expected["survived"] and expected["steps"] == len(log)  # freiburg-101 keeps it
     # The recommended odometry term is worth it: without it the truth ends far lower
-    # (ranks 2 and 170 when measured, docs/robot-logs.md) among more leaves.
+    # (ranks 1 and 100 when measured, docs/robot-logs.md) among more leaves.
     plain = track_truth(log, **{k: v for k, v in recommended.items() if k != "odometry_drift"})
     assert plain["survived"] and expected["rank"] < plain["rank"] / 10
     assert expected["peak_leaves"] < plain["peak_leaves"] / 2

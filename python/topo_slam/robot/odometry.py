@@ -22,7 +22,7 @@ calibration, exceeds ``slip`` robust sd (MAD) of all intervals; a *fault* a wind
 discrepancy exceeds 5 robust sd of all windows (the fit's own cut: the wheels off for
 metres, each interval within the noise). Their readings take the corrected trajectory's
 increments (the laser's motion where the wheels failed). Three numbers for the whole
-drive and the repaired stretches (0 to 1.6 % of the distance on the three logs) are all
+drive and the repaired stretches (0 to 1.8 % of the distance on the three logs) are all
 the corrected poses give the odometry; everything else is the wheels'.
 """
 
