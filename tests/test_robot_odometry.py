@@ -156,8 +156,12 @@ def test_bad_parameters():
         calibrate_odometry(rec, window=0.0)
     with pytest.raises(ValueError, match="window"):
         calibrate_odometry(rec, window=math.inf)
+    with pytest.raises(ValueError, match="window"):
+        calibrate_odometry(rec, window=True)
     with pytest.raises(ValueError, match="slip"):
         calibrate_odometry(rec, slip=-1.0)
+    with pytest.raises(ValueError, match="slip"):
+        calibrate_odometry(rec, slip="6")
 
 
 def test_one_scan_is_no_calibration():

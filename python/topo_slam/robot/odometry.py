@@ -54,15 +54,15 @@ def _check(params: dict) -> dict:
     if unknown:
         raise TypeError(f"calibrate_odometry got unknown parameters {sorted(unknown)}")
     p = {**CALIBRATION_DEFAULTS, **params}
-    if not (isinstance(p["window"], (int, float)) and math.isfinite(p["window"])):
+
+    def positive(v) -> bool:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        return ok and math.isfinite(v) and v > 0
+
+    if not positive(p["window"]):
         raise ValueError(f"window must be a finite number > 0, got {p['window']!r}")
-    if p["window"] <= 0:
-        raise ValueError(f"window must be a finite number > 0, got {p['window']!r}")
-    slip = p["slip"]
-    if slip is not None and not (
-        isinstance(slip, (int, float)) and math.isfinite(slip) and slip > 0
-    ):
-        raise ValueError(f"slip must be a finite number > 0 or None, got {slip!r}")
+    if p["slip"] is not None and not positive(p["slip"]):
+        raise ValueError(f"slip must be a finite number > 0 or None, got {p['slip']!r}")
     return p
 
 
