@@ -35,6 +35,7 @@ from topo_slam.robot.geometry import (
 )
 from topo_slam.robot.grid import GRID_DEFAULTS, build_grid, write_map
 from topo_slam.robot.measure import MEASURE_DEFAULTS, estimate_noise, measurement_log
+from topo_slam.robot.odometry import CALIBRATION_DEFAULTS, calibrate_odometry
 from topo_slam.robot.recording import Recording
 from topo_slam.robot.route import ROUTE_DEFAULTS, match_route
 
@@ -71,35 +72,34 @@ def log_name(path) -> str:
 
 
 def recommend(noise: dict, self_loops: bool, geometry: dict | None = None) -> dict:
-    """The tracker options recommended for a log with the estimated ``noise``: the
-    variances of the innovations (root mean square, outliers included, so the Gaussian
-    likelihood is not overconfident), a 5-sigma gate, a low posterior threshold with a
-    cap on the leaves, loop closures onto the current place when the route drove a
-    self-loop (without them its true map cannot be represented), and the outlier mixture
-    (docs/model.md 8.12): ``outlier_rate`` the share of revisits beyond 4 robust sd over
-    both kinds, clipped to [0.01, 0.2], and ``outlier_scale`` 10, or wide enough that the
-    largest innovation seen passes the gate (``|innovation| <= 5 s sd``). With the
-    ``geometry`` estimates (``meta["geometry"]``), the odometry drift term at the fitted
-    ``odometry_drift`` (docs/model.md 8.10, under the same mixture): on the three real logs
-    it keeps the truth longer or ranks it higher (docs/robot-logs.md, *The engine with the
-    geometry terms*). Not the junction shape: at the laser's 0.35-0.6 rad it adds little
-    beside the odometry and lowers Freiburg 101's final rank."""
+    """The tracker options recommended for a log with the estimated ``noise``: the outlier
+    mixture (docs/model.md 8.12) fitted to the revisits' innovations
+    (``measure.fit_mixture``): its sd squared the variances, ``outlier_rate`` its weights
+    averaged over both kinds by their revisits, clipped to [0.01, 0.2]; ``outlier_scale``
+    10, or wide enough that the largest innovation seen passes the gate (``|innovation| <=
+    5 s sd``); a 5-sigma gate, a low posterior threshold with a cap on the leaves, loop
+    closures onto the current place when the route drove a self-loop (without them its
+    true map cannot be represented). With the ``geometry`` estimates (``meta["geometry"]``),
+    the odometry drift term at the fitted ``odometry_drift`` (docs/model.md 8.10, under the
+    same mixture). Not the junction shape: at the laser's 0.35-0.6 rad it adds little beside
+    the odometry and loses Freiburg 079's truth (docs/robot-logs.md, *The engine with the
+    geometry terms*)."""
 
     def variance(kind: str) -> float:
-        sd = noise[kind]["sd"]
+        sd = noise[kind]["mixture_sd"]
         return float(sd) ** 2 if sd else 0.01
 
     gate = 25.0
     revisits = sum(noise[k]["revisits"] for k in ("edge", "vertex"))
     outliers = sum(
-        noise[k]["revisits"] * (noise[k]["outlier_rate"] or 0.0) for k in ("edge", "vertex")
+        noise[k]["revisits"] * (noise[k]["mixture_weight"] or 0.0) for k in ("edge", "vertex")
     )
     rate = outliers / revisits if revisits else 0.0
     scale = 10.0
     for kind in ("edge", "vertex"):
-        if noise[kind]["sd"]:
-            widest = noise[kind]["max_abs_innovation"] / noise[kind]["sd"] / math.sqrt(gate)
-            scale = max(scale, math.ceil(widest))
+        if noise[kind]["mixture_sd"]:
+            widest = noise[kind]["max_abs_innovation"] / noise[kind]["mixture_sd"]
+            scale = max(scale, math.ceil(widest / math.sqrt(gate)))
     return {
         "edge_noise": variance("edge"),
         "vertex_noise": variance("vertex"),
@@ -140,6 +140,7 @@ def process_log(
     route: dict | None = None,
     measure: dict | None = None,
     junction: dict | None = None,
+    odometry: dict | None = None,
     figure: bool = True,
 ) -> dict:
     """Process the robot log ``path`` into ``out_dir`` (created) as the module docstring
@@ -147,7 +148,8 @@ def process_log(
 
     ``reader`` (options of the reader), ``grid`` (``GRID_DEFAULTS``), ``gvg``
     (``topo_slam.maps.DEFAULTS``), ``route`` (``ROUTE_DEFAULTS``) and ``measure``
-    (``MEASURE_DEFAULTS``) override the defaults of each stage; ``progress`` shows tqdm
+    (``MEASURE_DEFAULTS``), ``junction`` (``GEOMETRY_DEFAULTS``) and ``odometry``
+    (``odometry.CALIBRATION_DEFAULTS``) override the defaults of each stage; ``progress`` shows tqdm
     bars on stderr (the stages, the grid's chunks) when it is a terminal. Raises
     ``ValueError`` for an unreadable log or one whose drive yields no graph or no place,
     ``OSError`` if ``out_dir`` cannot be written.
@@ -159,6 +161,7 @@ def process_log(
     route_p = _params(route, ROUTE_DEFAULTS, "route")
     measure_p = _params(measure, MEASURE_DEFAULTS, "measure")
     junction_p = _params(junction, GEOMETRY_DEFAULTS, "junction")
+    odometry_p = _params(odometry, CALIBRATION_DEFAULTS, "odometry")
     path = Path(path)
     name = log_name(path) if name is None else name
     out = Path(out_dir)
@@ -190,7 +193,11 @@ def process_log(
         t = lap("route", t)
         log = measurement_log(recording, graph, matched, **measure_p)
         noise = estimate_noise(log, graph.world)
-        odometry, distance = arrival_odometry(recording, graph, matched)
+        # The drift term's odometry: the raw one less its systematic errors and slips.
+        calibrated, calibration = calibrate_odometry(recording, **odometry_p)
+        arrivals, distance = arrival_odometry(
+            dataclasses.replace(recording, odometry=calibrated), graph, matched
+        )
         clearances = np.concatenate([log.initial_vertex_measurement, log.vertex_measurements[:, 0]])
         angles, junction_counts = junction_angles(
             recording, graph, matched, clearances, log_odds, **junction_p
@@ -222,11 +229,12 @@ def process_log(
             meta=meta,
             true_vertices=log.true_vertices,
             true_slots=log.true_slots,
-            odometry=odometry,
+            odometry=arrivals,
             distance=distance,
             junction_angles=angles,
         )
         geo = geometry_summary(log, graph, matched, junction_counts, junction_p)
+        geo["odometry_calibration"] = calibration
         tracker = recommend(noise, self_loops, geo)
         log = dataclasses.replace(log, meta={**log.meta, "tracker": tracker, "geometry": geo})
         log_path = out / f"{name}.jsonl"
