@@ -778,3 +778,24 @@ def test_runner_blames_mass_pruning_and_rerun_without_it_keeps_the_truth():
         placed.world, walk, **noise, options={**opts, "prune_mass": 0.0}, steps=k
     )
     assert again.columns["truth_rank"][k - 1] > 0
+
+
+@needs_matplotlib
+def test_cli_experiment_with_the_geometry_preset_finds_the_true_map(tmp_path, capsys):
+    # presets["geometry"] (docs/evidence-geometry.md): the predictive likelihood without a
+    # map prior and the heading, the sensors' figures from the simulated ones. Seed 0 of
+    # Experiment 2 at 2 % drift is one of the study's 39/40 that end on the true map.
+    argv = ["experiment", "2", "--seed", "0", "--no-progress", "--preset", "geometry"]
+    args = parser().parse_args(
+        argv + ["--drift", "0.02", "--junction-sd", "0.05", "--out", str(tmp_path / "geo")]
+    )
+    assert args.run(args) == 0
+    rec = ex.load_record(tmp_path / "geo" / "record.json")
+    options = rec.meta["options"]
+    assert options["heading"] is True and options["prior"] == "none"
+    assert options["likelihood"] == "predictive"
+    assert rec.meta["steps_done"] == 500 and rec.meta["best_is_truth"] is True
+    # Without the sensors the heading has nothing to compare: refused, naming it.
+    args = parser().parse_args(argv + ["--out", str(tmp_path / "bare")])
+    with pytest.raises(ValueError, match="heading"):
+        args.run(args)

@@ -279,12 +279,17 @@ DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
 # command line's ``--preset``). "recommended" is the best measured configuration for
 # worlds with look-alike places (docs/evidence-calibrated.md, studies/calibrated.py): gate 25,
 # threshold 1e-9 and a 10^5-leaf bound were as good as any prior or pruning rule tried, and
-# the cheapest.
+# the cheapest. "geometry" is the best measured one for a robot with odometry and junction
+# shape (docs/evidence-geometry.md, studies/geometry.py: Experiment 2 39/40 at 2 % drift):
+# the same search, the predictive likelihood without a map prior, and the heading; the
+# sensors' own figures (``odometry_drift``, ``junction_sd``) are the user's to add.
+_SEARCH = {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         "paper": MappingProxyType(dict(DEFAULTS)),
-        "recommended": MappingProxyType(
-            {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
+        "recommended": MappingProxyType(dict(_SEARCH)),
+        "geometry": MappingProxyType(
+            {**_SEARCH, "likelihood": "predictive", "prior": "none", "heading": True}
         ),
     }
 )
