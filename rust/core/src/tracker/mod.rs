@@ -532,13 +532,10 @@ impl Tracker {
 
     /// The `top` most probable leaves (all when `None`) with their maps, most probable first.
     pub fn hypotheses(&self, top: Option<usize>) -> Vec<Hypothesis> {
-        let order = self.ranking();
-        let n = top.unwrap_or(order.len()).min(order.len());
-        let mut chosen: Vec<(usize, usize)> = order[..n]
-            .iter()
-            .enumerate()
-            .map(|(r, &i)| (i, r))
-            .collect();
+        let order = select::ranked_top(&self.log_post, top.unwrap_or(self.log_post.len()));
+        let n = order.len();
+        let mut chosen: Vec<(usize, usize)> =
+            order.iter().enumerate().map(|(r, &i)| (i, r)).collect();
         // Visit in tree order so that positioning costs the tree's size once.
         chosen.sort_unstable();
         let mut out: Vec<Option<Hypothesis>> = (0..n).map(|_| None).collect();

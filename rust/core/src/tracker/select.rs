@@ -122,15 +122,31 @@ fn least_probable(posts: &[f64], eps: f64) -> Vec<bool> {
 
 /// Indices of `posts`, most probable first; ties keep their order.
 pub(super) fn ranked(posts: &[f64]) -> Vec<usize> {
+    ranked_top(posts, posts.len())
+}
+
+/// The `top` first of [`ranked`]: a selection, then a sort of those alone, so that the
+/// limit and `hypotheses(top)` cost linear time in the leaves rather than a full sort.
+/// Ties broken by index make the order total, so this is exactly `ranked`'s prefix.
+pub(super) fn ranked_top(posts: &[f64], top: usize) -> Vec<usize> {
+    let by_rank = |a: &usize, b: &usize| posts[*b].total_cmp(&posts[*a]).then(a.cmp(b));
     let mut order: Vec<usize> = (0..posts.len()).collect();
-    order.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
+    let top = top.min(order.len());
+    if top < order.len() {
+        if top == 0 {
+            return Vec::new();
+        }
+        order.select_nth_unstable_by(top - 1, by_rank);
+        order.truncate(top);
+    }
+    order.sort_unstable_by(by_rank);
     order
 }
 
 /// Which of `posts` are among the `max` most probable; ties rank in order.
 fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
     let mut keep = vec![false; posts.len()];
-    for i in ranked(posts).into_iter().take(max) {
+    for i in ranked_top(posts, max) {
         keep[i] = true;
     }
     keep
@@ -287,6 +303,29 @@ mod tests {
 
     fn logs(ps: &[f64]) -> Vec<(usize, f64)> {
         ps.iter().map(|p| p.ln()).enumerate().collect()
+    }
+
+    /// The selection's prefix is the stable full sort's, ties in index order, for every
+    /// length: what the limit and `hypotheses(top)` returned before they selected.
+    #[test]
+    fn the_top_ranks_are_the_full_sorts_prefix() {
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        let values = [f64::NEG_INFINITY, -3.0, -1.0, -1.0, 0.0];
+        for n in [0, 1, 2, 7, 100, 1000] {
+            let posts: Vec<f64> = (0..n).map(|_| values[next() % values.len()]).collect();
+            let mut stable: Vec<usize> = (0..n).collect();
+            stable.sort_by(|&a, &b| posts[b].total_cmp(&posts[a]));
+            for top in [0, 1, 2, n / 3, n.saturating_sub(1), n, n + 5] {
+                let want = &stable[..top.min(n)];
+                assert_eq!(ranked_top(&posts, top), want, "n {n} top {top}");
+            }
+        }
     }
 
     #[test]
