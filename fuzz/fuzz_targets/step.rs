@@ -122,8 +122,8 @@ fuzz_target!(|data: &[u8]| {
             break;
         }
         let u = if b.u8() % 4 == 0 { b.i64() } else { i64::from(b.u8() % 5) };
-        // Out-of-range degrees test the refusals; in-range ones stay small, since closures
-        // onto a place of degree d cost O(d^2) per leaf (the planarity scan per open slot).
+        // Out-of-range degrees test the refusals; in-range ones stay small: a place of
+        // degree d gives each leaf up to d closures, and a case must stay quick.
         let degree = if b.u8() % 8 == 0 { b.i64() % 256 } else { 1 + i64::from(b.u8() % 4) };
         let z_e: Vec<f64> = (0..d_e).map(|_| b.f64()).collect();
         let z_v: Vec<f64> = (0..d_v).map(|_| b.f64()).collect();

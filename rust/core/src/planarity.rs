@@ -190,6 +190,27 @@ fn next_explored_in(map: &Map, s: u32) -> Option<u32> {
     next_explored(off, off + map.degree(x), s, |t| map.twin(t) != UNEXPLORED)
 }
 
+/// [`next_explored`] for slots of one vertex asked in increasing order, reusing the last
+/// answer while it still holds: a vertex's closures cost one pass over its slots, not one
+/// scan per open slot (quadratic in the degree; found by the fuzzer at degree 65536).
+#[derive(Debug, Default)]
+pub(crate) struct NextExplored {
+    /// The last slot asked about and its answer.
+    last: Option<(u32, Option<u32>)>,
+}
+
+impl NextExplored {
+    fn after(&mut self, s: u32, scan: impl FnOnce() -> Option<u32>) -> Option<u32> {
+        let found = match self.last {
+            // Nothing is explored between `prev` and `h` (cyclically), and `s` lies there.
+            Some((prev, h)) if prev < s && h.is_none_or(|h| h <= prev || h > s) => h,
+            _ => scan(),
+        };
+        self.last = Some((s, found));
+        found
+    }
+}
+
 impl Faces {
     /// Bytes held on the heap.
     pub(crate) fn heap_bytes(&self) -> usize {
@@ -225,10 +246,11 @@ impl Faces {
 
     /// Whether twinning the marked corner's slot with unexplored slot `other` keeps the map
     /// planar: `other`'s corner lies on the marked face, or one of them lies in every face.
+    /// `next` serves the slots of one vertex, asked in increasing order.
     #[inline]
-    pub(crate) fn joinable(&self, map: &Map, other: u32) -> bool {
+    pub(crate) fn joinable(&self, map: &Map, other: u32, next: &mut NextExplored) -> bool {
         self.everywhere
-            || match next_explored_in(map, other) {
+            || match next.after(other, || next_explored_in(map, other)) {
                 Some(h) => self.stamp[h as usize] == self.epoch,
                 None => true,
             }
@@ -238,6 +260,24 @@ impl Faces {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The reused answers are the scans', for every pattern of explored slots and every
+    /// increasing run of questions (here all slots, and every other one).
+    #[test]
+    fn next_explored_reuses_only_answers_that_hold() {
+        for pattern in 0u32..(1 << 7) {
+            let (off, end) = (3u32, 10u32);
+            let explored = |t: u32| pattern >> (t - off) & 1 == 1;
+            for stride in [1, 2] {
+                let mut next = NextExplored::default();
+                for s in (off..end).step_by(stride) {
+                    let want = next_explored(off, end, s, explored);
+                    let got = next.after(s, || next_explored(off, end, s, explored));
+                    assert_eq!(got, want, "pattern {pattern:07b}, slot {s}");
+                }
+            }
+        }
+    }
 
     fn rs(rows: &[&[Option<(u32, u32)>]]) -> Vec<Vec<Option<(u32, u32)>>> {
         rows.iter().map(|r| r.to_vec()).collect()

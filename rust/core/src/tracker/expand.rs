@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::geometry::{StepGeometry, JUNCTION_DEGREE_LIMIT};
 use crate::map::{Extent, Map, UNEXPLORED};
 use crate::options::Options;
-use crate::planarity::Faces;
+use crate::planarity::{Faces, NextExplored};
 use crate::scoring::{dormant_rank, Prior, StepModel};
 use crate::tree::{Change, ChildSpec, Cursor, NodeId, Tree, View};
 
@@ -545,6 +545,7 @@ impl Expansion<'_> {
             let vc = map.vertex_count(x);
             let mut fit: Option<f64> = None;
             let mut odometry: Option<(f64, f64)> = None;
+            let mut next = NextExplored::default();
             for sa in off..off + dx {
                 if sa == s || map.twin(sa) != UNEXPLORED {
                     continue;
@@ -573,7 +574,7 @@ impl Expansion<'_> {
                         scratch.faces.mark_corner(map, s);
                         faces_ready = true;
                     }
-                    if !scratch.faces.joinable(map, sa) {
+                    if !scratch.faces.joinable(map, sa, &mut next) {
                         sink.reject(verdict.then(Verdict::Planarity), 1);
                         continue;
                     }
