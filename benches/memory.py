@@ -4,6 +4,11 @@ resident bytes gained since the tracker was made and ``memory()["held_bytes"]``,
 leaf, and their ratio.
 
     OPENBLAS_NUM_THREADS=1 python -m benches.memory [--steps 15] [--threads 1]
+    OPENBLAS_NUM_THREADS=1 python -m benches.memory --walk large-maps --steps 200
+
+``--walk large-maps``: a 50-place world with two place and three corridor values, walked
+without reversal, whose leaves' maps grow past 50 places (issue 15's "bytes per leaf at 50
+places"); its table adds the best map's places.
 
 (from the repository root).
 
@@ -18,8 +23,11 @@ import os
 import sys
 import time
 
+import numpy as np
+
 import topo_slam
 from benches.threads import walk
+from topo_slam.simulation import random_walk, random_world
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -29,13 +37,29 @@ def resident() -> int:
         return int(f.read().split()[1]) * PAGE
 
 
+def large_maps_walk():
+    rng = np.random.default_rng(5)
+    values = [np.array([v]) for v in (1.0, 2.0, 3.0)]
+    world = random_world(rng, 50, 75, edge_values=values, vertex_values=values[:2])
+    return random_walk(world, 300, rng, edge_sd=0.1, vertex_sd=0.1, policy="no_reversal")
+
+
+# Per walk: the walk, and the tracker's options beyond the noise.
+WALKS = {
+    "small-maps": (walk, {"posterior_threshold": 1e-9, "p_slip": 0.05}),
+    "large-maps": (large_maps_walk, {"posterior_threshold": 1e-12, "max_hypotheses": 10**6}),
+}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--walk", choices=list(WALKS), default="small-maps")
     ap.add_argument("--steps", type=int, default=15)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--tolerance", type=float, default=None)
     args = ap.parse_args()
-    w = walk()
+    make, options = WALKS[args.walk]
+    w = make()
     steps = list(w.steps())[: args.steps]
     base = resident()
     slam = topo_slam.TopoSlam(
@@ -43,12 +67,13 @@ def main():
         w.initial_vertex_measurement,
         edge_noise=0.01,
         vertex_noise=0.01,
-        posterior_threshold=1e-9,
-        p_slip=0.05,
         threads=args.threads,
+        **options,
     )
-    print("| step | leaves | s | resident B/leaf | held B/leaf | held / resident |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| step | leaves | places (best map) | s | resident B/leaf | held B/leaf | held/resident |"
+    )
+    print("|---|---|---|---|---|---|---|")
     peak = (0, 0.0)
     for k, step in enumerate(steps, 1):
         start = time.perf_counter()
@@ -58,9 +83,10 @@ def main():
         rss = resident() - base
         held = slam.memory()["held_bytes"]
         ratio = held / rss
+        places = slam.hypotheses(top=1)[0].num_vertices
         print(
-            f"| {k} | {leaves:,} | {dt:.2f} | {rss / leaves:.0f} | {held / leaves:.0f}"
-            f" | {ratio:.3f} |"
+            f"| {k} | {leaves:,} | {places} | {dt:.2f} | {rss / leaves:.0f}"
+            f" | {held / leaves:.0f} | {ratio:.3f} |"
         )
         if leaves >= peak[0]:
             peak = (leaves, ratio)
