@@ -5,6 +5,7 @@ and distance, the heading of a place's slot 0 and its filter. ``Reference``
 (tests/reference.py) scores with these; tests compare the engine against them."""
 
 import math
+import sys
 
 import numpy as np
 
@@ -39,7 +40,11 @@ def check_geometry_options(odometry_drift, layout_radius, junction_sd, heading):
             raise ValueError(f"junction_sd must be > 0, got {junction_sd!r}")
     heading = bool(heading)
     # 8.13: the filter's process noise is the heading drift, its measurement the shape.
-    if heading and (odometry_drift is None or odometry_drift[1] == 0 or junction_sd is None):
+    if heading and (
+        odometry_drift is None
+        or not odometry_drift[1] ** 2 >= sys.float_info.min
+        or junction_sd is None
+    ):
         raise ValueError(
             "heading needs odometry_drift with a heading drift > 0 and junction_sd: pass"
             " both, or heading=False"

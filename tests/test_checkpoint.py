@@ -232,6 +232,54 @@ def test_a_version_2_checkpoint_loads_and_continues_like_never_stopping():
     assert old.num_dormant == fresh.num_dormant
 
 
+def test_a_version_4_checkpoint_reads_resaves_byte_for_byte_and_continues(tmp_path):
+    # tests/data/checkpoint-v4.tsc was saved by the engine before `heading` (7b982f8; the
+    # script: odometry, junction shape and layout on the placed default world, 8 steps of
+    # this walk). Today's engine writes version 4 unchanged for a tracker without heading.
+    world = simulation.default_placed_world()
+    walk = simulation.random_walk(
+        world.world,
+        12,
+        np.random.default_rng(7),
+        edge_sd=0.1,
+        vertex_sd=0.1,
+        geometry=world,
+        drift=0.02,
+        junction_sd=0.05,
+    )
+    path = Path(__file__).parent / "data" / "checkpoint-v4.tsc"
+    old = topo_slam.TopoSlam.load(path)
+    assert old.k == 8 and old.heading is False and old.junction_sd == 0.05
+    old.save(tmp_path / "again.tsc")
+    assert (tmp_path / "again.tsc").read_bytes() == path.read_bytes()
+    fresh = topo_slam.TopoSlam(
+        walk.initial_degree,
+        walk.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        odometry_drift=(0.02, 0.005),
+        junction_sd=0.05,
+        layout_radius=0.5,
+        likelihood="predictive",
+        initial_odometry=walk.odometry[0],
+        initial_distance=walk.distance[0],
+        initial_junction_angles=walk.junction_angles[: walk.initial_degree],
+    )
+    offsets = np.cumsum([walk.initial_degree, *walk.degrees])
+    steps = list(walk.steps())
+    for i, (u, d, z_e, z_v) in enumerate(steps):
+        sensed = dict(
+            odometry=walk.odometry[i + 1],
+            distance=walk.distance[i + 1],
+            junction_angles=walk.junction_angles[offsets[i] : offsets[i + 1]],
+        )
+        for slam in (fresh,) if i < 8 else (old, fresh):
+            slam.step(u, d, z_e, z_v, **sensed)
+    assert [(h.key(), h.log_likelihood, h.log_posterior) for h in old.hypotheses()] == [
+        (h.key(), h.log_likelihood, h.log_posterior) for h in fresh.hypotheses()
+    ]
+
+
 def test_other_files_are_refused(tmp_path):
     p = tmp_path / "x.topo"
     p.write_text("not a checkpoint at all, just text that is long enough")

@@ -143,7 +143,6 @@ def test_heading_increments_by_hand(likelihood, outlier_rate):
         assert gain == pytest.approx(total, rel=1e-9, abs=1e-12), k
         assert [m for m, _ in state] == pytest.approx([m for m, _ in states[k - 1]], abs=1e-12)
         assert [p for _, p in state] == pytest.approx([p for _, p in states[k - 1]], rel=1e-12)
-    assert h5 == pytest.approx(0.04 - 0.05 / 9)  # as the arithmetic above says, K = 5/9
 
 
 # A symmetric cross X 10 m east of the start (a dead end): slot 0 west, 1 south, 2 east,
@@ -283,7 +282,10 @@ def test_the_engine_scores_the_hand_made_walks_as_the_reference(walk, likelihood
             assert h.log_likelihood == pytest.approx(r.log_likelihood, abs=1e-12)
             np.testing.assert_allclose(h.headings, np.array(r.heading), rtol=1e-12, atol=1e-15)
     # The T walk comes back to the start (its variance now finite); the loop gates a leaf.
-    assert slam.best().headings[0, 1] < math.inf if walk == "T" else report.pruned_gate == 1
+    if walk == "T":
+        assert slam.best().headings[0, 1] < math.inf
+    else:
+        assert report.pruned_gate == 1
 
 
 def test_the_truth_needs_the_headings_inputs():

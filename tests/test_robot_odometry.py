@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from topo_slam.robot.odometry import calibrate_odometry
-from topo_slam.robot.recording import Recording, between, compose, integrate, wrap_angle
+from topo_slam.robot.recording import Recording, between, integrate, wrap_angle
 
 PER_M, TURN, SCALE = 0.05, -0.03, 0.97  # the corrected motion from the raw, as fitted
 
@@ -170,4 +170,31 @@ def test_one_scan_is_no_calibration():
     odometry, info = calibrate_odometry(rec)
     assert info["intervals"] == 0 and info["distance_scale"] == 1.0
     np.testing.assert_array_equal(odometry, rec.odometry)
-    assert compose(rec.odometry[0], np.zeros(3)).shape == (3,)
+
+
+def test_a_robot_standing_still_half_the_time_is_not_all_slips():
+    # Found in review: with most scan intervals at rest the median discrepancy is 0, and
+    # every moving interval became a slip, so the "calibrated" odometry was the corrected
+    # trajectory. The noise scale now comes from the intervals with motion.
+    rng = np.random.default_rng(4)
+    inc = _true_increments()
+    inc[np.arange(len(inc)) % 10 >= 3] = 0.0  # moving 30 % of the time
+    raw = _raw_from_true(inc)
+    moving = np.abs(inc).sum(axis=1) > 0
+    raw[moving, :2] *= 1.0 + 0.01 * rng.standard_normal((moving.sum(), 1))
+    odometry, info = calibrate_odometry(_recording(inc, raw))
+    assert info["slips"] < 0.01 * info["intervals"]
+    assert info["repaired_m"] < 0.05 * info["driven_m"]
+    # Still the wheels': their noise is left in, not replaced by the corrected motion.
+    assert _motion_error(odometry, _recording(inc, raw))[1] > 1e-4
+
+
+def test_repairing_much_of_the_drive_is_warned_about():
+    rng = np.random.default_rng(5)
+    inc = _true_increments()
+    raw = _raw_from_true(inc)
+    slipped = rng.random(len(raw)) < 0.08  # a slip, either way, in 8 % of the readings
+    raw[slipped, 2] += rng.choice([-0.3, 0.3], slipped.sum())
+    with pytest.warns(RuntimeWarning, match="repaired"):
+        _, info = calibrate_odometry(_recording(inc, raw))
+    assert info["repaired_m"] > 0.05 * info["driven_m"]

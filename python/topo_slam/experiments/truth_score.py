@@ -11,6 +11,7 @@ adds up the model's terms (``docs/model.md`` sections 5, 8.2, 8.3, 8.7, 8.10, 8.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -112,7 +113,8 @@ class _Geometry:
             self.mean = {v0: np.asarray(self.angles[0], float)}
         self.heading = None
         if opt["heading"]:
-            if self.drift is None or not self.drift[1] > 0 or self.sd is None:
+            turns = self.drift is not None and self.drift[1] ** 2 >= sys.float_info.min
+            if not turns or self.sd is None:
                 raise ValueError(
                     "heading needs odometry_drift with a heading drift > 0 and junction_sd"
                 )

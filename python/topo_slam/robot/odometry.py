@@ -18,7 +18,7 @@ the forward distance and the rotation, the distance scale from the windows' chor
 windows beyond 5 robust sd left out (three rounds).
 
 A *slip* is a scan interval whose heading or translation discrepancy, after the
-calibration, exceeds ``slip`` robust sd (MAD) of all intervals; a *fault* a window whose
+calibration, exceeds ``slip`` robust sd (MAD) of the intervals with motion; a *fault* a window whose
 discrepancy exceeds 5 robust sd of all windows (the fit's own cut: the wheels off for
 metres, each interval within the noise). Their readings take the corrected trajectory's
 increments (the laser's motion where the wheels failed). Three numbers for the whole
@@ -29,6 +29,7 @@ the corrected poses give the odometry; everything else is the wheels'.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -47,6 +48,12 @@ _KEEP = 5.0  # robust sd: windows beyond are faults, not calibration
 # Below any odometry's resolution (rad, m): a spread this small is rounding, as when the
 # corrected poses are the raw odometry itself.
 _FLOOR = 1e-6
+# A scan interval with less motion than this (m forward, rad turned) is the robot standing
+# still: left out of the slips' noise scale.
+_STILL_M, _STILL_RAD = 1e-3, 1e-3
+# Repairs beyond this share of the distance driven are warned about: the odometry would
+# then be mostly the corrected trajectory's.
+_REPAIRED_WARN = 0.05
 
 
 def _check(params: dict) -> dict:
@@ -102,9 +109,11 @@ def _fit(raw, corrected, odo, poses, first, last):
     return float(coef[0]), float(coef[1]), scale, int(keep.sum())
 
 
-def _beyond(err: np.ndarray, k: float) -> np.ndarray:
-    """``err > k`` robust sd (MAD about 0) of ``err``."""
-    return err > k * max(_MAD * float(np.median(err)), _FLOOR)
+def _beyond(err: np.ndarray, k: float, among: np.ndarray | None = None) -> np.ndarray:
+    """``err > k`` robust sd (MAD about 0) of ``err[among]`` (all of it by default, or
+    when ``among`` selects nothing)."""
+    sample = err[among] if among is not None and among.any() else err
+    return err > k * max(_MAD * float(np.median(sample)), _FLOOR)
 
 
 def _errors(odo: np.ndarray, poses: np.ndarray, first, last) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +191,10 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
 
     steps = np.arange(len(raw))
     heading, shift = _errors(chain()[recording.scan_odom], poses, steps, steps + 1)
-    slips = _beyond(heading, p["slip"]) | _beyond(shift, p["slip"])
+    # The noise's scale from the intervals with motion: a robot standing still half the
+    # time has a median discrepancy of 0, which would make every moving interval a slip.
+    moving = (np.abs(raw[:, 0]) > _STILL_M) | (np.abs(raw[:, 2]) > _STILL_RAD)
+    slips = _beyond(heading, p["slip"], moving) | _beyond(shift, p["slip"], moving)
     repair(steps[slips], steps[slips] + 1)
     # A fault spread over a window (the wheels off for metres, each interval within the
     # noise): the windows the fit would leave out, by the same 5 robust sd.
@@ -194,4 +206,12 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
         faults=int(faults.sum()),
         repaired_m=float(np.abs(raw[repaired, 0]).sum()),
     )
+    if info["repaired_m"] > _REPAIRED_WARN * info["driven_m"]:
+        warnings.warn(
+            f"odometry calibration repaired {info['repaired_m']:.1f} m of "
+            f"{info['driven_m']:.1f} m driven from the corrected poses: the odometry is "
+            "then largely the corrected trajectory (pass slip=None to keep the wheels')",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return chain(), info

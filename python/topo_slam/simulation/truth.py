@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -195,7 +196,8 @@ class TruthTracker:
             self._junction_mean = [np.asarray(self._angles[0], dtype=np.float64)]
         self._heading: _Headings | None = None
         if heading:
-            if self._odometry is None or not self._odometry[0][1] > 0 or junction_sd is None:
+            turns = self._odometry is not None and self._odometry[0][1] ** 2 >= sys.float_info.min
+            if not turns or junction_sd is None:
                 raise ValueError(
                     "heading needs odometry_drift with a heading drift > 0 and junction_sd"
                 )

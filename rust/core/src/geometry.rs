@@ -791,11 +791,14 @@ mod tests {
             ..o.clone()
         };
         assert!(without.validate().is_err());
-        let straight = Options {
-            odometry_drift: Some((0.1, 0.0)),
-            ..o
-        };
-        assert!(straight.validate().is_err());
+        for h in [0.0, 1e-200] {
+            // No heading drift, or one whose square underflows (a perfect revisit: 0/0).
+            let straight = Options {
+                odometry_drift: Some((0.1, h)),
+                ..o.clone()
+            };
+            assert!(straight.validate().is_err(), "{h}");
+        }
     }
 
     /// docs/model.md 8.12 on 8.10 and 8.11: with outliers the odometry and junction

@@ -211,7 +211,11 @@ impl Options {
                 ));
             }
         }
-        let turns = self.odometry_drift.is_some_and(|(_, h)| h > 0.0);
+        // The filter's process noise is sigma_theta^2: one that underflows would make a
+        // perfect revisit 0/0 (found in review).
+        let turns = self
+            .odometry_drift
+            .is_some_and(|(_, h)| (h * h).is_normal());
         if self.heading && !(turns && self.junction_sd.is_some()) {
             return Err(Error::invalid(
                 "heading",

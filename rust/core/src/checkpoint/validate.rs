@@ -161,10 +161,10 @@ impl Tracker {
                     .flatten()
                     .flatten()
                     .all(|m| m.is_finite())
-                && h.headings
-                    .iter()
-                    .flatten()
-                    .all(|&[m, p]| m.is_finite() && p >= 0.0)
+                // Only the start waits, with an infinite variance, for its first revisit.
+                && h.headings.iter().flatten().enumerate().all(|(x, &[m, p])| {
+                    m.is_finite() && (p.is_finite() && p >= 0.0 || x == 0 && p == f64::INFINITY)
+                })
                 && !h.log_likelihood.is_nan()
                 && h.log_likelihood < f64::INFINITY;
             if !(twins_ok && explored == 2 * h.map.edges.len() && state_ok && stats_ok) {
