@@ -196,14 +196,14 @@ class TruthTracker:
             self._junction_mean = [np.asarray(self._angles[0], dtype=np.float64)]
         self._heading: _Headings | None = None
         if heading:
-            turns = self._odometry is not None and self._odometry[0][1] ** 2 >= sys.float_info.min
-            if not turns or junction_sd is None:
+            process = None if self._odometry is None else self._odometry[0][1] ** 2
+            if process is None or not process >= sys.float_info.min or junction_sd is None:
                 raise ValueError(
                     "heading needs odometry_drift with a heading drift > 0 and junction_sd"
                 )
             poses = np.asarray(walk.odometry, dtype=np.float64)
             self._heading = _Headings(
-                self._odometry[0][1] ** 2,
+                process,
                 float(junction_sd),
                 poses[:, 2],
                 np.asarray(walk.distance, dtype=np.float64),
