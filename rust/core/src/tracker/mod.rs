@@ -397,8 +397,10 @@ impl Tracker {
             shard.batch.release(KEEP_CHILDREN, stride);
             given_back += before - shard.heap_bytes();
         }
-        // The shards' buffers come from the worker threads' arenas, which keep them.
-        if given_back >= TRIM_AFTER && self.workers.shards.len() > 1 {
+        // The allocator keeps what is freed, resident though unused: the worker threads'
+        // arenas all of it, the main one all but its top (on one thread at 2.5e5 leaves of
+        // 59-place maps, 0.88 of the resident size was what `memory()` counts).
+        if given_back >= TRIM_AFTER {
             crate::arena::trim_allocator();
         }
         self.tree.shrink();
