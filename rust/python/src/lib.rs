@@ -57,6 +57,11 @@ fn detached<T: Send>(
     let result = py.detach(|| {
         let mut last = Instant::now();
         let mut interrupted = || {
+            // Once seen, a signal stays seen: checking again would consume nothing and
+            // forget it (a Ctrl-C lost when a step finished just as it was seen).
+            if signal.is_some() {
+                return true;
+            }
             if last.elapsed() < SIGNAL_CHECK {
                 return false;
             }

@@ -754,7 +754,9 @@ impl Tracker {
             });
             loop {
                 match rx.recv_timeout(Duration::from_millis(20)) {
-                    Ok(done) => break done,
+                    // A stop asked for after the last shard's last check is still a stop:
+                    // the caller's interruption was seen (and, for Python, consumed).
+                    Ok(done) => break done && !stop.load(Ordering::Relaxed),
                     Err(mpsc::RecvTimeoutError::Disconnected) => {
                         panic!("an expansion thread stopped without its result")
                     }
