@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 import topo_slam
 from topo_slam import simulation
 from topo_slam.simulation import random_planar_world, random_walk
+from topo_slam.simulation.odometry import geometry_inputs
 
 OPTION_SETS = [
     dict(edge_noise=0.04, vertex_noise=0.04),
@@ -252,29 +253,21 @@ def test_a_version_4_checkpoint_reads_resaves_byte_for_byte_and_continues(tmp_pa
     assert old.k == 8 and old.heading is False and old.junction_sd == 0.05
     old.save(tmp_path / "again.tsc")
     assert (tmp_path / "again.tsc").read_bytes() == path.read_bytes()
+    options = dict(
+        odometry_drift=(0.02, 0.005), junction_sd=0.05, layout_radius=0.5, likelihood="predictive"
+    )
+    initial, sensed = geometry_inputs(walk, options)
     fresh = topo_slam.TopoSlam(
         walk.initial_degree,
         walk.initial_vertex_measurement,
         edge_noise=0.01,
         vertex_noise=0.01,
-        odometry_drift=(0.02, 0.005),
-        junction_sd=0.05,
-        layout_radius=0.5,
-        likelihood="predictive",
-        initial_odometry=walk.odometry[0],
-        initial_distance=walk.distance[0],
-        initial_junction_angles=walk.junction_angles[: walk.initial_degree],
+        **options,
+        **initial,
     )
-    offsets = np.cumsum([walk.initial_degree, *walk.degrees])
-    steps = list(walk.steps())
-    for i, (u, d, z_e, z_v) in enumerate(steps):
-        sensed = dict(
-            odometry=walk.odometry[i + 1],
-            distance=walk.distance[i + 1],
-            junction_angles=walk.junction_angles[offsets[i] : offsets[i + 1]],
-        )
+    for i, ((u, d, z_e, z_v), kw) in enumerate(zip(walk.steps(), sensed)):
         for slam in (fresh,) if i < 8 else (old, fresh):
-            slam.step(u, d, z_e, z_v, **sensed)
+            slam.step(u, d, z_e, z_v, **kw)
     assert [(h.key(), h.log_likelihood, h.log_posterior) for h in old.hypotheses()] == [
         (h.key(), h.log_likelihood, h.log_posterior) for h in fresh.hypotheses()
     ]

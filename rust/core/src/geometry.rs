@@ -81,7 +81,17 @@ impl Layout {
 
     /// Values per vertex.
     pub fn width(&self) -> usize {
-        self.d_v + usize::from(self.visit) + self.junction_width() + 2 * usize::from(self.heading)
+        self.heading_start() + 2 * usize::from(self.heading)
+    }
+
+    /// Where the junction means start in a vertex's statistics.
+    fn junction_start(&self) -> usize {
+        self.d_v + usize::from(self.visit)
+    }
+
+    /// Where the heading state starts in a vertex's statistics.
+    fn heading_start(&self) -> usize {
+        self.junction_start() + self.junction_width()
     }
 
     fn junction_width(&self) -> usize {
@@ -114,14 +124,14 @@ impl Layout {
 
     /// The junction means (all `JUNCTION_DEGREE_LIMIT` of them, padding included).
     pub fn junction_means<'s>(&self, stats: &'s [f64]) -> Option<&'s [f64]> {
-        let start = self.d_v + usize::from(self.visit);
+        let start = self.junction_start();
         self.junction
             .then(|| &stats[start..start + self.junction_width()])
     }
 
     /// The heading state `(direction of slot 0, its variance)` (docs/model.md 8.13).
     pub fn heading_state<'s>(&self, stats: &'s [f64]) -> Option<&'s [f64]> {
-        let start = self.d_v + usize::from(self.visit) + self.junction_width();
+        let start = self.heading_start();
         self.heading.then(|| &stats[start..start + 2])
     }
 
@@ -608,7 +618,7 @@ impl<'a> StepGeometry<'a> {
 
     /// The heading part of a vertex's statistics, for [`StepGeometry::heading`] to fill.
     pub fn heading_part<'s>(&self, stats: &'s mut [f64]) -> &'s mut [f64] {
-        let start = self.layout.d_v + usize::from(self.layout.visit) + self.layout.junction_width();
+        let start = self.layout.heading_start();
         &mut stats[start..start + 2]
     }
 
@@ -622,7 +632,7 @@ impl<'a> StepGeometry<'a> {
 
     /// The junction part of a vertex's statistics, for [`StepGeometry::junction`] to fill.
     pub fn junction_part<'s>(&self, stats: &'s mut [f64]) -> &'s mut [f64] {
-        let start = self.layout.d_v + usize::from(self.layout.visit);
+        let start = self.layout.junction_start();
         &mut stats[start..start + self.layout.junction_width()]
     }
 
