@@ -136,7 +136,8 @@ def test_a_fault_over_metres_is_repaired():
     raw[1500:1580, 2] += 0.004
     rec = _recording(inc, raw)
     odometry, info = calibrate_odometry(rec)
-    assert info["slips"] == 0 and 1 <= info["faults"] <= 3
+    # Found at every scale from 0.625 m to 5 m, within the 8 m and the windows about it.
+    assert info["slips"] == 0 and info["faults"] >= 1 and info["repaired_m"] < 15.0
     o = odometry[rec.scan_odom]
     a, b = 1500 // 3, 1580 // 3 + 1  # the scans around the fault
     err = wrap_angle(between(rec.poses[a], rec.poses[b])[2] - between(o[a], o[b])[2])
@@ -145,6 +146,35 @@ def test_a_fault_over_metres_is_repaired():
     u = unrepaired[rec.scan_odom]
     err = wrap_angle(between(rec.poses[a], rec.poses[b])[2] - between(u[a], u[b])[2])
     assert abs(err) > 0.25
+
+
+def test_a_short_fault_is_found_at_its_own_scale():
+    inc = _true_increments()
+    # 36 mrad over 6 readings (two scan intervals of 18 mrad: under the slip threshold of
+    # 6 robust sd, about 21 mrad), as at a corner where the wheels skid: within the noise
+    # of a 5 m window (5 robust sd, about 60 mrad), beyond that of a 1.25 m one. Placed
+    # at 14 points along the drive: a fault that straddles two windows may escape both,
+    # one that fills a scan interval is a slip, so not every placement is a fault found.
+    found = 0
+    for start in range(2200, 2240, 3):
+        raw = _raw_from_true(_noisy(inc, seed=2))
+        raw[start : start + 6, 2] += 0.006
+        rec = _recording(inc, raw)
+        a, b = start // 3 - 1, (start + 6) // 3 + 1  # the scans around the fault
+
+        def error(odometry, rec=rec, a=a, b=b):
+            o = odometry[rec.scan_odom]
+            want, got = between(rec.poses[a], rec.poses[b]), between(o[a], o[b])
+            return abs(wrap_angle(want[2] - got[2]))
+
+        scales, info = calibrate_odometry(rec)
+        one_scale, one = calibrate_odometry(rec, finest=None)
+        assert one["faults"] == 0  # the 5 m windows alone never see it
+        assert info["repaired_m"] < 2.0
+        assert error(scales) <= error(one_scale) + 1e-12
+        if info["faults"] and error(one_scale) > 0.024 and error(scales) < 0.012:
+            found += 1  # two thirds left at one scale, a third at most with all
+    assert found >= 6
 
 
 def test_bad_parameters():
@@ -158,6 +188,8 @@ def test_bad_parameters():
         calibrate_odometry(rec, window=math.inf)
     with pytest.raises(ValueError, match="window"):
         calibrate_odometry(rec, window=True)
+    with pytest.raises(ValueError, match="finest"):
+        calibrate_odometry(rec, finest=-1.0)
     with pytest.raises(ValueError, match="slip"):
         calibrate_odometry(rec, slip=-1.0)
     with pytest.raises(ValueError, match="slip"):
