@@ -5,9 +5,11 @@ OUT/NAME, then the tracker over the measurement log with the paper's settings, w
 options, and with the options the log's meta recommends (the outlier mixture on),
 following the true map step by step (``topo_slam.robot.track.track_truth``). Prints two
 markdown tables (the route and noise figures; the tracking) as docs/robot-logs.md shows
-them.
+them. With ``--calibration``, instead: each odometry calibration parameter changed on its
+own (``CALIBRATION_VARIANTS``), the pipeline rerun and the meta's options tracked, one
+table of the truth's fate (docs/robot-logs.md, *How firm it is*).
 
-    python studies/robot_logs.py [--logs DIR] [--out DIR]
+    python studies/robot_logs.py [--logs DIR] [--out DIR] [--calibration]
 """
 
 from __future__ import annotations
@@ -21,6 +23,19 @@ from topo_slam.robot import process_log
 from topo_slam.robot.track import PAPER_OPTIONS, track_truth
 
 NAMES = ("intel", "freiburg-079", "freiburg-101")
+
+# Each a change of robot.odometry.CALIBRATION_DEFAULTS, with its label in the table.
+CALIBRATION_VARIANTS = {
+    "defaults (`window` 5 m, `slip` 6, `finest` 0.5 m)": {},
+    "`slip` 5": {"slip": 5.0},
+    "`slip` 7": {"slip": 7.0},
+    "`window` 3 m": {"window": 3.0},
+    "`window` 10 m": {"window": 10.0},
+    "`finest` 1 m (5, 2.5, 1.25 m)": {"finest": 1.0},
+    "`finest` 0.25 m (down to 0.3125 m)": {"finest": 0.25},
+    "`finest` None (5 m only, as before)": {"finest": None},
+    "no repairs (`slip` None)": {"slip": None},
+}
 
 
 def _rms_noise(meta: dict) -> dict:
@@ -68,7 +83,10 @@ def main(argv=None) -> int:
     ap.add_argument("--logs", type=Path, default=here.parent / "shared" / "logs")
     ap.add_argument("--out", type=Path, default=Path("robot-logs-out"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--calibration", action="store_true", help="the calibration variants")
     args = ap.parse_args(argv)
+    if args.calibration:
+        return calibration(args)
 
     routes, tracks = [], []
     for name in NAMES:
@@ -111,6 +129,29 @@ def main(argv=None) -> int:
     )
     print("|---" * 8 + "|")
     print("\n".join(tracks))
+    return 0
+
+
+def calibration(args) -> int:
+    """The table of ``CALIBRATION_VARIANTS``: per log, the rank at the end or the step the
+    truth was lost at, and the fitted ``sigma_theta`` of the meta."""
+    rows = []
+    for label, change in CALIBRATION_VARIANTS.items():
+        cells = []
+        for name in NAMES:
+            path = args.logs / f"{name}-corrected.log.gz"
+            out = args.out / "calibration" / name
+            summary = process_log(path, out, progress=not args.no_progress, odometry=change)
+            log = logs.read_log(summary["files"]["log"])
+            res = track_truth(log, **log.meta["tracker"])
+            fate = f"rank {res['rank']}" if res["survived"] else f"lost at {res['lost_at']}"
+            drift = log.meta["tracker"].get("odometry_drift")
+            cells.append(f"{fate} ({drift[1]:.3f})" if drift else f"{fate} (no drift)")
+            print(f"{label} {name}: {res}", file=sys.stderr)
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    print("| change | " + " | ".join(NAMES) + " |")
+    print("|---" * (len(NAMES) + 1) + "|")
+    print("\n".join(rows))
     return 0
 
 

@@ -575,3 +575,21 @@ def test_pipeline_on_freiburg_101(tmp_path):
     assert summary["distance_m"] == pytest.approx(
         carmen.read_carmen(FR101).odometry_distance()[-1], abs=1e-3
     )
+
+
+@pytest.mark.parametrize("name", ["intel", "freiburg-079", "freiburg-101"])
+def test_the_true_map_survives_on_every_real_log(tmp_path, name):
+    """Issue 14's goal on data nobody here made: through `process_log` and the tracker
+    options its meta recommends, the true map (the route's, from the log's corrected
+    poses) is a leaf after every step, and on Intel the most probable at the end."""
+    path = LOGS / f"{name}-corrected.log.gz"
+    if not path.exists():
+        pytest.skip(f"{path} not present")
+    pipeline.process_log(path, tmp_path, progress=False, figure=False)
+    log = logs.read_log(tmp_path / f"{name}-corrected.jsonl")
+    assert "odometry_drift" in log.meta["tracker"]
+    res = track.track_truth(log, **log.meta["tracker"])
+    assert res["stopped"] is None and res["steps"] == len(log)
+    assert res["survived"] and res["lost_at"] is None
+    if name == "intel":
+        assert res["is_true"]

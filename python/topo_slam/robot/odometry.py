@@ -18,12 +18,14 @@ the forward distance and the rotation, the distance scale from the windows' chor
 windows beyond 5 robust sd left out (three rounds).
 
 A *slip* is a scan interval whose heading or translation discrepancy, after the
-calibration, exceeds ``slip`` robust sd (MAD) of the intervals with motion; a *fault* a window whose
-discrepancy exceeds 5 robust sd of all windows (the fit's own cut: the wheels off for
-metres, each interval within the noise). Their readings take the corrected trajectory's
-increments (the laser's motion where the wheels failed). Three numbers for the whole
-drive and the repaired stretches (0 to 1.8 % of the distance on the three logs) are all
-the corrected poses give the odometry; everything else is the wheels'.
+calibration, exceeds ``slip`` robust sd (MAD) of the intervals with motion; a *fault* a
+stretch whose discrepancy exceeds 5 robust sd of all stretches of its length (the fit's own
+cut: the wheels off for metres or through a corner, each interval within the noise), at
+every length from ``window`` down to ``finest``, halving. Their readings take the
+corrected trajectory's increments (the laser's motion where the wheels failed). Three
+numbers for the whole drive and the repaired stretches (0.7 to 5.1 % of the distance on
+the three logs) are all the corrected poses give the odometry; everything else is the
+wheels'.
 """
 
 from __future__ import annotations
@@ -142,10 +144,10 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
     docstring), and what was done: ``heading_per_m`` (rad per metre forward),
     ``turn_scale`` (the corrected rotation is ``1 + turn_scale`` times the raw one),
     ``distance_scale``, ``windows`` / ``windows_kept`` (by the fit), ``slips`` (intervals
-    repaired) of ``intervals``, ``faults`` (windows repaired), the distance driven in the
-    repaired stretches (``repaired_m``, of ``driven_m``), and the parameters. A recording
-    whose corrected poses are its raw odometry (a bag without a map frame) comes back
-    unchanged, to rounding."""
+    repaired) of ``intervals``, ``faults`` (windows repaired, of every length), the
+    distance driven in the repaired stretches (``repaired_m``, of ``driven_m``), and the
+    parameters. A recording whose corrected poses are its raw odometry (a bag without a
+    map frame) comes back unchanged, to rounding."""
     p = _check(params)
     poses = recording.poses
     inc = between(recording.odometry[:-1], recording.odometry[1:])
