@@ -7,19 +7,26 @@ following the true map step by step (``topo_slam.robot.track.track_truth``). Pri
 markdown tables (the route and noise figures; the tracking) as docs/robot-logs.md shows
 them. With ``--calibration``, instead: each odometry calibration parameter changed on its
 own (``CALIBRATION_VARIANTS``), the pipeline rerun and the meta's options tracked, one
-table of the truth's fate (docs/robot-logs.md, *How firm it is*).
+table of the truth's fate (docs/robot-logs.md, *How firm it is*). With ``--frames``: each
+log moved as a whole (poses and odometry, ``FRAMES``) before the pipeline, the same table
+(docs/robot-logs.md, *Limits*: the grid's cells are aligned with the map frame).
 
-    python studies/robot_logs.py [--logs DIR] [--out DIR] [--calibration]
+    python studies/robot_logs.py [--logs DIR] [--out DIR] [--calibration | --frames]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from topo_slam import logs
-from topo_slam.robot import process_log
+from topo_slam.robot import pipeline, process_log
+from topo_slam.robot.recording import compose
 from topo_slam.robot.track import PAPER_OPTIONS, track_truth
 
 NAMES = ("intel", "freiburg-079", "freiburg-101")
@@ -31,10 +38,19 @@ CALIBRATION_VARIANTS = {
     "`slip` 7": {"slip": 7.0},
     "`window` 3 m": {"window": 3.0},
     "`window` 10 m": {"window": 10.0},
-    "`finest` 1 m (5, 2.5, 1.25 m)": {"finest": 1.0},
-    "`finest` 0.25 m (down to 0.3125 m)": {"finest": 0.25},
+    "`finest` 1 m": {"finest": 1.0},
+    "`finest` 0.25 m": {"finest": 0.25},
     "`finest` None (5 m only, as before)": {"finest": None},
     "no repairs (`slip` None)": {"slip": None},
+}
+
+# Rigid motions (x, y, theta) of a whole log, the map frame's choice.
+FRAMES = {
+    "as recorded": (0.0, 0.0, 0.0),
+    "shifted 1 cm": (0.01, 0.0, 0.0),
+    "rotated 5 degrees": (0.0, 0.0, math.radians(5)),
+    "rotated 30 degrees": (0.0, 0.0, math.radians(30)),
+    "rotated 90 degrees": (0.0, 0.0, math.radians(90)),
 }
 
 
@@ -84,9 +100,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("robot-logs-out"))
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--calibration", action="store_true", help="the calibration variants")
+    ap.add_argument("--frames", action="store_true", help="the logs moved as a whole")
     args = ap.parse_args(argv)
     if args.calibration:
-        return calibration(args)
+        return variants(args, {k: {"odometry": v} for k, v in CALIBRATION_VARIANTS.items()})
+    if args.frames:
+        return variants(args, {k: {"frame": v} for k, v in FRAMES.items()})
 
     routes, tracks = [], []
     for name in NAMES:
@@ -132,21 +151,51 @@ def main(argv=None) -> int:
     return 0
 
 
-def calibration(args) -> int:
-    """The table of ``CALIBRATION_VARIANTS``: per log, the rank at the end or the step the
-    truth was lost at, and the fitted ``sigma_theta`` of the meta."""
+def _fate(res: dict) -> str:
+    return f"rank {res['rank']}" if res["survived"] else f"lost at {res['lost_at']}"
+
+
+def _moved(frame):
+    """``pipeline.read_recording`` with every pose and odometry reading moved by ``frame``."""
+    read = pipeline.read_recording
+
+    def reader(path, **options):
+        rec = read(path, **options)
+        t = np.asarray(frame, dtype=np.float64)
+        moved = {"poses": compose(t, rec.poses), "odometry": compose(t, rec.odometry)}
+        return dataclasses.replace(rec, **moved)
+
+    return reader
+
+
+def variants(args, changes: dict) -> int:
+    """Per variant (``odometry``: calibration parameters; ``frame``: the log moved) and
+    log, the rank at the end or the step the truth was lost at, and the meta's fitted
+    ``sigma_theta``, as one table; for a frame also the fate with the root-mean-square
+    noise."""
     rows = []
-    for label, change in CALIBRATION_VARIANTS.items():
+    read = pipeline.read_recording
+    for i, (label, change) in enumerate(changes.items()):
         cells = []
         for name in NAMES:
             path = args.logs / f"{name}-corrected.log.gz"
-            out = args.out / "calibration" / name
-            summary = process_log(path, out, progress=not args.no_progress, odometry=change)
+            out = args.out / "variants" / f"{i}" / name
+            if "frame" in change:
+                pipeline.read_recording = _moved(change["frame"])
+            try:
+                summary = process_log(
+                    path, out, progress=not args.no_progress, odometry=change.get("odometry")
+                )
+            finally:
+                pipeline.read_recording = read
             log = logs.read_log(summary["files"]["log"])
             res = track_truth(log, **log.meta["tracker"])
-            fate = f"rank {res['rank']}" if res["survived"] else f"lost at {res['lost_at']}"
             drift = log.meta["tracker"].get("odometry_drift")
-            cells.append(f"{fate} ({drift[1]:.3f})" if drift else f"{fate} (no drift)")
+            cell = f"{_fate(res)} ({drift[1]:.3f})" if drift else f"{_fate(res)} (no drift)"
+            if "frame" in change:  # and with the root-mean-square noise
+                rms = track_truth(log, **{**log.meta["tracker"], **_rms_noise(log.meta)})
+                cell += f"; RMS noise: {_fate(rms)}"
+            cells.append(cell)
             print(f"{label} {name}: {res}", file=sys.stderr)
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     print("| change | " + " | ".join(NAMES) + " |")

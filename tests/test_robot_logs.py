@@ -20,6 +20,7 @@ import gzip
 import json
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +117,9 @@ def test_carmen_without_rebasing_and_resolution_param(tmp_path):
     )
     path = tmp_path / "plain.log"
     path.write_text(text)
-    rec = carmen.read_carmen(path)
+    # 8 beams 0.5 degrees apart is no front laser's layout: read as given, with a warning.
+    with pytest.warns(RuntimeWarning, match="spreads the 8 beams"):
+        rec = carmen.read_carmen(path)
     np.testing.assert_allclose(rec.odometry[:, :2], raw[:, :2], atol=1e-9)
     np.testing.assert_allclose(rec.angles, np.radians(-90 + 0.5 * np.arange(8)))
     assert rec.source["rebasings"] == 0
@@ -183,6 +186,61 @@ def test_carmen_empty_or_foreign_file(tmp_path, content, message):
         carmen.read_carmen(path)
     assert str(path) in str(info.value)
     assert info.value.__cause__ is None
+
+
+def test_carmen_latin1_text_and_a_cut_off_last_line(tmp_path):
+    text = _good_lines()
+    want = carmen.read_carmen(_write(tmp_path / "good.log", text.encode()))
+    # An older log's comment in Latin-1 (not UTF-8): the records are read all the same.
+    latin = ("# recorded by Dirk H\u00e4hnel\n" + text).encode("latin-1")
+    with pytest.raises(UnicodeDecodeError):
+        latin.decode("utf-8")
+    got = carmen.read_carmen(_write(tmp_path / "latin.log", latin))
+    np.testing.assert_array_equal(got.poses, want.poses)
+    np.testing.assert_array_equal(got.odometry, want.odometry)
+    # A recording stopped while writing its last line: the line is dropped, with a warning.
+    cut = text + "FLASER 8 3.5 3.5 3.5"
+    with pytest.warns(RuntimeWarning, match=r":\d+: the last line is cut off"):
+        got = carmen.read_carmen(_write(tmp_path / "cut.log", cut.encode()))
+    np.testing.assert_array_equal(got.poses, want.poses)
+    assert len(got) == len(want)
+    # The same line ended by a newline is malformed, not cut off.
+    with pytest.raises(ValueError, match="FLASER with 8 beams needs at least"):
+        carmen.read_carmen(_write(tmp_path / "bad.log", (cut + "\n").encode()))
+
+
+def test_carmen_robotlaser1_no_return_and_flaser_resolution(tmp_path):
+    # A ROBOTLASER1 maximum of 81.9 m would count SICK's no-return readings (81.83 ..
+    # 81.91 m) as returns: they stay no return.
+    ranges = [1.0, 81.83, 81.9]
+    line = (
+        "ROBOTLASER1 0 -1.5 3.0 0.5 81.9 0.01 0 3 "
+        + _fmt(ranges)
+        + " 0 1.0 2.0 0.5 0.9 1.9 0.5 0 0 0 0 0 12.5 host 12.5"
+    )
+    rec = carmen.read_carmen(_write(tmp_path / "rl.log", (line + "\n").encode()))
+    assert rec.max_range == carmen.DEFAULT_MAX_RANGE
+    assert rec.valid().tolist() == [[True, False, False]]
+    # A front laser's resolution that does not spread its beams over 180 degrees is
+    # warned about (the beams are read as given).
+    text = _good_lines()  # 8 beams
+    for res, warned in ((180 / 7, False), (180 / 8, False), (10.0, True)):
+        path = _write(tmp_path / "res.log", f"PARAM laser_front_laser_resolution {res}\n{text}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            if warned:
+                with pytest.warns(RuntimeWarning, match="spreads the 8 beams"):
+                    carmen.read_carmen(path)
+            else:
+                carmen.read_carmen(path)
+
+
+def _write(path: Path, content) -> Path:
+    if isinstance(content, str):
+        path.write_text(content)
+    else:
+        path.write_bytes(content)
+    return path
 
 
 def test_carmen_missing_file(tmp_path):
@@ -593,3 +651,17 @@ def test_the_true_map_survives_on_every_real_log(tmp_path, name):
     assert res["survived"] and res["lost_at"] is None
     if name == "intel":
         assert res["is_true"]
+
+
+@needs_logs
+def test_a_drive_that_reaches_one_place_is_refused_clearly(tmp_path):
+    # Freiburg 101's first 10 scans: the route reaches its first place and no other.
+    lines, scans = [], 0
+    for line in gzip.open(FR101, "rt"):
+        scans += line.startswith("FLASER")
+        if scans > 10:
+            break
+        lines.append(line)
+    path = _write(tmp_path / "short.log", "".join(lines))
+    with pytest.raises(ValueError, match=r"short.log: the robot reaches one place of the graph"):
+        pipeline.process_log(path, tmp_path / "out", progress=False, figure=False)

@@ -79,6 +79,7 @@ def test_systematic_errors_recovered():
     assert info["distance_scale"] == pytest.approx(SCALE, abs=2e-3)
     assert info["windows_kept"] == info["windows"] > 50
     assert info["slips"] == 0 and info["faults"] == 0 and info["repaired_m"] == 0.0
+    assert info["uncorrected"] is False
     heading, shift = _motion_error(odometry, rec)
     assert heading < 1e-9 and shift < 2e-3
     # Uncalibrated, the raw odometry is far off over the drive.
@@ -94,6 +95,7 @@ def test_exact_odometry_comes_back_unchanged():
     assert abs(info["heading_per_m"]) < 1e-12 and abs(info["turn_scale"]) < 1e-12
     assert info["distance_scale"] == pytest.approx(1.0, abs=1e-12)
     assert info["slips"] == 0 and info["faults"] == 0
+    assert info["uncorrected"] is True  # nothing the corrected poses add
     np.testing.assert_allclose(odometry, rec.odometry, atol=1e-9)
 
 
@@ -152,10 +154,10 @@ def test_a_short_fault_is_found_at_its_own_scale():
     inc = _true_increments()
     # 36 mrad over 6 readings (two scan intervals of 18 mrad: under the slip threshold of
     # 6 robust sd, about 21 mrad), as at a corner where the wheels skid: within the noise
-    # of a 5 m window (5 robust sd, about 60 mrad), beyond that of a 1.25 m one. Placed
-    # at 14 points along the drive: a fault that straddles two windows may escape both,
-    # one that fills a scan interval is a slip, so not every placement is a fault found.
-    found = 0
+    # of a 5 m window (5 robust sd, about 60 mrad), beyond that of a window of a metre or
+    # less. Placed at 14 points along the drive: where it fills one scan interval it is a
+    # slip, and near a window boundary of every set it may escape, so the test counts.
+    repaired = {"all lengths": 0, "5 m only": 0}
     for start in range(2200, 2240, 3):
         raw = _raw_from_true(_noisy(inc, seed=2))
         raw[start : start + 6, 2] += 0.006
@@ -169,12 +171,16 @@ def test_a_short_fault_is_found_at_its_own_scale():
 
         scales, info = calibrate_odometry(rec)
         one_scale, one = calibrate_odometry(rec, finest=None)
-        assert one["faults"] == 0  # the 5 m windows alone never see it
-        assert info["repaired_m"] < 2.0
-        assert error(scales) <= error(one_scale) + 1e-12
-        if info["faults"] and error(one_scale) > 0.024 and error(scales) < 0.012:
-            found += 1  # two thirds left at one scale, a third at most with all
-    assert found >= 6
+        assert one["fault_widths"] == [5.0] and info["fault_widths"][0] == 5.0
+        assert len(info["fault_widths"]) >= 3 and info["repaired_m"] < 4.0
+        assert error(scales) <= error(one_scale) + 1e-12  # never worse
+        for key, (odometry, got) in {
+            "all lengths": (scales, info),
+            "5 m only": (one_scale, one),
+        }.items():
+            if got["faults"] and error(odometry) < 0.012:  # a third of it left at most
+                repaired[key] += 1
+    assert repaired["all lengths"] >= 7 and repaired["5 m only"] <= 2, repaired
 
 
 def test_bad_parameters():
@@ -229,4 +235,4 @@ def test_repairing_much_of_the_drive_is_warned_about():
     raw[slipped, 2] += rng.choice([-0.3, 0.3], slipped.sum())
     with pytest.warns(RuntimeWarning, match="repaired"):
         _, info = calibrate_odometry(_recording(inc, raw))
-    assert info["repaired_m"] > 0.05 * info["driven_m"]
+    assert info["repaired_m"] > 0.10 * info["driven_m"]  # the warning threshold

@@ -21,7 +21,8 @@ pytest.importorskip("rosbags")
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
-from topo_slam.robot import carmen, rosbag  # noqa: E402
+from topo_slam import logs  # noqa: E402
+from topo_slam.robot import carmen, pipeline, rosbag  # noqa: E402
 from topo_slam.robot.recording import between, compose  # noqa: E402
 
 # The real logs: ../shared/logs beside the repository, or $TOPO_SLAM_LOGS.
@@ -175,6 +176,16 @@ def test_bag_without_map_frame_uses_the_odometry(drive, tmp_path):
     assert rec.source["corrected"].startswith("odometry")
     want = compose(drive.odometry[drive.scan_odom], LASER_OFFSET)
     np.testing.assert_allclose(rec.poses[:, :2], want[:, :2], atol=1e-9)
+    # The places are then found on the odometry itself: its revisits close by construction,
+    # so the tracker is not offered the (circular) odometry term.
+    summary = pipeline.process_log(
+        path, tmp_path / "out", progress=False, figure=False, reader={"map_frame": "world"}
+    )
+    meta = logs.read_log(summary["files"]["log"]).meta
+    assert meta["geometry"]["odometry_calibration"]["uncorrected"] is True
+    assert meta["geometry"]["odometry_uncorrected"] is True
+    assert meta["geometry"]["odometry_drift"] is None
+    assert "odometry_drift" not in meta["tracker"]
 
 
 @needs_logs

@@ -19,14 +19,18 @@ the content, not the name). Read:
 - Comments (``#``), ``PARAM``, ``NEFF``, ``SYNC`` and every other record are skipped.
 
 A log without ``ODOM`` lines takes the odometry fields of its laser lines instead.
-A malformed line raises ``ValueError("PATH:LINE: ...")``; an empty file, or one with no
-laser record, raises one ``ValueError`` saying so.
+A malformed line raises ``ValueError("PATH:LINE: ...")``, except a last line cut off
+(the file ends within it, as when a recording stops), which is dropped with a warning; an
+empty file, or one with no laser record, raises one ``ValueError`` saying so. Text that is
+not UTF-8 is read as Latin-1 (older logs' comments and host names), unless it holds NUL
+bytes (a binary file).
 """
 
 from __future__ import annotations
 
 import gzip
 import math
+import warnings
 import zlib
 from pathlib import Path
 
@@ -133,27 +137,34 @@ def _read_text(path: Path) -> str:
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ValueError(
-            f"{path}: not a CARMEN log: not text (byte {exc.start} is not UTF-8)"
-        ) from None
+        # Every record is ASCII; an older log's comment or host name may be Latin-1.
+        if b"\x00" in data:
+            raise ValueError(
+                f"{path}: not a CARMEN log: not text (byte {exc.start} is not UTF-8)"
+            ) from None
+        return data.decode("latin-1")
 
 
 def read_carmen(path, *, max_range: float | None = None) -> Recording:
     """Read a CARMEN log (plain or gzip) into a ``Recording`` (see the module docstring).
 
     ``max_range``: readings at or beyond it are no return; default ``PARAM
-    robot_front_laser_max`` (FLASER) or the line's own maximum (ROBOTLASER1), else
-    ``DEFAULT_MAX_RANGE``. ``Recording.source`` counts the records read and skipped.
+    robot_front_laser_max`` (FLASER) or the line's own maximum (ROBOTLASER1), at most
+    ``DEFAULT_MAX_RANGE`` for ROBOTLASER1 (a field of 81.9 m would count SICK's no-return
+    readings as returns). ``Recording.source`` counts the records read and skipped.
     """
     path = Path(path)
     text = _read_text(path)
+    lines_in = text.splitlines()
+    # A last line the file ends within, as when the recording was stopped while writing.
+    cut = len(lines_in) if lines_in and not text.endswith(("\n", "\r")) else None
     params: dict[str, str] = {}
     odom_poses, odom_times, odom_rebase = [], [], []
     odom_before: dict[str, list[int]] = {"FLASER": [], "ROBOTLASER1": []}  # ODOMs before each scan
     scans: dict[str, list[dict]] = {"FLASER": [], "ROBOTLASER1": []}
     skipped: dict[str, int] = {}
     first_record: tuple[int, str] | None = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
+    for lineno, line in enumerate(lines_in, start=1):
         tokens = line.split()
         if not tokens or tokens[0].startswith("#"):
             continue
@@ -176,6 +187,13 @@ def read_carmen(path, *, max_range: float | None = None) -> Recording:
                     params[tokens[1]] = tokens[2]
                 skipped[kind] = skipped.get(kind, 0) + 1
         except _Bad as exc:
+            if lineno == cut:
+                warnings.warn(
+                    f"{path}:{lineno}: the last line is cut off ({exc}); it is dropped",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                continue
             raise ValueError(f"{path}:{lineno}: {exc}") from None
     if first_record is None:
         raise ValueError(f"{path}: empty: no CARMEN record")
@@ -194,6 +212,14 @@ def read_carmen(path, *, max_range: float | None = None) -> Recording:
     if kind == "FLASER":
         res = _param_float(params, "laser_front_laser_resolution", path)
         step = math.radians(res) if res else math.pi / (n - 1 if n % 2 and n > 1 else n)
+        if res and min(abs(res * (n - 1) - 180.0), abs(res * n - 180.0)) > res:
+            warnings.warn(
+                f"{path}: PARAM laser_front_laser_resolution {res:g} deg spreads the"
+                f" {n} beams of a FLASER over {res * (n - 1):g} deg, not the 180 of a front"
+                " laser: is the parameter the log's? (the beams are read from -90 deg)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         angles = -math.pi / 2 + step * np.arange(n)
         default_max = _param_float(params, "robot_front_laser_max", path) or DEFAULT_MAX_RANGE
         for scan in lines:
@@ -204,7 +230,8 @@ def read_carmen(path, *, max_range: float | None = None) -> Recording:
     else:
         start, step, _ = lines[0]["layout"]
         angles = start + step * np.arange(n)
-        default_max = lines[0]["max_range"] if lines[0]["max_range"] > 0 else DEFAULT_MAX_RANGE
+        field = lines[0]["max_range"]
+        default_max = min(field, DEFAULT_MAX_RANGE) if field > 0 else DEFAULT_MAX_RANGE
         for scan in lines:
             if scan["layout"] != lines[0]["layout"]:
                 raise ValueError(

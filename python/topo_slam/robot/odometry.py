@@ -21,7 +21,8 @@ A *slip* is a scan interval whose heading or translation discrepancy, after the
 calibration, exceeds ``slip`` robust sd (MAD) of the intervals with motion; a *fault* a
 stretch whose discrepancy exceeds 5 robust sd of all stretches of its length (the fit's own
 cut: the wheels off for metres or through a corner, each interval within the noise), at
-every length from ``window`` down to ``finest``, halving. Their readings take the
+every length from ``window`` down to ``finest``, halving while a window holds at least
+three scan intervals, in two sets of windows half a window apart. Their readings take the
 corrected trajectory's increments (the laser's motion where the wheels failed). Three
 numbers for the whole drive and the repaired stretches (0.7 to 5.1 % of the distance on
 the three logs) are all the corrected poses give the odometry; everything else is the
@@ -42,7 +43,7 @@ __all__ = ["CALIBRATION_DEFAULTS", "calibrate_odometry"]
 CALIBRATION_DEFAULTS = {
     "window": 5.0,  # m of motion (distance + 1 m per radian) per window of the fit
     "slip": 6.0,  # robust sd beyond which a scan interval is a slip; None: no repairs
-    "finest": 0.5,  # m of motion: the shortest stretch tested for a fault; None: window only
+    "finest": 0.5,  # m of motion: no fault window shorter; None: the fit's window only
 }
 
 _MAD = 1.4826
@@ -54,6 +55,11 @@ _FLOOR = 1e-6
 # A scan interval with less motion than this (m forward, rad turned) is the robot standing
 # still: left out of the slips' noise scale.
 _STILL_M, _STILL_RAD = 1e-3, 1e-3
+# A fault window holds at least this many scan intervals at the median: a shorter one is
+# a single interval's, the slips' test.
+_MIN_INTERVALS = 3
+# Rotations per scan interval that agree to this (rad) are one and the same measurement.
+_SAME_RAD = 1e-9
 # Repairs beyond this share of the distance driven are warned about (5.1 % on Freiburg
 # 079, the most of the three logs): the odometry would
 # then be mostly the corrected trajectory's.
@@ -79,23 +85,29 @@ def _check(params: dict) -> dict:
     return p
 
 
-def _windows(raw: np.ndarray, window: float) -> tuple[np.ndarray, np.ndarray]:
+def _motion(raw: np.ndarray) -> np.ndarray:
+    """Per scan interval, its motion: distance plus one metre per radian turned."""
+    return np.hypot(raw[:, 0], raw[:, 1]) + np.abs(raw[:, 2])
+
+
+def _windows(raw: np.ndarray, window: float, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``(first, last)``: window ``i`` holds the scan intervals ``first[i] .. last[i] - 1``
-    (poses ``first[i] .. last[i]``), ``window`` metres of motion each."""
-    motion = np.hypot(raw[:, 0], raw[:, 1]) + np.abs(raw[:, 2])
-    group = (np.cumsum(motion) // window).astype(np.int64)
-    n = int(group[-1]) + 1
-    first = np.searchsorted(group, np.arange(n), side="left")
-    last = np.searchsorted(group, np.arange(n), side="right")
-    used = last > first
-    return first[used], last[used]
+    (poses ``first[i] .. last[i]``), ``window`` metres of motion each, their boundaries
+    ``shift`` metres on from the start's."""
+    group = ((np.cumsum(_motion(raw)) + shift) // window).astype(np.int64)
+    starts = np.unique(group)
+    first = np.searchsorted(group, starts, side="left")
+    last = np.searchsorted(group, starts, side="right")
+    return first, last
 
 
-def _fault_widths(window: float, finest: float | None) -> list[float]:
-    """The stretches tested for a fault, longest first: ``window`` halved while it stays at
-    least ``finest`` (``window`` alone when ``finest`` is None or larger)."""
+def _fault_widths(window: float, finest: float | None, interval: float) -> list[float]:
+    """The fault windows' lengths, longest first: ``window`` halved while it stays at least
+    ``finest`` and ``_MIN_INTERVALS`` scan intervals of median motion ``interval``
+    (``window`` alone when ``finest`` is None or larger)."""
     widths = [window]
-    while finest is not None and widths[-1] / 2 >= finest:
+    least = max(finest, _MIN_INTERVALS * interval) if finest is not None else math.inf
+    while widths[-1] / 2 >= least:
         widths.append(widths[-1] / 2)
     return widths
 
@@ -144,10 +156,13 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
     docstring), and what was done: ``heading_per_m`` (rad per metre forward),
     ``turn_scale`` (the corrected rotation is ``1 + turn_scale`` times the raw one),
     ``distance_scale``, ``windows`` / ``windows_kept`` (by the fit), ``slips`` (intervals
-    repaired) of ``intervals``, ``faults`` (windows repaired, of every length), the
-    distance driven in the repaired stretches (``repaired_m``, of ``driven_m``), and the
-    parameters. A recording whose corrected poses are its raw odometry (a bag without a
-    map frame) comes back unchanged, to rounding."""
+    repaired) of ``intervals``, ``faults`` (windows repaired, of every length; per length
+    ``faults_by_width``, of ``fault_widths``), the distance driven and the rotation turned
+    in the repaired stretches (``repaired_m`` of ``driven_m``, ``repaired_rad`` of
+    ``turned_rad``),
+    ``uncorrected`` (every interval's rotation the same in the raw and the corrected poses:
+    the corrected poses are the odometry itself), and the parameters. Such a recording (a
+    bag without a map frame) comes back unchanged, to rounding."""
     p = _check(params)
     poses = recording.poses
     inc = between(recording.odometry[:-1], recording.odometry[1:])
@@ -165,8 +180,15 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
         "intervals": len(raw),
         "slips": 0,
         "faults": 0,
+        "fault_widths": [],
+        "faults_by_width": [],
         "repaired_m": 0.0,
         "driven_m": float(np.abs(raw[:, 0]).sum()),
+        "repaired_rad": 0.0,
+        "turned_rad": float(np.abs(raw[:, 2]).sum()),
+        # Every interval's rotation the same in both: the corrected poses are the
+        # odometry's own (a bag without a map frame), no SLAM run corrected them.
+        "uncorrected": bool(np.all(np.abs(wrap_angle(corrected[:, 2] - raw[:, 2])) <= _SAME_RAD)),
         **p,
     }
     if len(raw) == 0:
@@ -213,20 +235,32 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
     repair(steps[slips], steps[slips] + 1)
     # A fault spread over a stretch (the wheels off for metres or through a corner, each
     # interval within the noise): the stretches beyond 5 robust sd of those of their own
-    # length, the fit's cut, at every scale from ``window`` down to ``finest``. One scale
+    # length, the fit's cut, at every length from ``window`` down to ``finest`` (halving,
+    # while a window holds a few intervals), each in two sets of windows half a window
+    # apart (a fault across one set's boundary lies inside the other's). One length
     # dilutes a short fault in its window's noise (docs/robot-logs.md); the longest goes
     # first, as pieces of a long fault repaired first would leave the rest below the cut.
-    faults = 0
-    for width in _fault_widths(p["window"], p["finest"]):
-        lo, hi = _windows(raw, width)
-        heading, shift = _errors(chain()[recording.scan_odom], poses, lo, hi)
-        bad = _beyond(heading, _KEEP) | _beyond(shift, _KEEP)
-        repair(lo[bad], hi[bad])
-        faults += int(bad.sum())
+    # The noise scale is that of the windows not yet repaired (a repaired one's error is 0).
+    widths = _fault_widths(p["window"], p["finest"], float(np.median(_motion(raw)[moving])))
+    by_width = []
+    for width in widths:
+        found = 0
+        for offset in (0.0, width / 2):
+            lo, hi = _windows(raw, width, offset)
+            done = np.concatenate([[0], np.cumsum(repaired)])
+            clean = done[hi] == done[lo]
+            heading, shift = _errors(chain()[recording.scan_odom], poses, lo, hi)
+            bad = _beyond(heading, _KEEP, clean) | _beyond(shift, _KEEP, clean)
+            repair(lo[bad], hi[bad])
+            found += int(bad.sum())
+        by_width.append(found)
     info.update(
         slips=int(slips.sum()),
-        faults=faults,
+        faults=sum(by_width),
+        fault_widths=widths,
+        faults_by_width=by_width,
         repaired_m=float(np.abs(raw[repaired, 0]).sum()),
+        repaired_rad=float(np.abs(raw[repaired, 2]).sum()),
     )
     if info["repaired_m"] > _REPAIRED_WARN * info["driven_m"]:
         warnings.warn(

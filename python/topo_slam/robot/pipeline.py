@@ -190,6 +190,12 @@ def process_log(
         t = lap("gvg", t)
         trajectory = recording.trajectory()
         matched = match_route(graph, trajectory, **route_p)
+        if len(matched.visits) < 2:
+            raise ValueError(
+                f"{path}: the robot reaches one place of the graph (vertex"
+                f" {matched.visits[0].vertex}) and drives no corridor to another: no step"
+                " to track (a longer drive is needed)"
+            )
         t = lap("route", t)
         log = measurement_log(recording, graph, matched, **measure_p)
         noise = estimate_noise(log, graph.world)
@@ -235,6 +241,11 @@ def process_log(
         )
         geo = geometry_summary(log, graph, matched, junction_counts, junction_p)
         geo["odometry_calibration"] = calibration
+        if calibration["uncorrected"]:
+            # The places were found on this odometry: its revisits close by construction,
+            # and a drift term would score the map against itself.
+            geo["odometry_drift"] = None
+            geo["odometry_uncorrected"] = True
         tracker = recommend(noise, self_loops, geo)
         log = dataclasses.replace(log, meta={**log.meta, "tracker": tracker, "geometry": geo})
         log_path = out / f"{name}.jsonl"
