@@ -77,13 +77,15 @@ def recommend(noise: dict, self_loops: bool, geometry: dict | None = None) -> di
     (``measure.fit_mixture``): its sd squared the variances, ``outlier_rate`` its weights
     averaged over both kinds by their revisits, clipped to [0.01, 0.2]; ``outlier_scale``
     10, or wide enough that the largest innovation seen passes the gate (``|innovation| <=
-    5 s sd``); a 5-sigma gate, a low posterior threshold with a cap on the leaves, loop
+    5 s sd``); a 5-sigma gate, a low posterior threshold with a cap of 10^5 leaves (at
+    2 * 10^4 the cut lost the truth of Intel's log rotated 5 degrees, docs/robot-logs.md,
+    *Limits*), loop
     closures onto the current place when the route drove a self-loop (without them its
     true map cannot be represented). With the ``geometry`` estimates (``meta["geometry"]``),
     the odometry drift term at the fitted ``odometry_drift`` (docs/model.md 8.10, under the
     same mixture). Not the junction shape: at the laser's 0.35-0.6 rad it adds little beside
-    the odometry and loses Freiburg 079's truth (docs/robot-logs.md, *The engine with the
-    geometry terms*)."""
+    the odometry and loses Intel's truth (docs/robot-logs.md, *The engine with the geometry
+    terms*)."""
 
     def variance(kind: str) -> float:
         sd = noise[kind]["mixture_sd"]
@@ -105,7 +107,7 @@ def recommend(noise: dict, self_loops: bool, geometry: dict | None = None) -> di
         "vertex_noise": variance("vertex"),
         "gate": gate,
         "posterior_threshold": 1e-9,
-        "max_hypotheses": 20000,
+        "max_hypotheses": 100000,
         "on_limit": "keep_best",
         "allow_self_loops": bool(self_loops),
         "outlier_rate": round(min(max(rate, 0.01), 0.2), 4),
