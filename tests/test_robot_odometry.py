@@ -10,6 +10,7 @@ between scans.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -181,6 +182,15 @@ def test_a_short_fault_is_found_at_its_own_scale():
             if got["faults"] and error(odometry) < 0.012:  # a third of it left at most
                 repaired[key] += 1
     assert repaired["all lengths"] >= 7 and repaired["5 m only"] <= 2, repaired
+
+
+def test_a_robot_that_never_moves():
+    inc = np.zeros((300, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy warning on the empty noise scales
+        odometry, info = calibrate_odometry(_recording(inc, inc))
+    assert info["fault_widths"] == [5.0] and info["slips"] == info["faults"] == 0
+    np.testing.assert_allclose(odometry, _recording(inc, inc).odometry, atol=1e-12)
 
 
 def test_bad_parameters():

@@ -24,9 +24,9 @@ cut: the wheels off for metres or through a corner, each interval within the noi
 every length from ``window`` down to ``finest``, halving while a window holds at least
 three scan intervals, in two sets of windows half a window apart. Their readings take the
 corrected trajectory's increments (the laser's motion where the wheels failed). Three
-numbers for the whole drive and the repaired stretches (0.7 to 5.1 % of the distance on
-the three logs) are all the corrected poses give the odometry; everything else is the
-wheels'.
+numbers for the whole drive and the repaired stretches (0 to 5.2 % of the distance on
+the three logs, 0 to 8.6 % of the rotation) are all the corrected poses give the odometry;
+everything else is the wheels'.
 """
 
 from __future__ import annotations
@@ -60,9 +60,9 @@ _STILL_M, _STILL_RAD = 1e-3, 1e-3
 _MIN_INTERVALS = 3
 # Rotations per scan interval that agree to this (rad) are one and the same measurement.
 _SAME_RAD = 1e-9
-# Repairs beyond this share of the distance driven are warned about (5.1 % on Freiburg
-# 079, the most of the three logs): the odometry would
-# then be mostly the corrected trajectory's.
+# Repairs beyond this share of the distance driven are warned about (5.2 % on Freiburg
+# 079, the most of the three logs): the odometry would then be mostly the corrected
+# trajectory's.
 _REPAIRED_WARN = 0.10
 
 
@@ -159,10 +159,9 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
     repaired) of ``intervals``, ``faults`` (windows repaired, of every length; per length
     ``faults_by_width``, of ``fault_widths``), the distance driven and the rotation turned
     in the repaired stretches (``repaired_m`` of ``driven_m``, ``repaired_rad`` of
-    ``turned_rad``),
-    ``uncorrected`` (every interval's rotation the same in the raw and the corrected poses:
-    the corrected poses are the odometry itself), and the parameters. Such a recording (a
-    bag without a map frame) comes back unchanged, to rounding."""
+    ``turned_rad``), ``uncorrected`` (every interval's rotation the same in the raw and the
+    corrected poses: the corrected poses are the odometry itself), and the parameters.
+    Such a recording (a bag without a map frame) comes back unchanged, to rounding."""
     p = _check(params)
     poses = recording.poses
     inc = between(recording.odometry[:-1], recording.odometry[1:])
@@ -241,7 +240,8 @@ def calibrate_odometry(recording: Recording, **params) -> tuple[np.ndarray, dict
     # dilutes a short fault in its window's noise (docs/robot-logs.md); the longest goes
     # first, as pieces of a long fault repaired first would leave the rest below the cut.
     # The noise scale is that of the windows not yet repaired (a repaired one's error is 0).
-    widths = _fault_widths(p["window"], p["finest"], float(np.median(_motion(raw)[moving])))
+    interval = float(np.median(_motion(raw)[moving])) if moving.any() else math.inf
+    widths = _fault_widths(p["window"], p["finest"], interval)
     by_width = []
     for width in widths:
         found = 0
