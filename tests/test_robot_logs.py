@@ -125,14 +125,20 @@ def test_carmen_without_rebasing_and_resolution_param(tmp_path):
     assert rec.source["rebasings"] == 0
 
 
-def test_carmen_robotlaser1_and_no_odom(tmp_path):
-    ranges = [1.0, 2.0, 90.0]
-    line = (
-        "ROBOTLASER1 0 -1.5 3.0 0.5 50.0 0.01 0 3 "
+def _robotlaser1(ranges, max_range: float, remissions=(7, 8)) -> str:
+    """A ROBOTLASER1 line: 3 beams from -1.5 rad, 0.5 apart; laser pose (1, 2, 0.5), robot
+    (odometry) pose (0.9, 1.9, 0.5), time 12.5."""
+    return (
+        f"ROBOTLASER1 0 -1.5 3.0 0.5 {max_range} 0.01 0 {len(ranges)} "
         + _fmt(ranges)
-        + " 2 7 8 "
+        + f" {len(remissions)} "
+        + "".join(f"{e} " for e in remissions)
         + "1.0 2.0 0.5 0.9 1.9 0.5 0 0 0 0 0 12.5 host 12.5"
     )
+
+
+def test_carmen_robotlaser1_and_no_odom(tmp_path):
+    line = _robotlaser1([1.0, 2.0, 90.0], 50.0)
     path = tmp_path / "robot.log"
     path.write_text("# comment\n" + line + "\n" + line.replace("12.5", "13.5") + "\n")
     rec = carmen.read_carmen(path)
@@ -212,12 +218,7 @@ def test_carmen_latin1_text_and_a_cut_off_last_line(tmp_path):
 def test_carmen_robotlaser1_no_return_and_flaser_resolution(tmp_path):
     # A ROBOTLASER1 maximum of 81.9 m would count SICK's no-return readings (81.83 ..
     # 81.91 m) as returns: they stay no return.
-    ranges = [1.0, 81.83, 81.9]
-    line = (
-        "ROBOTLASER1 0 -1.5 3.0 0.5 81.9 0.01 0 3 "
-        + _fmt(ranges)
-        + " 0 1.0 2.0 0.5 0.9 1.9 0.5 0 0 0 0 0 12.5 host 12.5"
-    )
+    line = _robotlaser1([1.0, 81.83, 81.9], 81.9, remissions=())
     rec = carmen.read_carmen(_write(tmp_path / "rl.log", (line + "\n").encode()))
     assert rec.max_range == carmen.DEFAULT_MAX_RANGE
     assert rec.valid().tolist() == [[True, False, False]]
