@@ -69,10 +69,17 @@ pub(crate) fn trim_allocator() {
     }
 }
 
+/// Items in a table, with the free slots as a bitset: a new item takes the lowest free
+/// slot, so the items of one step's commit (the children, in tree order) lie in
+/// increasing memory order and the next step's walks through them in that order (cursor,
+/// fold) read the table forwards; and a table whose top is free can be cut back.
 #[derive(Debug, Clone)]
 pub struct Arena<T> {
     items: Vec<Option<T>>,
-    free: Vec<u32>,
+    /// Bit `i % 64` of word `i / 64`: slot `i` is free.
+    free: Vec<u64>,
+    /// No free slot lies in a word below this one.
+    first_free: usize,
     live: usize,
 }
 
@@ -81,6 +88,7 @@ impl<T> Default for Arena<T> {
         Arena {
             items: Vec::new(),
             free: Vec::new(),
+            first_free: 0,
             live: 0,
         }
     }
@@ -88,27 +96,39 @@ impl<T> Default for Arena<T> {
 
 impl<T> Arena<T> {
     pub fn alloc(&mut self, item: T) -> Id<T> {
+        let i = if self.live < self.items.len() {
+            let w = (self.first_free..self.free.len())
+                .find(|&w| self.free[w] != 0)
+                .expect("a table with fewer live items than slots has a free slot");
+            self.first_free = w;
+            let i = w * 64 + self.free[w].trailing_zeros() as usize;
+            self.free[w] &= self.free[w] - 1;
+            self.items[i] = Some(item);
+            i
+        } else {
+            let i = self.items.len();
+            self.items.push(Some(item));
+            if self.free.len() * 64 <= i {
+                self.free.push(0);
+            }
+            i
+        };
         self.live += 1;
-        match self.free.pop() {
-            Some(i) => {
-                self.items[i as usize] = Some(item);
-                Id::new(i)
-            }
-            None => {
-                let i = u32::try_from(self.items.len()).expect("more than 2^32 hypotheses");
-                self.items.push(Some(item));
-                Id::new(i)
-            }
-        }
+        Id::new(u32::try_from(i).expect("more than 2^32 hypotheses"))
     }
 
     pub fn free(&mut self, id: Id<T>) -> T {
-        let item = self.items[id.index()]
-            .take()
-            .expect("freeing a released hypothesis");
-        self.free.push(id.index() as u32);
+        let i = id.index();
+        let item = self.items[i].take().expect("freeing a released hypothesis");
+        self.free[i / 64] |= 1 << (i % 64);
+        self.first_free = self.first_free.min(i / 64);
         self.live -= 1;
         item
+    }
+
+    /// Slots in the table, live or free: every id is below it.
+    pub fn table_len(&self) -> usize {
+        self.items.len()
     }
 
     /// Number of items alive.
@@ -125,15 +145,23 @@ impl<T> Arena<T> {
             .map(|(i, _)| Id::new(i as u32))
     }
 
-    /// Give back the tables' spare room (see [`shrink_slack`]).
+    /// Cut the free slots off the top of the table and give back the tables' spare room
+    /// (see [`shrink_slack`]).
     pub fn shrink(&mut self) {
+        while let Some(None) = self.items.last() {
+            let i = self.items.len() - 1;
+            self.free[i / 64] &= !(1 << (i % 64));
+            self.items.pop();
+        }
+        self.free.truncate(self.items.len().div_ceil(64));
+        self.first_free = self.first_free.min(self.free.len());
         shrink_slack(&mut self.items);
         shrink_slack(&mut self.free);
     }
 
     /// Bytes of the item table itself (not of what items own on the heap).
     pub fn table_bytes(&self) -> usize {
-        self.items.capacity() * std::mem::size_of::<Option<T>>() + self.free.capacity() * 4
+        self.items.capacity() * std::mem::size_of::<Option<T>>() + self.free.capacity() * 8
     }
 }
 
@@ -169,5 +197,24 @@ mod tests {
         let z = a.alloc(3);
         assert_eq!(z, x);
         assert_eq!((a[y], a[z], a.len()), (2, 3, 2));
+    }
+
+    #[test]
+    fn takes_the_lowest_free_slot_and_cuts_a_free_top() {
+        let mut a = Arena::default();
+        let ids: Vec<_> = (0..200).map(|i| a.alloc(i)).collect();
+        for i in [150, 3, 70, 199, 198] {
+            a.free(ids[i]);
+        }
+        let taken: Vec<usize> = (0..3).map(|k| a.alloc(1000 + k).index()).collect();
+        assert_eq!(taken, [3, 70, 150]);
+        // 198 and 199 are free at the top: cut, and the next item goes on top again.
+        a.shrink();
+        assert_eq!(a.items.len(), 198);
+        assert_eq!(a.alloc(7).index(), 198);
+        assert_eq!(
+            (a.len(), a.ids().count(), a[ids[0]], a[Id::new(3)]),
+            (199, 199, 0, 1000)
+        );
     }
 }

@@ -288,6 +288,7 @@ impl Tree {
     /// Give back the spare room of the tree's tables and pools, after a step.
     pub(crate) fn shrink(&mut self) {
         self.nodes.shrink();
+        self.means.truncate(self.nodes.table_len() * self.stride());
         crate::arena::shrink_slack(&mut self.means);
         self.deltas.shrink();
     }
