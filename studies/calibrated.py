@@ -51,7 +51,7 @@ class Case:
 # Sites chosen so that the median world has 14, 28 and 56 places (seeds 0-39).
 CASES = {
     c.name: c
-    for c in (Case("p14", 13, 500, 40), Case("p28", 24, 300, 40), Case("p56", 43, 500, 20))
+    for c in (Case("p14", 13, 500, 40), Case("p28", 24, 300, 40), Case("p56", 43, 500, 40))
 }
 
 # TopoSlam keywords over the paper's defaults; "world priors" marks configurations whose
@@ -93,6 +93,28 @@ CONFIGS: dict[str, dict] = {
         "prior": "none",
     },
     "prune_mass=1e-6 tau=1e-12": {"gate": 25.0, "posterior_threshold": 1e-12, "prune_mass": 1e-6},
+    # The predictive likelihood without a map prior, searched as the recommended preset.
+    "predictive, world priors, prior=none, tau=1e-20 limit=10^5": {
+        "gate": 25.0,
+        "posterior_threshold": 1e-20,
+        "max_hypotheses": 100_000,
+        "likelihood": "predictive",
+        "prior": "none",
+        "world priors": True,
+    },
+    "predictive, fitted priors, prior=none, tau=1e-20 limit=10^5": {
+        "gate": 25.0,
+        "posterior_threshold": 1e-20,
+        "max_hypotheses": 100_000,
+        "likelihood": "predictive",
+        "prior": "none",
+    },
+    # The recommended preset until the threshold went down to 1e-20.
+    "gate=25 tau=1e-9 limit=10^5": {
+        "gate": 25.0,
+        "posterior_threshold": 1e-9,
+        "max_hypotheses": 100_000,
+    },
     "recommended": dict(presets["recommended"]),
 }
 

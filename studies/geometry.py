@@ -15,7 +15,8 @@ Every walk is simulated with odometry of translation drift ``--drifts`` (m per s
 heading drift a quarter of it) and junction angles of sd ``JUNCTION_SD``; the geometry's
 random numbers come after all others, so the walk, its measurements and every run without
 geometry are the same at every drift. Configurations: a base (``paper``: the paper's gate
-16 and threshold 1e-6; ``recommended``: ``topo_slam.presets["recommended"]``;
+16 and threshold 1e-6; ``recommended``: gate 25, threshold 1e-9, 10^5 leaves, what
+``topo_slam.presets["recommended"]`` was when docs/evidence-geometry.md was measured;
 ``recommended, predictive``: the same with ``likelihood="predictive"``, its priors fitted
 online, docs/model.md 8.3; ``recommended, predictive, prior=none``: and no map prior,
 8.7), each bounded by ``max_hypotheses`` (keep best), and a
@@ -37,7 +38,6 @@ from dataclasses import dataclass
 import numpy as np
 from _runs import outcome_cells, run_study
 
-from topo_slam import presets
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
 from topo_slam.experiments.paper import experiment_world, simulate
 from topo_slam.experiments.sweep import spec_world
@@ -67,12 +67,15 @@ CASES = {
         Case("p56", 500, 40, 0.25),
     )
 }
+# The recommended preset's search when this study was run (its threshold is now 1e-20,
+# docs/evidence-calibrated.md), kept so that the tables of docs/evidence-geometry.md rerun.
+RECOMMENDED = {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
 BASES = {
     "paper": {},
-    "recommended": dict(presets["recommended"]),
-    "recommended, predictive": {**presets["recommended"], "likelihood": "predictive"},
+    "recommended": RECOMMENDED,
+    "recommended, predictive": {**RECOMMENDED, "likelihood": "predictive"},
     "recommended, predictive, prior=none": {
-        **presets["recommended"],
+        **RECOMMENDED,
         "likelihood": "predictive",
         "prior": "none",
     },

@@ -799,3 +799,22 @@ def test_cli_experiment_with_the_geometry_preset_finds_the_true_map(tmp_path, ca
     args = parser().parse_args(argv + ["--out", str(tmp_path / "bare")])
     with pytest.raises(ValueError, match="heading"):
         args.run(args)
+
+
+def test_the_recommended_preset_keeps_the_truth_the_old_threshold_dropped():
+    # docs/evidence-calibrated.md: walk 16 of the 28-place family is the one run that the
+    # recommended preset lost with the threshold 1e-9 (by the posterior test at step 42, a
+    # search error); with the threshold 1e-20 the 10^5-leaf bound does the pruning and the
+    # truth is kept.
+    placed = ex.evidence_world(16, 24, (4.0, 3.0), 1.0, 2)
+    walk = ex.evidence_walk(placed.world, 16, 300)  # the study's walk, run to step 43
+    noise = {"edge_noise": 0.01, "vertex_noise": np.full(placed.world.vertex_dim, 0.01)}
+    old = {**topo_slam.presets["recommended"], "posterior_threshold": 1e-9}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the bound's cut warns
+        lost, _ = ex.run_tracker(placed.world, walk, **noise, options=old, steps=43)
+        new = dict(topo_slam.presets["recommended"])
+        kept, _ = ex.run_tracker(placed.world, walk, **noise, options=new, steps=43)
+    assert lost.summary()["truth_lost_step"] == 42
+    assert lost.summary()["truth_lost_by"] == "posterior"
+    assert kept.summary()["truth_survived"] and kept.columns["truth_rank"].min() > 0

@@ -277,19 +277,31 @@ DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
 
 # Named option sets for ``TopoSlam(..., **PRESETS[name])`` (``topo_slam.presets``, the
 # command line's ``--preset``). "recommended" is the best measured configuration for
-# worlds with look-alike places (docs/evidence-calibrated.md, studies/calibrated.py): gate 25,
-# threshold 1e-9 and a 10^5-leaf bound were as good as any prior or pruning rule tried, and
-# the cheapest. "geometry" is the best measured one for a robot with odometry and junction
-# shape (docs/evidence-geometry.md, studies/geometry.py: Experiment 2 39/40 at 2 % drift):
-# the same search, the predictive likelihood without a map prior, and the heading; the
-# sensors' own figures (``odometry_drift``, ``junction_sd``) are the user's to add.
-_SEARCH = {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
+# worlds with look-alike places (docs/evidence-calibrated.md, studies/calibrated.py): gate
+# 25 and a 10^5-leaf bound, with a threshold of 1e-20 so low that the bound does the
+# pruning while the robot explores (at 56 places the threshold 1e-9 dropped the truth in 28
+# of 40 runs; 1e-20: 23/40 most probable, against 9/40); no prior or pruning rule tried did
+# better. "geometry" is the best measured one for a
+# robot with odometry and junction shape (docs/evidence-geometry.md, studies/geometry.py:
+# Experiment 2 39/40 at 2 % drift): gate 25, threshold 1e-9, the same bound, the
+# predictive likelihood without a map prior, and the heading; the sensors' own figures
+# (``odometry_drift``, ``junction_sd``) are the user's to add.
+_LEAF_BOUND = 100_000
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         "paper": MappingProxyType(dict(DEFAULTS)),
-        "recommended": MappingProxyType(dict(_SEARCH)),
+        "recommended": MappingProxyType(
+            {"gate": 25.0, "posterior_threshold": 1e-20, "max_hypotheses": _LEAF_BOUND}
+        ),
         "geometry": MappingProxyType(
-            {**_SEARCH, "likelihood": "predictive", "prior": "none", "heading": True}
+            {
+                "gate": 25.0,
+                "posterior_threshold": 1e-9,
+                "max_hypotheses": _LEAF_BOUND,
+                "likelihood": "predictive",
+                "prior": "none",
+                "heading": True,
+            }
         ),
     }
 )
