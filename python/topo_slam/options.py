@@ -281,11 +281,11 @@ DEFAULTS: dict[str, Any] = {o.keyword: o.default for o in OPTIONS}
 # 25 and a 10^5-leaf bound, with a threshold of 1e-20 so low that the bound does the
 # pruning while the robot explores (at 56 places the threshold 1e-9 dropped the truth in 28
 # of 40 runs; 1e-20: 23/40 most probable, against 9/40); no prior or pruning rule tried did
-# better. "geometry" is the best measured one for a
-# robot with odometry and junction shape (docs/evidence-geometry.md, studies/geometry.py:
-# Experiment 2 39/40 at 2 % drift): gate 25, threshold 1e-9, the same bound, the
-# predictive likelihood without a map prior, and the heading; the sensors' own figures
-# (``odometry_drift``, ``junction_sd``) are the user's to add.
+# better. "geometry" is the best measured one for a robot with odometry and junction shape
+# (docs/evidence-geometry.md, studies/geometry.py: Experiment 2 39/40 at 2 % drift): gate
+# 25, threshold 1e-9, the same bound, the predictive likelihood without a map prior, and
+# the heading; the sensors' own figures (``odometry_drift``, ``junction_sd``) are the
+# user's to add.
 _LEAF_BOUND = 100_000
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
