@@ -19,6 +19,7 @@ end, how often it survived, and how each failed run failed:
     python studies/calibrated.py                         # every case and configuration
     python studies/calibrated.py --cases p28 --configs paper recommended --seeds 10
     python studies/calibrated.py --csv runs.csv          # also every run's row
+    python studies/calibrated.py --cases p56 --configs recommended --first-seed 40  # held out
 """
 
 from __future__ import annotations
@@ -183,6 +184,7 @@ def main() -> None:
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     p.add_argument("--seeds", type=int, help="seeds per case (default: the case's)")
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--csv", help="also write every run's row here")
     args = p.parse_args()
@@ -190,7 +192,7 @@ def main() -> None:
         (CASES[c], config, seed)
         for c in args.cases
         for config in args.configs
-        for seed in range(args.seeds or CASES[c].seeds)
+        for seed in range(args.first_seed, args.first_seed + (args.seeds or CASES[c].seeds))
     ]
     run_study(run_one, jobs, workers=args.workers, csv_path=args.csv, table=table)
 
