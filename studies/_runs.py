@@ -11,6 +11,10 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+# The recommended preset's search until its threshold went down to 1e-20
+# (docs/evidence-calibrated.md); docs/evidence-geometry.md was measured with it.
+RECOMMENDED_1E9 = {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
+
 
 def run_study(
     run_one: Callable, jobs: Sequence, *, workers: int, csv_path: str | None, table: Callable

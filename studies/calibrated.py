@@ -30,7 +30,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from _runs import outcome_cells, run_study
+from _runs import RECOMMENDED_1E9, outcome_cells, run_study
 
 from topo_slam import presets
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
@@ -110,12 +110,7 @@ CONFIGS: dict[str, dict] = {
         "likelihood": "predictive",
         "prior": "none",
     },
-    # The recommended preset until the threshold went down to 1e-20.
-    "gate=25 tau=1e-9 limit=10^5": {
-        "gate": 25.0,
-        "posterior_threshold": 1e-9,
-        "max_hypotheses": 100_000,
-    },
+    "gate=25 tau=1e-9 limit=10^5": RECOMMENDED_1E9,
     "recommended": dict(presets["recommended"]),
 }
 

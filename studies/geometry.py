@@ -36,7 +36,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from _runs import outcome_cells, run_study
+from _runs import RECOMMENDED_1E9, outcome_cells, run_study
 
 from topo_slam.experiments import evidence_walk, evidence_world, run_tracker
 from topo_slam.experiments.paper import experiment_world, simulate
@@ -67,9 +67,8 @@ CASES = {
         Case("p56", 500, 40, 0.25),
     )
 }
-# The recommended preset's search when this study was run (its threshold is now 1e-20,
-# docs/evidence-calibrated.md), kept so that the tables of docs/evidence-geometry.md rerun.
-RECOMMENDED = {"gate": 25.0, "posterior_threshold": 1e-9, "max_hypotheses": 100_000}
+# The recommended preset's search when this study was run, so that its tables rerun.
+RECOMMENDED = RECOMMENDED_1E9
 BASES = {
     "paper": {},
     "recommended": RECOMMENDED,
