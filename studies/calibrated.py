@@ -112,6 +112,8 @@ CONFIGS: dict[str, dict] = {
     },
     "gate=25 tau=1e-9 limit=10^5": RECOMMENDED_1E9,
     "recommended": dict(presets["recommended"]),
+    # The face test with the shortest face of the run's own world (docs/model.md 8.14).
+    "recommended, world min_face": {**presets["recommended"], "world faces": True},
 }
 
 
@@ -125,6 +127,8 @@ def run_one(job: tuple[Case, str, int]) -> dict:
     options = dict(CONFIGS[config])
     if options.pop("world priors", False):
         options.update(fit_priors(world, **noise))
+    if options.pop("world faces", False):
+        options["min_face"] = min(world.face_lengths())
     options.setdefault("max_hypotheses", LIMIT)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)

@@ -33,7 +33,7 @@ from tests.reference_geometry import (
     slot_zero_direction,
     wrap,
 )
-from tests.reference_planarity import is_planar
+from tests.reference_planarity import closed_face_lengths, is_planar
 
 
 class TrackingLost(RuntimeError):
@@ -250,6 +250,7 @@ class Reference:
         degree_test=True,
         allow_self_loops=False,
         planarity=False,
+        min_face=None,
         max_hypotheses=None,
         on_limit="keep_best",
         p_slip=0.0,
@@ -271,6 +272,11 @@ class Reference:
         initial_distance=0.0,
         initial_junction_angles=None,
     ):
+        if min_face is not None:
+            if isinstance(min_face, bool) or not isinstance(min_face, int) or min_face < 1:
+                raise ValueError(f"min_face must be None or an int >= 1, got {min_face!r}")
+            if not planarity:
+                raise ValueError("min_face needs planarity=True")
         if prior not in ("bic", "none", "arrival"):
             raise ValueError(f"prior must be 'bic', 'none' or 'arrival', got {prior!r}")
         if isinstance(new_place, (int, float)):
@@ -316,6 +322,7 @@ class Reference:
         self.degree_test = degree_test
         self.allow_self_loops = allow_self_loops
         self.planarity = planarity
+        self.min_face = min_face
         self.p_slip = float(p_slip)
         self.likelihood = likelihood
         self.edge_prior = edge_prior
@@ -472,6 +479,15 @@ class Reference:
                 yield child, None, x
 
     # --- Prior (MODEL §5 and "Arrival prior") -------------------------------------------
+
+    def _embeds(self, h):
+        """Test 3 (planarity) and, when on, the face test: every closed face has at least
+        ``min_face`` edges (docs/model.md 8.14)."""
+        if not is_planar(h.slots):
+            return False
+        return self.min_face is None or all(
+            n >= self.min_face for n in closed_face_lengths(h.slots)
+        )
 
     def log_prior(self, h, k):
         """log p(map) at step ``k``: BIC ``-N log k`` (the paper; 0 before the first step),
@@ -778,11 +794,12 @@ class Reference:
                 ):
                     counts["pruned_gate"] += 1
                     # BEYOND: a revival candidate unless planarity would also drop it.
-                    if revival and (not self.planarity or is_planar(child.slots)):
+                    if revival and (not self.planarity or self._embeds(child)):
                         gated.append((index, child))
                     continue
-                # Test 3, planarity (MODEL §4.3), full check.
-                if self.planarity and not is_planar(child.slots):
+                # Test 3, planarity (MODEL §4.3), full check; with it the face test
+                # (docs/model.md 8.14), counted as planarity.
+                if self.planarity and not self._embeds(child):
                     counts["pruned_planarity"] += 1
                     continue
                 survivors.append(child)

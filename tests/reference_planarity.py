@@ -50,3 +50,29 @@ def is_planar(slots):
             vertices += 1
     edges = len(half_edges) // 2
     return vertices - edges + faces == 2
+
+
+def closed_face_lengths(slots):
+    """The lengths of the closed faces (docs/model.md 8.14): the faces of the explored
+    rotation system none of whose corners holds an unexplored slot, traced as in
+    :func:`is_planar`. A corner is the run of slots between a face's arrival at a vertex
+    and its departure from it; it is open when a slot in it is unexplored."""
+    seen = set()
+    lengths = []
+    for x in range(len(slots)):
+        for s in range(len(slots[x])):
+            if slots[x][s] is None or (x, s) in seen:
+                continue
+            length, closed, cur = 0, True, (x, s)
+            while cur not in seen:
+                seen.add(cur)
+                length += 1
+                w, t = slots[cur[0]][cur[1]]
+                d = len(slots[w])
+                nxt = next(c for c in ((t + i) % d for i in range(1, d + 1)) if slots[w][c])
+                if nxt != (t + 1) % d:
+                    closed = False  # an unexplored slot lies in the corner
+                cur = (w, nxt)
+            if closed:
+                lengths.append(length)
+    return lengths

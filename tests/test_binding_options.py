@@ -30,6 +30,7 @@ PAPER = {
     "degree_test": True,
     "allow_self_loops": False,
     "planarity": True,
+    "min_face": None,
     "max_hypotheses": None,
     "on_limit": "keep_best",
     "p_slip": 0.0,
@@ -208,6 +209,7 @@ def option_sets(draw, d_e: int, d_v: int) -> dict:
         "degree_test": st.booleans(),
         "allow_self_loops": st.booleans(),
         "planarity": st.booleans(),
+        "min_face": st.one_of(st.none(), st.integers(1, 6)),
         "max_hypotheses": st.one_of(st.none(), st.integers(1, 40)),
         "on_limit": st.sampled_from(["keep_best", "raise"]),
         "p_slip": st.one_of(st.just(0.0), st.floats(0.0, 0.3)),
@@ -236,6 +238,8 @@ def option_sets(draw, d_e: int, d_v: int) -> dict:
     if "new_place" in chosen:
         chosen.add("prior")  # a new_place other than the default needs the arrival prior
     options = {k: draw(candidates[k]) for k in sorted(chosen)}
+    if options.get("min_face") is not None:
+        options["planarity"] = True  # the face test needs planarity
     return {"edge_noise": draw(noises(d_e)), "vertex_noise": draw(noises(d_v)), **options}
 
 

@@ -312,3 +312,26 @@ def test_a_tracker_with_impossible_leaves_round_trips():
     slam.step(1, 2, -1e200, 1e200)
     assert any(h.log_likelihood == float("-inf") for h in slam.hypotheses())
     assert state(pickle.loads(pickle.dumps(slam))) == state(slam)
+
+
+def test_the_face_test_is_version_6_and_the_others_keep_their_bytes(tmp_path):
+    """A tracker with ``min_face`` writes version 6 and continues after loading like one
+    that never stopped; the same walk without it writes the version it wrote before."""
+    world = simulation.default_world()
+    walk = simulation.random_walk(world, 14, np.random.default_rng(3), edge_sd=0.1, vertex_sd=0.1)
+    start = (walk.initial_degree, walk.initial_vertex_measurement)
+    inputs = (walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    for min_face, version in [(3, 6), (None, 3)]:
+        options = dict(edge_noise=0.01, vertex_noise=0.01, min_face=min_face, revival=4)
+        slam = topo_slam.TopoSlam(*start, **options)
+        slam.run(*(x[:7] for x in inputs))
+        path = tmp_path / f"{min_face}.tsc"
+        slam.save(path)
+        assert int.from_bytes(path.read_bytes()[8:12], "little") == version
+        old = topo_slam.TopoSlam.load(path)
+        assert old.min_face == min_face and old.options == slam.options
+        for s in (old, slam):
+            s.run(*(x[7:] for x in inputs))
+        assert [(h.key(), h.log_posterior) for h in old.hypotheses()] == [
+            (h.key(), h.log_posterior) for h in slam.hypotheses()
+        ]

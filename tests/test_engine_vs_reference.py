@@ -496,3 +496,59 @@ def test_one_gross_outlier_keeps_the_truth_only_with_the_mixture():
         return float(np.logaddexp(math.log(1 - w) - d2 / 2, math.log(w / s) - d2 / (2 * s * s)))
 
     assert found.log_likelihood == pytest.approx(10 * increment(0.0) + increment(50.0), abs=1e-9)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    num_vertices=st.integers(1, 7),
+    extra_edges=st.integers(0, 4),
+    steps=st.integers(1, 14),
+    min_face=st.integers(1, 6),
+    allow_self_loops=st.booleans(),
+    degree_test=st.booleans(),
+    p_slip=st.sampled_from([0.0, 0.0, 0.2]),
+    revival=st.sampled_from([None, None, 4]),
+)
+def test_face_test_agrees_with_reference(
+    seed, num_vertices, extra_edges, steps, min_face, allow_self_loops, degree_test, p_slip, revival
+):
+    """The engine's incremental face test (the faces one step changes) against the
+    reference's full trace of every child's closed faces (docs/model.md 8.14)."""
+    rng = np.random.default_rng(seed)
+    world = random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges + (num_vertices == 1),
+        allow_self_loops=True,
+        edge_values=[np.array([1.0])],
+        vertex_values=[np.array([1.0])],
+    )
+    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2, p_slip=p_slip)
+    options = dict(
+        edge_noise=0.04,
+        vertex_noise=0.04,
+        gate=16.0,
+        posterior_threshold=0.0,
+        degree_test=degree_test,
+        allow_self_loops=allow_self_loops,
+        planarity=True,
+        min_face=min_face,
+        p_slip=p_slip,
+        revival=revival,
+    )
+    slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
+    plain = Reference(
+        walk.initial_degree, walk.initial_vertex_measurement, **{**options, "min_face": None}
+    )
+    for u, degree, z_e, z_v in walk.steps():
+        if step_both(slam, ref, u, degree, z_e, z_v) is None:
+            break
+        try:
+            plain.step(int(u), int(degree), z_e, z_v)
+        except RefTrackingLost:
+            pass
+        if len(plain.leaves) > len(ref.leaves):
+            event("the face test pruned")
+        if len(ref.leaves) > MAX_LEAVES:
+            break

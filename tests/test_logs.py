@@ -708,6 +708,7 @@ def test_run_options_reach_the_tracker(tmp_path):
         "degree_test": True,
         "allow_self_loops": False,
         "planarity": False,
+        "min_face": None,
         "max_hypotheses": 7,
         "on_limit": "keep_best",
         "p_slip": 0.05,

@@ -25,6 +25,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import topo_slam
+from tests.reference_planarity import closed_face_lengths
 from tests.reference_planarity import is_planar as ref_is_planar
 from topo_slam.simulation import (
     random_planar_world,
@@ -539,6 +540,106 @@ def test_planarity_keeps_the_true_hypothesis_on_planar_worlds():
                 break
     print(f"steps={steps} pruned_planarity={pruned}")
     assert pruned >= 200  # the test did real work
+
+
+# --------------------------------------------------------------------------------------
+# 4b. The face test (docs/model.md 8.14): closed faces, and the truth keeps passing
+# --------------------------------------------------------------------------------------
+
+
+def nx_closed_face_lengths(slots):
+    """The closed faces' lengths from networkx: faces of the embedding with every stub a
+    pendant vertex in its place that visit no stub, counted in the map's half-edges (the
+    middle edge h(x, s) -> h(w, t) of each subdivided edge)."""
+    g = nx_embedding(slots, stubs_as_pendants=True)
+    marked = set()
+    lengths = []
+    for v in g:
+        for w in g.neighbors_cw_order(v):
+            if (v, w) in marked:
+                continue
+            nodes = g.traverse_face(v, w, marked)
+            if any(n[0] == "stub" for n in nodes):
+                continue
+            pairs = zip(nodes, nodes[1:] + nodes[:1])
+            lengths.append(sum(1 for a, b in pairs if a[0] == "h" and b[0] == "h"))
+    return lengths
+
+
+@given(rotation_systems())
+def test_closed_faces_match_networkx_property(slots):
+    assert sorted(closed_face_lengths(slots)) == sorted(nx_closed_face_lengths(slots))
+
+
+def test_a_worlds_face_lengths_are_its_closed_faces():
+    rng = np.random.default_rng(11)
+    for case in range(40):
+        make = random_planar_world if case % 2 else random_world
+        n = int(rng.integers(1, 9))
+        world = (
+            make(rng, n, extra_edges=int(rng.integers(0, 4)), allow_self_loops=True)
+            if make is random_planar_world
+            else make(rng, n, n - 1 + int(rng.integers(0, 4)) + (n == 1), allow_self_loops=True)
+        )
+        slots = [[world.twin(x, s) for s in range(world.degree(x))] for x in range(n)]
+        lengths = world.face_lengths()
+        assert sorted(lengths) == sorted(closed_face_lengths(slots))
+        assert sum(lengths) == 2 * world.num_edges
+
+
+def test_the_face_test_keeps_the_true_hypothesis_on_planar_worlds():
+    """With the world's shortest face as ``min_face`` the truth is a leaf at every step, and
+    every leaf's closed faces are that long; the test prunes maps planarity keeps."""
+    rng = np.random.default_rng(5)
+    extra = steps = 0
+    for case in range(30):
+        allow_self_loops = bool(case % 2)
+        world = random_planar_world(
+            rng,
+            int(rng.integers(2, 8)),
+            extra_edges=int(rng.integers(0, 4)),
+            allow_self_loops=allow_self_loops,
+        )
+        min_face = min(world.face_lengths())
+        walk = random_walk(world, int(rng.integers(10, 25)), rng)
+        options = dict(
+            edge_noise=0.01,
+            vertex_noise=0.01,
+            gate=None,
+            posterior_threshold=0.0,
+            allow_self_loops=allow_self_loops,
+        )
+        start = (walk.initial_degree, walk.initial_vertex_measurement)
+        slam = topo_slam.TopoSlam(*start, min_face=min_face, **options)
+        plain = topo_slam.TopoSlam(*start, **options)
+        for k, step in enumerate(walk.steps(), start=1):
+            extra += slam.step(*step).pruned_planarity - plain.step(*step).pruned_planarity
+            steps += 1
+            leaves = slam.hypotheses()
+            assert true_hypothesis(world, walk, k).key() in {h.key() for h in leaves}
+            assert all(
+                min(closed_face_lengths(h.slots), default=min_face) >= min_face for h in leaves
+            )
+            if len(plain) > 2000:
+                break
+    print(f"steps={steps} pruned by the face test={extra}")
+    assert extra >= 100  # the test did real work
+
+
+@pytest.mark.parametrize(
+    "options, error",
+    [
+        (dict(min_face=0), ValueError),
+        (dict(min_face=3, planarity=False), ValueError),
+        (dict(min_face=-1), ValueError),
+        (dict(min_face=2**40), ValueError),
+        (dict(min_face=2.5), TypeError),
+        (dict(min_face="3"), TypeError),
+    ],
+)
+def test_bad_min_face_is_refused_by_name(options, error):
+    with pytest.raises(error, match="min_face"):
+        topo_slam.TopoSlam(3, [1.0], edge_noise=0.01, vertex_noise=0.01, **options)
 
 
 # --------------------------------------------------------------------------------------

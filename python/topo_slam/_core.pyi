@@ -29,6 +29,7 @@ class _DefaultOptions(TypedDict):
     degree_test: bool
     allow_self_loops: bool
     planarity: bool
+    min_face: int | None
     max_hypotheses: int | None
     on_limit: Literal["keep_best", "raise"]
     p_slip: float
@@ -85,7 +86,7 @@ class StepReport:
         """Children dropped by the Mahalanobis gate."""
     @property
     def pruned_planarity(self) -> int:
-        """Children dropped by the edge-ordered planarity test."""
+        """Children dropped by the edge-ordered planarity test and the face test."""
     @property
     def pruned_posterior(self) -> int:
         """Children dropped by the posterior threshold."""
@@ -217,6 +218,7 @@ class TopoSlam:
         degree_test: bool = True,
         allow_self_loops: bool = False,
         planarity: bool = True,
+        min_face: int | None = None,
         max_hypotheses: int | None = None,
         on_limit: Literal["keep_best", "raise"] = "keep_best",
         p_slip: float = 0.0,
@@ -350,6 +352,9 @@ class TopoSlam:
     @property
     def planarity(self) -> bool:
         """Whether the edge-ordered planarity test is on."""
+    @property
+    def min_face(self) -> int | None:
+        """The face test's shortest face, or ``None`` when the test is off."""
     @property
     def max_hypotheses(self) -> int | None:
         """At most this many leaves after a step, or ``None``."""

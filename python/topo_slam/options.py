@@ -119,6 +119,15 @@ OPTIONS: tuple[Option, ...] = (
         label="planarity test",
     ),
     Option(
+        "min_face",
+        None,
+        "--min-face",
+        argtypes.int_at_least(1),
+        metavar="N",
+        help="the face test: drop maps with a closed face shorter than N edges (needs planarity)",
+        label="min face",
+    ),
+    Option(
         "max_hypotheses",
         None,
         "--max-hypotheses",

@@ -212,22 +212,29 @@ class World:
                 parent[rx] = rw
         return sum(1 for a in range(self.num_vertices) if find(a) == a)
 
-    def _num_faces(self) -> int:
+    def face_lengths(self) -> list[int]:
+        """The length (number of half-edges) of every face of the embedding the rotation
+        system defines, in the order traced (from slot ``(0, 0)`` onwards). Its minimum is
+        the face test's ``min_face`` for this world (docs/model.md 8.14)."""
         # Orbits of phi(x, s) = (w, (t + 1) mod deg w), (w, t) = twin(x, s): each orbit
         # walks once around one face of the embedding the rotation system defines.
         seen = [[False] * len(row) for row in self.rotation]
-        faces = 0
+        lengths = []
         for x, row in enumerate(self.rotation):
             for s in range(len(row)):
                 if seen[x][s]:
                     continue
-                faces += 1
-                cx, cs = x, s
+                n, cx, cs = 0, x, s
                 while not seen[cx][cs]:
                     seen[cx][cs] = True
+                    n += 1
                     w, t = self.rotation[cx][cs]
                     cx, cs = w, (t + 1) % len(self.rotation[w])
-        return faces
+                lengths.append(n)
+        return lengths
+
+    def _num_faces(self) -> int:
+        return len(self.face_lengths())
 
     def is_connected(self) -> bool:
         return self.num_components() == 1

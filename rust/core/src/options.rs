@@ -23,6 +23,9 @@ pub struct Options {
     pub allow_self_loops: bool,
     /// Edge-ordered planarity (4.3).
     pub planarity: bool,
+    /// The face test (docs/model.md 8.14): no face of the map without an unexplored corner
+    /// may be shorter than this; `None`: off. Needs `planarity`.
+    pub min_face: Option<u32>,
     /// At most this many leaves after a step; `None` for no limit.
     pub max_hypotheses: Option<usize>,
     /// What a step that would exceed `max_hypotheses` does.
@@ -80,6 +83,7 @@ impl Options {
             degree_test: true,
             allow_self_loops: false,
             planarity: true,
+            min_face: None,
             max_hypotheses: None,
             on_limit: OnLimit::KeepBest,
             p_slip: 0.0,
@@ -139,6 +143,14 @@ impl Options {
                 return Err(Error::invalid(
                     "collapse",
                     format!("is a log-likelihood drop, finite and > 0, and needs revival (the dormant branches it revives); got {c}{}", if self.revival.is_none() { " without revival" } else { "" }),
+                ));
+            }
+        }
+        if let Some(f) = self.min_face {
+            if f == 0 || !self.planarity {
+                return Err(Error::invalid(
+                    "min_face",
+                    format!("is the length of the world's shortest face, >= 1, and needs planarity=True (the test reads the faces planarity traces), or None to disable; got {f}{}", if self.planarity { "" } else { " with planarity off" }),
                 ));
             }
         }

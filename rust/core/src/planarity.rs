@@ -180,6 +180,12 @@ pub(crate) struct Faces {
     epoch: u32,
     /// The corner's vertex has no explored slot: it lies in every face.
     everywhere: bool,
+    /// With the face test: the marked face's half-edges `h_0, h_1, ...` (`h_0` leaves the
+    /// marked corner's vertex right after the corner) give each one's place `i`
+    /// (`place[h]`), and `open_before[i]` counts the corners with an unexplored slot among
+    /// those before `h_1 ..= h_i` (the marked corner itself is not counted).
+    place: Vec<u32>,
+    open_before: Vec<u32>,
 }
 
 /// The next explored slot after global slot `s` at its vertex in `map`.
@@ -188,6 +194,30 @@ fn next_explored_in(map: &Map, s: u32) -> Option<u32> {
     let x = map.owner(s);
     let off = map.offset(x);
     next_explored(off, off + map.degree(x), s, |t| map.twin(t) != UNEXPLORED)
+}
+
+/// The slot after `s` at its vertex, cyclically (explored or not).
+#[inline]
+fn cyclic_next(map: &Map, s: u32) -> u32 {
+    let x = map.owner(s);
+    let off = map.offset(x);
+    if s + 1 == off + map.degree(x) {
+        off
+    } else {
+        s + 1
+    }
+}
+
+/// The slot before `s` at its vertex, cyclically.
+#[inline]
+fn cyclic_prev(map: &Map, s: u32) -> u32 {
+    let x = map.owner(s);
+    let off = map.offset(x);
+    if s == off {
+        off + map.degree(x) - 1
+    } else {
+        s - 1
+    }
 }
 
 /// [`next_explored`] for slots of one vertex asked in increasing order, reusing the last
@@ -214,12 +244,15 @@ impl NextExplored {
 impl Faces {
     /// Bytes held on the heap.
     pub(crate) fn heap_bytes(&self) -> usize {
-        crate::arena::heap_bytes(&self.stamp)
+        use crate::arena::heap_bytes;
+        heap_bytes(&self.stamp) + heap_bytes(&self.place) + heap_bytes(&self.open_before)
     }
 
     /// Mark the face that the corner of unexplored slot `slot` lies in: the face of the
     /// half-edge `(x, succ_x(slot))` (MODEL.md 4.3).
-    pub(crate) fn mark_corner(&mut self, map: &Map, slot: u32) {
+    /// With `shape` (the face test) it also records the face's half-edges in order and
+    /// which corners hold unexplored slots.
+    pub(crate) fn mark_corner(&mut self, map: &Map, slot: u32, shape: bool) {
         let total = map.num_slots() as usize;
         if self.stamp.len() < total {
             self.stamp.resize(total, 0);
@@ -236,24 +269,130 @@ impl Faces {
         };
         self.everywhere = false;
         let (stamp, epoch) = (&mut self.stamp, self.epoch);
-        trace_face(
-            start,
-            |h| map.twin(h),
-            |t| next_explored_in(map, t).expect("a twin's vertex has an explored slot"),
-            |h| stamp[h as usize] = epoch,
-        );
+        if !shape {
+            trace_face(
+                start,
+                |h| map.twin(h),
+                |t| next_explored_in(map, t).expect("a twin's vertex has an explored slot"),
+                |h| stamp[h as usize] = epoch,
+            );
+            return;
+        }
+        if self.place.len() < total {
+            self.place.resize(total, 0);
+        }
+        self.open_before.clear();
+        let (mut h, mut open) = (start, 0u32);
+        loop {
+            stamp[h as usize] = epoch;
+            self.place[h as usize] = self.open_before.len() as u32;
+            self.open_before.push(open);
+            let t = map.twin(h);
+            let u = next_explored_in(map, t).expect("a twin's vertex has an explored slot");
+            if u == start {
+                break;
+            }
+            if u != cyclic_next(map, t) {
+                open += 1;
+            }
+            h = u;
+        }
+    }
+
+    /// With the face test (after [`Faces::mark_corner`] with `shape`): whether twinning
+    /// the marked corner's slot `slot` with unexplored slot `other` closes a face shorter
+    /// than `min_face`: a face of the new map none of whose corners holds an unexplored
+    /// slot (docs/model.md 8.14). `next` is `other`'s [`Faces::join`] answer, the
+    /// explored slot after it (`None` when its vertex has none).
+    pub(crate) fn closes_short(
+        &self,
+        map: &Map,
+        slot: u32,
+        other: u32,
+        next: Option<u32>,
+        min_face: u32,
+    ) -> bool {
+        let shut = |a: u32, b: u32| cyclic_next(map, a) == b;
+        if self.everywhere {
+            // A vertex with no explored slot joined to itself: a loop, one face of length
+            // 1 each side, closed when no slot lies between its ends on that side.
+            return min_face > 1 && (shut(slot, other) || shut(other, slot));
+        }
+        let Some(h) = next else {
+            // `other`'s vertex has no explored slot: it hangs on the marked corner.
+            return self.dead_end_short(map, slot, map.degree(map.owner(other)), min_face);
+        };
+        let len = self.open_before.len() as u32;
+        let last = self.open_before[len as usize - 1];
+        let tight_before = |a: u32| map.twin(cyclic_prev(map, a)) != UNEXPLORED;
+        let tight_after = |a: u32| map.twin(cyclic_next(map, a)) != UNEXPLORED;
+        let j = self.place[h as usize];
+        if j == 0 {
+            // A loop within the marked corner: `p` before `q` in it. The loop's inside is a
+            // face of length 1; the rest of the marked face gains the loop's edge.
+            let h0 = next_explored_in(map, slot).expect("the marked corner has a next slot");
+            let d = map.degree(map.owner(slot));
+            let ahead = |a: u32| (a + d - slot) % d;
+            let (p, q) = if ahead(other) < ahead(h0) {
+                (slot, other)
+            } else {
+                (other, slot)
+            };
+            return (min_face > 1 && shut(p, q))
+                || (len + 1 < min_face && last == 0 && tight_before(p) && tight_after(q));
+        }
+        // The new edge splits the face in two: `(other -> slot), h_0 .. h_(j-1)` and
+        // `(slot -> other), h_j .. h_(len-1)`.
+        let first = j + 1 < min_face
+            && tight_after(slot)
+            && self.open_before[j as usize - 1] == 0
+            && tight_before(other);
+        let second = len - j + 1 < min_face
+            && tight_after(other)
+            && last == self.open_before[j as usize]
+            && tight_before(slot);
+        first || second
+    }
+
+    /// With the face test (after [`Faces::mark_corner`] with `shape`): whether hanging a
+    /// vertex of `degree` slots, none explored before (a new vertex), on the marked
+    /// corner's slot `slot` closes a face shorter than `min_face`. Only a dead end can: the
+    /// marked face, two half-edges longer, closes when the dead end filled its last open
+    /// corner.
+    pub(crate) fn dead_end_short(&self, map: &Map, slot: u32, degree: u32, min_face: u32) -> bool {
+        if degree != 1 {
+            return false;
+        }
+        if self.everywhere {
+            // The first edge: a face of length 2, closed when both ends are dead ends.
+            return min_face > 2 && map.degree(map.owner(slot)) == 1;
+        }
+        let len = self.open_before.len() as u32;
+        len + 2 < min_face
+            && self.open_before[len as usize - 1] == 0
+            && map.twin(cyclic_prev(map, slot)) != UNEXPLORED
+            && map.twin(cyclic_next(map, slot)) != UNEXPLORED
     }
 
     /// Whether twinning the marked corner's slot with unexplored slot `other` keeps the map
     /// planar: `other`'s corner lies on the marked face, or one of them lies in every face.
-    /// `next` serves the slots of one vertex, asked in increasing order.
+    /// `Some(after)` when it does, `after` the explored slot after `other` (`None` when
+    /// one of them lies in every face). `next` serves the slots of one vertex, asked in
+    /// increasing order.
     #[inline]
-    pub(crate) fn joinable(&self, map: &Map, other: u32, next: &mut NextExplored) -> bool {
-        self.everywhere
-            || match next.after(other, || next_explored_in(map, other)) {
-                Some(h) => self.stamp[h as usize] == self.epoch,
-                None => true,
-            }
+    pub(crate) fn join(
+        &self,
+        map: &Map,
+        other: u32,
+        next: &mut NextExplored,
+    ) -> Option<Option<u32>> {
+        if self.everywhere {
+            return Some(None);
+        }
+        match next.after(other, || next_explored_in(map, other)) {
+            Some(h) => (self.stamp[h as usize] == self.epoch).then_some(Some(h)),
+            None => Some(None),
+        }
     }
 }
 

@@ -20,6 +20,7 @@ pub struct Keywords<'py> {
     pub degree_test: Given<'py>,
     pub allow_self_loops: Given<'py>,
     pub planarity: Given<'py>,
+    pub min_face: Given<'py>,
     pub max_hypotheses: Given<'py>,
     pub on_limit: Given<'py>,
     pub p_slip: Given<'py>,
@@ -70,6 +71,11 @@ impl Keywords<'_> {
             paper.allow_self_loops,
         )?;
         let planarity = switch(self.planarity, "planarity", paper.planarity)?;
+        let min_face = self.min_face.optional(|v| {
+            let message = "is the length of the world's shortest face and must be >= 1 (or None to disable the face test)";
+            let n = convert::count(v, "min_face", message)?;
+            u32::try_from(n).map_err(|_| PyValueError::new_err(format!("min_face {message}")))
+        })?;
         let max_hypotheses = self.max_hypotheses.optional(|v| {
             convert::count(v, "max_hypotheses", "must be >= 1 (or None for no limit)")
         })?;
@@ -123,6 +129,7 @@ impl Keywords<'_> {
             degree_test,
             allow_self_loops,
             planarity,
+            min_face,
             max_hypotheses,
             on_limit,
             p_slip,
@@ -201,6 +208,7 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
         degree_test,
         allow_self_loops,
         planarity,
+        min_face,
         max_hypotheses,
         on_limit,
         p_slip,
@@ -232,6 +240,7 @@ pub fn to_dict<'py>(py: Python<'py>, options: &core::Options) -> PyResult<Bound<
     d.set_item("degree_test", degree_test)?;
     d.set_item("allow_self_loops", allow_self_loops)?;
     d.set_item("planarity", planarity)?;
+    d.set_item("min_face", min_face)?;
     d.set_item("max_hypotheses", max_hypotheses)?;
     d.set_item("on_limit", on_limit_name(*on_limit))?;
     d.set_item("p_slip", p_slip)?;

@@ -15,7 +15,7 @@ pub struct StepReport {
     pruned_degree: u64,
     /// Children dropped by the Mahalanobis gate.
     pruned_gate: u64,
-    /// Children dropped by the edge-ordered planarity test.
+    /// Children dropped by the edge-ordered planarity test and the face test.
     pruned_planarity: u64,
     /// Children dropped by the posterior threshold.
     pruned_posterior: u64,

@@ -51,7 +51,8 @@ impl TopoSlam {
     #[pyo3(signature = (initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise,
                         gate = Given::Default, posterior_threshold = Given::Default,
                         degree_test = Given::Default, allow_self_loops = Given::Default,
-                        planarity = Given::Default, max_hypotheses = Given::Default,
+                        planarity = Given::Default, min_face = Given::Default,
+                        max_hypotheses = Given::Default,
                         on_limit = Given::Default, p_slip = Given::Default,
                         likelihood = Given::Default, edge_prior = Given::Default,
                         vertex_prior = Given::Default, revival = Given::Default,
@@ -62,7 +63,7 @@ impl TopoSlam {
                         layout_radius = Given::Default, junction_sd = Given::Default,
                         heading = Given::Default, initial_odometry = None, initial_distance = None,
                         initial_junction_angles = None),
-           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None, odometry_drift=None, layout_radius=None, junction_sd=None, heading=False, initial_odometry=None, initial_distance=None, initial_junction_angles=None)")]
+           text_signature = "(initial_degree, initial_vertex_measurement, *, edge_noise, vertex_noise, gate=16.0, posterior_threshold=1e-06, degree_test=True, allow_self_loops=False, planarity=True, min_face=None, max_hypotheses=None, on_limit='keep_best', p_slip=0.0, likelihood='paper', edge_prior=None, vertex_prior=None, revival=None, collapse=None, prior='bic', new_place=(1.0, 1.0), prune_mass=0.0, outlier_rate=0.0, outlier_scale=10.0, threads=None, odometry_drift=None, layout_radius=None, junction_sd=None, heading=False, initial_odometry=None, initial_distance=None, initial_junction_angles=None)")]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
         initial_degree: &Bound<'py, PyAny>,
@@ -74,6 +75,7 @@ impl TopoSlam {
         degree_test: Given<'py>,
         allow_self_loops: Given<'py>,
         planarity: Given<'py>,
+        min_face: Given<'py>,
         max_hypotheses: Given<'py>,
         on_limit: Given<'py>,
         p_slip: Given<'py>,
@@ -106,6 +108,7 @@ impl TopoSlam {
             degree_test,
             allow_self_loops,
             planarity,
+            min_face,
             max_hypotheses,
             on_limit,
             p_slip,
@@ -383,6 +386,11 @@ impl TopoSlam {
     #[getter]
     fn planarity(&self) -> bool {
         self.tracker.options().planarity
+    }
+    /// The face test's shortest face, or ``None`` when the test is off.
+    #[getter]
+    fn min_face(&self) -> Option<u32> {
+        self.tracker.options().min_face
     }
     /// At most this many leaves after a step, or ``None``.
     #[getter]

@@ -6,9 +6,12 @@ use super::codec::corrupt;
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"TOPOSLAM";
-/// The newest version: version 5 adds the `heading` option to version 4; only a tracker
-/// with it on writes 5.
-pub const VERSION: u32 = 5;
+/// The newest version: version 6 adds the face test (`min_face`) to version 5; only a
+/// tracker with it on writes 6.
+pub const VERSION: u32 = 6;
+/// What a tracker with `heading` but without the face test writes: version 5's bytes
+/// (version 5 adds the `heading` option to version 4).
+pub const HEADING_VERSION: u32 = 5;
 /// What a tracker with odometry or junction shape but without `heading` writes: version
 /// 4's bytes, which older builds read too.
 pub const GEOMETRY_VERSION: u32 = 4;

@@ -19,8 +19,10 @@ impl Tracker {
         let o = &self.options;
         let geometric =
             o.odometry_drift.is_some() || o.layout_radius.is_some() || o.junction_sd.is_some();
-        let version = if o.heading {
+        let version = if o.min_face.is_some() {
             frame::VERSION
+        } else if o.heading {
+            frame::HEADING_VERSION
         } else if geometric {
             frame::GEOMETRY_VERSION
         } else {
@@ -167,6 +169,9 @@ fn encode_options(out: &mut Encoder, o: &Options, version: u32) {
     if version >= 5 {
         out.u8(u8::from(o.heading));
     }
+    if version >= 6 {
+        out.u32(o.min_face.unwrap_or(0));
+    }
 }
 
 /// An optional `f64` (version 4 on): `u8` present, `f64` value.
@@ -238,6 +243,11 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Resu
         (None, None, None)
     };
     let heading = version >= 5 && input.u8()? != 0;
+    let min_face = if version >= 6 {
+        Some(input.u32()?).filter(|&f| f != 0)
+    } else {
+        None
+    };
     let options = Options {
         odometry_drift,
         layout_radius,
@@ -250,6 +260,7 @@ fn decode_options(input: &mut Decoder<'_>, threads: usize, version: u32) -> Resu
         degree_test: flags & 1 != 0,
         allow_self_loops: flags & 2 != 0,
         planarity: flags & 4 != 0,
+        min_face,
         max_hypotheses: has_max.then_some(max as usize),
         on_limit,
         p_slip,

@@ -461,7 +461,22 @@ impl Expansion<'_> {
                 degree: inp.degree,
             },
         );
-        sink.offer(Verdict::Kept, spec, inp.z_e, self.fresh_vertex);
+        // The departure corner's face, traced when the face test or the first closure needs
+        // it. A new vertex closes a face only as a dead end.
+        let mut faces_ready = false;
+        let short = match self.tests.min_face {
+            Some(m) if inp.degree == 1 => {
+                scratch.faces.mark_corner(map, at.slot, true);
+                faces_ready = true;
+                scratch.faces.dead_end_short(map, at.slot, 1, m)
+            }
+            _ => false,
+        };
+        if short {
+            sink.reject(Verdict::Planarity, 1);
+        } else {
+            sink.offer(Verdict::Kept, spec, inp.z_e, self.fresh_vertex);
+        }
         let unexplored_v = (at.offset..at.offset + at.degree)
             .filter(|&a| map.twin(a) == UNEXPLORED)
             .count() as u64;
@@ -476,7 +491,8 @@ impl Expansion<'_> {
         let made = if candidates == 0 {
             0
         } else {
-            self.closures_onto(map, at, at.log_arrival + ln_close, scratch, sink)
+            let log_arrival = at.log_arrival + ln_close;
+            self.closures_onto(map, at, log_arrival, faces_ready, scratch, sink)
         };
         // Test 1 removes a vertex of another degree whole, without looking at its slots:
         // its closures are the candidates not made.
@@ -522,6 +538,7 @@ impl Expansion<'_> {
         map: &Map,
         at: &Departure,
         log_arrival: f64,
+        mut faces_ready: bool,
         scratch: &mut Scratch,
         sink: &mut Sink<'_, '_>,
     ) -> u64 {
@@ -533,8 +550,6 @@ impl Expansion<'_> {
         };
         let closure_ll = at.log_lik + self.model.new_edge();
         let mut made = 0u64;
-        // The departure corner's face, traced when the first closure needs it.
-        let mut faces_ready = false;
         for x in map.open_vertices(self.closure_degree()) {
             if x == v && !opts.allow_self_loops {
                 continue;
@@ -571,10 +586,16 @@ impl Expansion<'_> {
                 }
                 if tests.planarity {
                     if !faces_ready {
-                        scratch.faces.mark_corner(map, s);
+                        scratch.faces.mark_corner(map, s, tests.min_face.is_some());
                         faces_ready = true;
                     }
-                    if !scratch.faces.joinable(map, sa, &mut next) {
+                    let planar = match scratch.faces.join(map, sa, &mut next) {
+                        None => false,
+                        Some(after) => !tests
+                            .min_face
+                            .is_some_and(|m| scratch.faces.closes_short(map, s, sa, after, m)),
+                    };
+                    if !planar {
                         sink.reject(verdict.then(Verdict::Planarity), 1);
                         continue;
                     }

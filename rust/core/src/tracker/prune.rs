@@ -71,6 +71,8 @@ pub(super) struct Tests {
     degree: Option<u32>,
     gate: Option<f64>,
     pub planarity: bool,
+    /// The face test's shortest face (docs/model.md 8.14), with planarity.
+    pub min_face: Option<u32>,
     /// Whether revival is on, so that a child a risky test removed is worth making in full.
     pub revival: bool,
     /// `log tau`; `-inf` when the posterior test is off.
@@ -95,6 +97,7 @@ impl Tests {
                 }
             }),
             planarity: options.planarity,
+            min_face: options.min_face,
             revival: options.revival.is_some(),
             ln_tau: if tau > 0.0 {
                 tau.ln()
