@@ -188,8 +188,9 @@ pub(crate) struct Faces {
     open_before: Vec<u32>,
 }
 
-/// The next explored slot after global slot `s` at its vertex in `map`.
-#[inline]
+/// The next explored slot after global slot `s` at its vertex in `map`. Always inlined:
+/// called once per half-edge of a traced face and once per closure.
+#[inline(always)]
 fn next_explored_in(map: &Map, s: u32) -> Option<u32> {
     let x = map.owner(s);
     let off = map.offset(x);
@@ -268,20 +269,29 @@ impl Faces {
             return;
         };
         self.everywhere = false;
-        let (stamp, epoch) = (&mut self.stamp, self.epoch);
-        if !shape {
-            trace_face(
-                start,
-                |h| map.twin(h),
-                |t| next_explored_in(map, t).expect("a twin's vertex has an explored slot"),
-                |h| stamp[h as usize] = epoch,
-            );
+        if shape {
+            self.trace_shape(map, start);
             return;
         }
+        let (stamp, epoch) = (&mut self.stamp, self.epoch);
+        trace_face(
+            start,
+            |h| map.twin(h),
+            |t| next_explored_in(map, t).expect("a twin's vertex has an explored slot"),
+            |h| stamp[h as usize] = epoch,
+        );
+    }
+
+    /// [`Faces::mark_corner`]'s trace with the face test, from half-edge `start`. Apart, so
+    /// that the plain trace stays small enough to be inlined where closures are made.
+    #[inline(never)]
+    fn trace_shape(&mut self, map: &Map, start: u32) {
+        let total = map.num_slots() as usize;
         if self.place.len() < total {
             self.place.resize(total, 0);
         }
         self.open_before.clear();
+        let (stamp, epoch) = (&mut self.stamp, self.epoch);
         let (mut h, mut open) = (start, 0u32);
         loop {
             stamp[h as usize] = epoch;
