@@ -186,3 +186,35 @@ fn posteriors_stay_normalised_at_extreme_log_likelihoods() {
         .sum();
     assert!((total - 1.0).abs() < 1e-12, "posteriors sum to {total}");
 }
+
+/// The face test by hand (docs/model.md 8.14): from place A (3 slots) to a new place B (3
+/// slots), then out of B's slot 1. Of the two closures onto A, the one onto A's slot 2 makes
+/// the closed face `(B,1) -> (A,0)` of length 2 (no slot between A's 2 and 0, nor between
+/// B's 0 and 1); onto A's slot 1 every new face keeps an open corner. So `min_face = 3`
+/// drops exactly that child, `min_face = 2` none.
+#[test]
+fn the_face_test_drops_the_closure_that_closes_a_face_of_two() {
+    for (min_face, leaves, dropped) in [(None, 3, 0), (Some(2), 3, 0), (Some(3), 2, 1)] {
+        let opts = Options {
+            min_face,
+            ..options(0.1, None, 0.0, true)
+        };
+        let mut t = Tracker::new(3, &[1.0], opts).unwrap();
+        t.step(0, 3, &[1.0], &[1.0]).unwrap();
+        let r = t.step(1, 3, &[1.0], &[1.0]).unwrap();
+        assert_eq!(
+            (r.leaves, r.pruned_planarity),
+            (leaves, dropped),
+            "{min_face:?}"
+        );
+        let mut closures: Vec<u32> = t
+            .hypotheses(None)
+            .iter()
+            .filter(|h| h.map.slots.len() == 2)
+            .map(|h| h.map.slots[1][1].expect("B's slot 1 is explored").1)
+            .collect();
+        closures.sort_unstable();
+        let want: &[u32] = if dropped == 1 { &[1] } else { &[1, 2] };
+        assert_eq!(closures, want, "{min_face:?}");
+    }
+}
