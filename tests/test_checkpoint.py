@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import topo_slam
 from topo_slam import simulation
-from topo_slam.simulation import random_planar_world, random_walk
+from topo_slam.simulation import random_planar_world, random_walk, random_world
 from topo_slam.simulation.odometry import geometry_inputs
 
 OPTION_SETS = [
@@ -316,22 +316,29 @@ def test_a_tracker_with_impossible_leaves_round_trips():
 
 def test_the_face_test_is_version_6_and_the_others_keep_their_bytes(tmp_path):
     """A tracker with ``min_face`` writes version 6 and continues after loading like one
-    that never stopped; the same walk without it writes the version it wrote before."""
-    world = simulation.default_world()
-    walk = simulation.random_walk(world, 14, np.random.default_rng(3), edge_sd=0.1, vertex_sd=0.1)
+    that never stopped, the face test pruning after the load; the same walk without it
+    writes the version it wrote before."""
+    rng = np.random.default_rng(0)
+    one = [np.array([1.0])]
+    world = random_world(rng, 4, 7, allow_self_loops=False, edge_values=one, vertex_values=one)
+    walk = random_walk(world, 14, rng, edge_sd=0.2, vertex_sd=0.2)
     start = (walk.initial_degree, walk.initial_vertex_measurement)
-    inputs = (walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    steps = list(walk.steps())
+    pruned = {}
     for min_face, version in [(3, 6), (None, 3)]:
-        options = dict(edge_noise=0.01, vertex_noise=0.01, min_face=min_face, revival=4)
+        options = dict(edge_noise=0.04, vertex_noise=0.04, min_face=min_face, revival=4)
         slam = topo_slam.TopoSlam(*start, **options)
-        slam.run(*(x[:7] for x in inputs))
+        for step in steps[:7]:
+            slam.step(*step)
         path = tmp_path / f"{min_face}.tsc"
         slam.save(path)
         assert int.from_bytes(path.read_bytes()[8:12], "little") == version
         old = topo_slam.TopoSlam.load(path)
         assert old.min_face == min_face and old.options == slam.options
-        for s in (old, slam):
-            s.run(*(x[7:] for x in inputs))
+        reports = [(old.step(*step), slam.step(*step)) for step in steps[7:]]
+        assert all(a == b for a, b in reports)
+        pruned[min_face] = sum(a.pruned_planarity for a, _ in reports)
         assert [(h.key(), h.log_posterior) for h in old.hypotheses()] == [
             (h.key(), h.log_posterior) for h in slam.hypotheses()
         ]
+    assert pruned[3] > pruned[None]  # the face test pruned after the load

@@ -329,7 +329,9 @@ impl Faces {
             return min_face > 1 && (shut(slot, other) || shut(other, slot));
         }
         let Some(h) = next else {
-            // `other`'s vertex has no explored slot: it hangs on the marked corner.
+            // `other`'s vertex has no explored slot: it hangs on the marked corner. (In a
+            // tracker's connected maps only the root before its first edge has none, and
+            // that is `everywhere`; the rule is kept exact for any map.)
             return self.dead_end_short(map, slot, map.degree(map.owner(other)), min_face);
         };
         let len = self.open_before.len() as u32;

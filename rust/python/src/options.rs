@@ -72,7 +72,7 @@ impl Keywords<'_> {
         )?;
         let planarity = switch(self.planarity, "planarity", paper.planarity)?;
         let min_face = self.min_face.optional(|v| {
-            let message = "is the length of the world's shortest face and must be >= 1 (or None to disable the face test)";
+            let message = "is the length of the world's shortest face, an integer from 1 to 4294967295 (or None to disable the face test)";
             let n = convert::count(v, "min_face", message)?;
             u32::try_from(n).map_err(|_| PyValueError::new_err(format!("min_face {message}")))
         })?;

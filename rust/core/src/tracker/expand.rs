@@ -465,7 +465,8 @@ impl Expansion<'_> {
         // it. A new vertex closes a face only as a dead end.
         let mut faces_ready = false;
         let short = match self.tests.min_face {
-            Some(m) if inp.degree == 1 => {
+            // Shorter than 3 only at the root's first edge (2), so `m <= 2` never drops one.
+            Some(m) if inp.degree == 1 && m > 2 => {
                 scratch.faces.mark_corner(map, at.slot, true);
                 faces_ready = true;
                 scratch.faces.dead_end_short(map, at.slot, 1, m)

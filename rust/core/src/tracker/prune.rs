@@ -15,7 +15,8 @@ pub(super) enum Verdict {
     Degree,
     /// A measurement lies outside the gate (4.2).
     Gate,
-    /// The map is not planar with its edge order (4.3).
+    /// The map is not planar with its edge order (4.3), or has a closed face shorter than
+    /// `min_face` (docs/model.md 8.14).
     Planarity,
     /// Its posterior is below the threshold (4.4).
     Posterior,
