@@ -504,10 +504,11 @@ def test_incremental_planarity_matches_full_check_in_the_tree():
 # --------------------------------------------------------------------------------------
 
 
-def test_planarity_keeps_the_true_hypothesis_on_planar_worlds():
-    rng = np.random.default_rng(7)
-    pruned = steps = 0
-    for case in range(30):
+def planar_walks(seed, cases=30):
+    """``(world, walk, allow_self_loops)``: random planar worlds of 2-7 places, self-loops
+    allowed in every other one, and a walk of 10-24 steps in each."""
+    rng = np.random.default_rng(seed)
+    for case in range(cases):
         allow_self_loops = bool(case % 2)
         world = random_planar_world(
             rng,
@@ -515,8 +516,13 @@ def test_planarity_keeps_the_true_hypothesis_on_planar_worlds():
             extra_edges=int(rng.integers(0, 4)),
             allow_self_loops=allow_self_loops,
         )
+        yield world, random_walk(world, int(rng.integers(10, 25)), rng), allow_self_loops
+
+
+def test_planarity_keeps_the_true_hypothesis_on_planar_worlds():
+    pruned = steps = 0
+    for world, walk, allow_self_loops in planar_walks(7):
         assert world.is_planar()
-        walk = random_walk(world, int(rng.integers(10, 25)), rng)
         slam = topo_slam.TopoSlam(
             walk.initial_degree,
             walk.initial_vertex_measurement,
@@ -590,18 +596,9 @@ def test_a_worlds_face_lengths_are_its_closed_faces():
 def test_the_face_test_keeps_the_true_hypothesis_on_planar_worlds():
     """With the world's shortest face as ``min_face`` the truth is a leaf at every step, and
     every leaf's closed faces are that long; the test prunes maps planarity keeps."""
-    rng = np.random.default_rng(5)
     extra = steps = 0
-    for case in range(30):
-        allow_self_loops = bool(case % 2)
-        world = random_planar_world(
-            rng,
-            int(rng.integers(2, 8)),
-            extra_edges=int(rng.integers(0, 4)),
-            allow_self_loops=allow_self_loops,
-        )
+    for world, walk, allow_self_loops in planar_walks(5):
         min_face = min(world.face_lengths())
-        walk = random_walk(world, int(rng.integers(10, 25)), rng)
         options = dict(
             edge_noise=0.01,
             vertex_noise=0.01,
