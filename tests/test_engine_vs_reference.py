@@ -538,17 +538,16 @@ def test_face_test_agrees_with_reference(
     )
     slam = topo_slam.TopoSlam(walk.initial_degree, walk.initial_vertex_measurement, **options)
     ref = Reference(walk.initial_degree, walk.initial_vertex_measurement, **options)
-    plain = Reference(
+    # The engine without the test, only to tell when the test pruned.
+    plain = topo_slam.TopoSlam(
         walk.initial_degree, walk.initial_vertex_measurement, **{**options, "min_face": None}
     )
     for u, degree, z_e, z_v in walk.steps():
-        if step_both(slam, ref, u, degree, z_e, z_v) is None:
+        report = step_both(slam, ref, u, degree, z_e, z_v)
+        if report is None:
             break
-        try:
-            plain.step(int(u), int(degree), z_e, z_v)
-        except RefTrackingLost:
-            pass
-        if len(plain.leaves) > len(ref.leaves):
+        if plain.step(int(u), int(degree), z_e, z_v).pruned_planarity < report.pruned_planarity:
             event("the face test pruned")
-        if len(ref.leaves) > MAX_LEAVES:
+        # The reference traces every child's faces in full: a smaller tree than above.
+        if len(ref.leaves) > MAX_LEAVES // 3:
             break
