@@ -2,7 +2,10 @@
 //! children made and scored, what each test removed, time, and tree memory per leaf at the
 //! peak, with and without the planarity test.
 //!
-//!     cargo run --release -p topo_slam_core --example scenarios
+//!     cargo run --release -p topo_slam_core --example scenarios [-- NAME [on|off]]
+//!
+//! `NAME` keeps the scenarios whose name contains it, `on`/`off` one planarity setting:
+//! one run alone, for an instruction count under `valgrind --tool=callgrind`.
 
 #[path = "../../../benches/scenario.rs"]
 mod scenario;
@@ -92,6 +95,14 @@ struct Case {
 }
 
 fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let name_filter = args.first().map(String::as_str).unwrap_or("");
+    let planarity_filter = match args.get(1).map(String::as_str) {
+        None => None,
+        Some("on") => Some(true),
+        Some("off") => Some(false),
+        Some(other) => panic!("the second argument is `on` or `off`, not {other:?}"),
+    };
     let office = scenario::office;
     let cases = [
         Case {
@@ -138,10 +149,13 @@ fn main() {
         sd,
         gate,
         tau,
-    } in &cases
+    } in cases.iter().filter(|c| c.name.contains(name_filter))
     {
         let walk = scenario::walk(world, *steps, *sd, 1);
         for planarity in [true, false] {
+            if planarity_filter.is_some_and(|p| p != planarity) {
+                continue;
+            }
             let f = run(&walk, options(*sd, *gate, *tau, planarity));
             println!(
                 "| {name} | {} | {}{} | {} | {} | {} | {} | {} | {} | {:.4} | {:.2} | {:.0} / {:.0} ({}) |",

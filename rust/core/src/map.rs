@@ -55,23 +55,36 @@ pub struct Map {
     /// The sizes at the last mark or rewind: an element at or beyond them was created
     /// since, after every mark still to be rewound to, so writing it needs no undo entry.
     base: Extent,
-    // per vertex
-    degree: Vec<u32>,
-    offset: Vec<u32>,
-    vcount: Vec<u32>,
+    // A record per vertex, slot and edge: what one lookup or write needs, in one place.
+    vertices: Vec<VertexRec>,
     vmean: Vec<f64>,
-    // per slot
-    twin: Vec<u32>,
-    slot_edge: Vec<u32>,
-    owner: Vec<u32>,
-    // per edge
-    ecount: Vec<u32>,
+    slots: Vec<SlotRec>,
+    edges: Vec<EdgeRec>,
     emean: Vec<f64>,
-    from_slot: Vec<u32>,
     // undo log
     undo: Vec<Undo>,
     undo_means: Vec<f64>,
     open: OpenIndex,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct VertexRec {
+    degree: u32,
+    offset: u32,
+    count: u32,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct SlotRec {
+    twin: u32,
+    edge: u32,
+    owner: u32,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct EdgeRec {
+    count: u32,
+    from_slot: u32,
 }
 
 /// Which vertices have unexplored slots and which have each degree, as bitsets over vertex
@@ -223,16 +236,11 @@ impl Map {
             d_v,
             extent: Extent::default(),
             base: Extent::default(),
-            degree: Vec::new(),
-            offset: Vec::new(),
-            vcount: Vec::new(),
+            vertices: Vec::new(),
             vmean: Vec::new(),
-            twin: Vec::new(),
-            slot_edge: Vec::new(),
-            owner: Vec::new(),
-            ecount: Vec::new(),
+            slots: Vec::new(),
+            edges: Vec::new(),
             emean: Vec::new(),
-            from_slot: Vec::new(),
             undo: Vec::new(),
             undo_means: Vec::new(),
             open: OpenIndex::default(),
@@ -242,19 +250,9 @@ impl Map {
     /// Bytes the map holds on the heap.
     pub(crate) fn heap_bytes(&self) -> usize {
         use crate::arena::heap_bytes;
-        [
-            &self.degree,
-            &self.offset,
-            &self.vcount,
-            &self.twin,
-            &self.slot_edge,
-            &self.owner,
-            &self.ecount,
-            &self.from_slot,
-        ]
-        .iter()
-        .map(|v| heap_bytes(v))
-        .sum::<usize>()
+        heap_bytes(&self.vertices)
+            + heap_bytes(&self.slots)
+            + heap_bytes(&self.edges)
             + heap_bytes(&self.vmean)
             + heap_bytes(&self.emean)
             + heap_bytes(&self.undo)
@@ -294,29 +292,29 @@ impl Map {
     }
     #[inline]
     pub fn degree(&self, x: u32) -> u32 {
-        self.degree[x as usize]
+        self.vertices[x as usize].degree
     }
     #[inline]
     pub fn offset(&self, x: u32) -> u32 {
-        self.offset[x as usize]
+        self.vertices[x as usize].offset
     }
     /// Twin (global slot) of global slot `s`, or `UNEXPLORED`.
     #[inline]
     pub fn twin(&self, s: u32) -> u32 {
-        self.twin[s as usize]
+        self.slots[s as usize].twin
     }
     #[inline]
     pub fn slot_edge(&self, s: u32) -> u32 {
-        self.slot_edge[s as usize]
+        self.slots[s as usize].edge
     }
     /// Vertex that owns global slot `s`.
     #[inline]
     pub fn owner(&self, s: u32) -> u32 {
-        self.owner[s as usize]
+        self.slots[s as usize].owner
     }
     #[inline]
     pub fn vertex_count(&self, x: u32) -> u32 {
-        self.vcount[x as usize]
+        self.vertices[x as usize].count
     }
     #[inline]
     pub fn vertex_mean(&self, x: u32) -> &[f64] {
@@ -325,7 +323,7 @@ impl Map {
     }
     #[inline]
     pub fn edge_count(&self, e: u32) -> u32 {
-        self.ecount[e as usize]
+        self.edges[e as usize].count
     }
     #[inline]
     pub fn edge_mean(&self, e: u32) -> &[f64] {
@@ -335,7 +333,7 @@ impl Map {
     /// The slot the edge was first departed by when it was created.
     #[inline]
     pub fn edge_from_slot(&self, e: u32) -> u32 {
-        self.from_slot[e as usize]
+        self.edges[e as usize].from_slot
     }
 
     pub(crate) fn mark(&mut self) -> Mark {
@@ -356,14 +354,14 @@ impl Map {
                     let n = self.undo_means.len() - d;
                     copy_short(&mut self.vmean[xi * d..(xi + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
-                    self.vcount[xi] = count;
+                    self.vertices[xi].count = count;
                 }
                 Undo::Edge { e, count } => {
                     let (d, ei) = (self.d_e, e as usize);
                     let n = self.undo_means.len() - d;
                     copy_short(&mut self.emean[ei * d..(ei + 1) * d], &self.undo_means[n..]);
                     self.undo_means.truncate(n);
-                    self.ecount[ei] = count;
+                    self.edges[ei].count = count;
                 }
                 Undo::Slot { s, twin, edge } => self.write_slot(s, twin, edge),
             }
@@ -374,87 +372,84 @@ impl Map {
     }
 
     /// Append vertex `x == num_vertices()` with `degree` unexplored slots.
+    #[inline(always)]
     pub(crate) fn push_vertex(&mut self, x: u32, degree: u32) {
         debug_assert_eq!(x, self.extent.vertices);
         let (xi, off) = (x as usize, self.extent.slots);
-        let old = self.degree.get(xi).copied();
+        let old = self.vertices.get(xi).map(|v| v.degree);
         if old.is_none() {
-            self.degree.resize(xi + 1, 0);
-            self.offset.resize(xi + 1, 0);
-            self.vcount.resize(xi + 1, 0);
+            self.vertices.resize(xi + 1, VertexRec::default());
             self.vmean.resize((xi + 1) * self.d_v, 0.0);
         }
         self.open.create(x, old, degree);
-        self.degree[xi] = degree;
-        self.offset[xi] = off;
+        let v = &mut self.vertices[xi];
+        (v.degree, v.offset) = (degree, off);
         let end = (off + degree) as usize;
-        if self.twin.len() < end {
-            self.twin.resize(end, UNEXPLORED);
-            self.slot_edge.resize(end, UNEXPLORED);
-            self.owner.resize(end, 0);
+        let fresh = SlotRec {
+            twin: UNEXPLORED,
+            edge: UNEXPLORED,
+            owner: x,
+        };
+        if self.slots.len() < end {
+            self.slots.resize(end, fresh);
         }
-        let slots = off as usize..end;
-        let (twin, edge) = (
-            &mut self.twin[slots.clone()],
-            &mut self.slot_edge[slots.clone()],
-        );
-        for ((t, e), o) in twin.iter_mut().zip(edge).zip(&mut self.owner[slots]) {
-            (*t, *e, *o) = (UNEXPLORED, UNEXPLORED, x);
-        }
+        self.slots[off as usize..end].fill(fresh);
         self.extent.vertices = x + 1;
         self.extent.slots = end as u32;
     }
 
     /// Set a vertex's statistics, logging the old ones of a vertex older than the mark.
+    #[inline(always)]
     pub(crate) fn set_vertex_stats(&mut self, x: u32, count: u32, mean: &[f64]) {
         let (d, xi) = (self.d_v, x as usize);
         let dst = &mut self.vmean[xi * d..(xi + 1) * d];
         if x < self.base.vertices {
             self.undo.push(Undo::Vertex {
                 x,
-                count: self.vcount[xi],
+                count: self.vertices[xi].count,
             });
             extend_short(&mut self.undo_means, dst);
         }
         copy_short(dst, mean);
-        self.vcount[xi] = count;
+        self.vertices[xi].count = count;
     }
 
     /// Set an edge's statistics (appending it when `e == num_edges()`), logging the old ones
     /// of an edge older than the mark. `from_slot` is `UNEXPLORED` for an existing edge
     /// (`e < num_edges()`), whose first slot stays.
+    #[inline(always)]
     pub(crate) fn set_edge(&mut self, e: u32, count: u32, from_slot: u32, mean: &[f64]) {
         let (d, ei) = (self.d_e, e as usize);
         if from_slot != UNEXPLORED {
-            if self.ecount.len() <= ei {
-                self.ecount.resize(ei + 1, 0);
-                self.from_slot.resize(ei + 1, 0);
+            if self.edges.len() <= ei {
+                self.edges.resize(ei + 1, EdgeRec::default());
                 self.emean.resize((ei + 1) * d, 0.0);
             }
-            self.from_slot[ei] = from_slot;
+            self.edges[ei].from_slot = from_slot;
             self.extent.edges = self.extent.edges.max(e + 1);
         }
         let dst = &mut self.emean[ei * d..(ei + 1) * d];
         if e < self.base.edges {
             self.undo.push(Undo::Edge {
                 e,
-                count: self.ecount[ei],
+                count: self.edges[ei].count,
             });
             extend_short(&mut self.undo_means, dst);
         }
         copy_short(dst, mean);
-        self.ecount[ei] = count;
+        self.edges[ei].count = count;
     }
 
     /// Twin global slot `s` with `twin` along edge `edge`, logging the old contents of a
     /// slot older than the mark.
+    #[inline(always)]
     pub(crate) fn set_slot(&mut self, s: u32, twin: u32, edge: u32) {
-        let si = s as usize;
         if s < self.base.slots {
+            let old = self.slots[s as usize];
             self.undo.push(Undo::Slot {
                 s,
-                twin: self.twin[si],
-                edge: self.slot_edge[si],
+                twin: old.twin,
+                edge: old.edge,
             });
         }
         self.write_slot(s, twin, edge);
@@ -463,13 +458,13 @@ impl Map {
     /// Write slot `s`, keeping the index of open vertices.
     #[inline(always)]
     fn write_slot(&mut self, s: u32, twin: u32, edge: u32) {
-        let si = s as usize;
-        let was = self.twin[si] != UNEXPLORED;
+        let rec = &mut self.slots[s as usize];
+        let was = rec.twin != UNEXPLORED;
+        (rec.twin, rec.edge) = (twin, edge);
         if was != (twin != UNEXPLORED) {
-            self.open.explored(self.owner[si], !was);
+            let owner = rec.owner;
+            self.open.explored(owner, !was);
         }
-        self.twin[si] = twin;
-        self.slot_edge[si] = edge;
     }
 
     /// The vertices with an unexplored slot, of `degree` slots when given, in increasing
@@ -571,10 +566,13 @@ impl Map {
             .collect();
         Snapshot {
             slots,
-            vertex_counts: self.vcount[..n as usize].to_vec(),
+            vertex_counts: self.vertices[..n as usize]
+                .iter()
+                .map(|v| v.count)
+                .collect(),
             vertex_means: self.vmean[..n as usize * self.d_v].to_vec(),
             edges,
-            edge_counts: self.ecount[..ne as usize].to_vec(),
+            edge_counts: self.edges[..ne as usize].iter().map(|e| e.count).collect(),
             edge_means: self.emean[..ne as usize * self.d_e].to_vec(),
         }
     }

@@ -196,7 +196,7 @@ impl<'a> DeltaRef<'a> {
 }
 
 /// Create vertex `x` (the next one, after every slot so far).
-#[inline]
+#[inline(always)]
 fn create_vertex(map: &mut Map, x: u32, offset: u32, degree: u32) {
     assert!(
         x == map.num_vertices() && offset == map.num_slots(),
@@ -205,7 +205,7 @@ fn create_vertex(map: &mut Map, x: u32, offset: u32, degree: u32) {
     map.push_vertex(x, degree);
 }
 
-#[inline]
+#[inline(always)]
 fn twin_slot(map: &mut Map, s: u32, twin: u32, edge: u32) {
     assert!(
         s < map.num_slots() && twin < map.num_slots(),
@@ -214,7 +214,7 @@ fn twin_slot(map: &mut Map, s: u32, twin: u32, edge: u32) {
     map.set_slot(s, twin, edge);
 }
 
-#[inline]
+#[inline(always)]
 fn write_edge(map: &mut Map, e: EdgeEntry, mean: &[f64]) {
     let fits = if e.from_slot == UNEXPLORED {
         e.e < map.num_edges()
