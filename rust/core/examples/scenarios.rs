@@ -96,6 +96,10 @@ struct Case {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    assert!(
+        args.len() <= 2,
+        "the arguments are [NAME [on|off]], not {args:?}"
+    );
     let name_filter = args.first().map(String::as_str).unwrap_or("");
     let planarity_filter = match args.get(1).map(String::as_str) {
         None => None,
@@ -142,6 +146,14 @@ fn main() {
         "| scenario | planarity | steps | peak leaves | created | scored | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes per leaf at peak: allocated / live (map vertices) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let chosen: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.name.contains(name_filter))
+        .collect();
+    assert!(
+        !chosen.is_empty(),
+        "no scenario's name contains {name_filter:?}"
+    );
     for Case {
         name,
         world,
@@ -149,7 +161,7 @@ fn main() {
         sd,
         gate,
         tau,
-    } in cases.iter().filter(|c| c.name.contains(name_filter))
+    } in chosen
     {
         let walk = scenario::walk(world, *steps, *sd, 1);
         for planarity in [true, false] {

@@ -8,8 +8,8 @@
 //! ([`Map::open_vertices`]), so that enumerating loop closures costs the open vertices of
 //! the measured degree rather than every place closed already.
 //!
-//! Slots are numbered globally: vertex `x` owns slots `offset[x] .. offset[x] + degree[x]`,
-//! local slot `j` being global slot `offset[x] + j`.
+//! Slots are numbered globally: vertex `x` owns slots `offset(x) .. offset(x) + degree(x)`,
+//! local slot `j` being global slot `offset(x) + j`.
 
 /// Marks an unexplored slot.
 pub const UNEXPLORED: u32 = u32::MAX;
@@ -55,7 +55,8 @@ pub struct Map {
     /// The sizes at the last mark or rewind: an element at or beyond them was created
     /// since, after every mark still to be rewound to, so writing it needs no undo entry.
     base: Extent,
-    // A record per vertex, slot and edge: what one lookup or write needs, in one place.
+    // A record per vertex, slot and edge: what one lookup or write needs, in one place
+    // (the means stay in flat arrays of `d_v` and `d_e` per element).
     vertices: Vec<VertexRec>,
     vmean: Vec<f64>,
     slots: Vec<SlotRec>,
@@ -462,8 +463,7 @@ impl Map {
         let was = rec.twin != UNEXPLORED;
         (rec.twin, rec.edge) = (twin, edge);
         if was != (twin != UNEXPLORED) {
-            let owner = rec.owner;
-            self.open.explored(owner, !was);
+            self.open.explored(rec.owner, !was);
         }
     }
 

@@ -602,22 +602,18 @@ impl Pool {
     /// Store `d` for node index `owner` (given later by [`Pool::set_owner`] when `None`);
     /// entries must have `d_v` (vertex) and `d_e` (edge) means each.
     pub(super) fn store(&mut self, d: &DeltaRef<'_>, owner: Option<usize>) -> Pooled {
-        let owner = owner.map_or(DEAD, |i| i as u32);
-        let at = u32::try_from(self.ints.len()).expect("more than 2^32 pooled entries");
-        let means_at = u32::try_from(self.means.len()).expect("more than 2^32 pooled means");
         let counts = [
             d.vertices.len() / VERTEX,
             d.slots.len() / SLOT,
             d.edges.len() / EDGE,
         ];
-        self.ints.extend(counts.map(|c| c as u32));
-        self.ints.extend_from_slice(&[means_at, owner]);
+        let at = self.push_header(counts, owner.map_or(DEAD, |i| i as u32));
         extend_short(&mut self.ints, d.vertices);
         extend_short(&mut self.ints, d.slots);
         extend_short(&mut self.ints, d.edges);
         extend_short(&mut self.means, d.vertex_means);
         extend_short(&mut self.means, d.edge_means);
-        Pooled(at)
+        at
     }
 
     /// Fold the fresh change `later` (written on top of the delta at `p`) into that delta,
@@ -664,15 +660,12 @@ impl Pool {
             self.ints[at + 4] = owner as u32;
             return p;
         }
-        let new_at = u32::try_from(self.ints.len()).expect("more than 2^32 pooled entries");
-        let means_at = u32::try_from(self.means.len()).expect("more than 2^32 pooled means");
         let counts = [
             nv + usize::from(vi.is_none()),
             ns + slots.map_or(0, |s| s.len()),
             ne + usize::from(ei.is_none()),
         ];
-        self.ints.extend(counts.map(|c| c as u32));
-        self.ints.extend_from_slice(&[means_at, owner as u32]);
+        let new_at = self.push_header(counts, owner as u32);
         let w = self.ints.len();
         self.ints.extend_from_within(v0..s0);
         match vi {
@@ -704,7 +697,72 @@ impl Pool {
             None => extend_short(&mut self.means, later.em),
         }
         self.release(p, d_e, d_v);
-        Pooled(new_at)
+        new_at
+    }
+
+    /// Store the fresh change `later` written on top of the fresh change `first`, for node
+    /// index `owner`: the entries left by appending both to an empty delta
+    /// ([`Fresh::append_to`]), without building that delta.
+    pub(super) fn store_fresh_pair(
+        &mut self,
+        first: &Fresh<'_>,
+        later: &Fresh<'_>,
+        owner: usize,
+    ) -> Pooled {
+        let (v0, v1) = (first.vertex_entry(), later.vertex_entry());
+        let ((e0, s0), (e1, s1)) = (first.edge_and_slots(), later.edge_and_slots());
+        // As in `append_to`: only a revisit looks for its entries, and `first` has one each.
+        let one_vertex = v1.degree == 0 && v1.x == v0.x;
+        let one_edge = e1.from_slot == UNEXPLORED && e1.e == e0.e;
+        let slots = || s0.iter().chain(&s1).flatten();
+        let counts = [
+            2 - usize::from(one_vertex),
+            slots().count(),
+            2 - usize::from(one_edge),
+        ];
+        let at = self.push_header(counts, owner as u32);
+        if one_vertex {
+            self.ints
+                .extend_from_slice(&[v0.x, v0.degree, v0.offset, v1.count]);
+        } else {
+            self.ints.extend_from_slice(&[
+                v0.x, v0.degree, v0.offset, v0.count, v1.x, v1.degree, v1.offset, v1.count,
+            ]);
+        }
+        for s in slots() {
+            self.ints.extend_from_slice(&[s.s, s.twin, s.edge]);
+        }
+        if one_edge {
+            self.ints.extend_from_slice(&[e0.e, e1.count, e0.from_slot]);
+        } else {
+            self.ints.extend_from_slice(&[
+                e0.e,
+                e0.count,
+                e0.from_slot,
+                e1.e,
+                e1.count,
+                e1.from_slot,
+            ]);
+        }
+        if !one_vertex {
+            extend_short(&mut self.means, first.vm);
+        }
+        extend_short(&mut self.means, later.vm);
+        if !one_edge {
+            extend_short(&mut self.means, first.em);
+        }
+        extend_short(&mut self.means, later.em);
+        at
+    }
+
+    /// Start a delta at the end of the pool: its header, for `counts` records of vertices,
+    /// slots and edges, and means that follow at the end of `means`.
+    fn push_header(&mut self, counts: [usize; 3], owner: u32) -> Pooled {
+        let at = u32::try_from(self.ints.len()).expect("more than 2^32 pooled entries");
+        let means_at = u32::try_from(self.means.len()).expect("more than 2^32 pooled means");
+        self.ints.extend(counts.map(|c| c as u32));
+        self.ints.extend_from_slice(&[means_at, owner]);
+        Pooled(at)
     }
 
     /// The sizes of the delta at `at`: ints (with its header) and means.
@@ -956,6 +1014,71 @@ mod tests {
                 only.store(&want.as_ref(), None);
                 only.live_bytes()
             });
+        }
+    }
+
+    /// Two fresh changes stored as one leave the entries both appended to an empty delta
+    /// hold: one entry for a vertex or edge the later one revisits, two otherwise.
+    #[test]
+    fn two_fresh_changes_store_as_their_fold() {
+        let extent = |vertices, edges| Extent {
+            vertices,
+            edges,
+            slots: 3 * vertices,
+        };
+        let moved = |vertex, edge, (vertices, edges)| {
+            let change = Change::Move {
+                edge,
+                edge_count: 4,
+                vertex_count: 6,
+            };
+            node(vertex, extent(vertices, edges), change)
+        };
+        let new_vertex = |(vertices, edges)| {
+            let change = Change::NewVertex { slot: 5, degree: 3 };
+            node(vertices - 1, extent(vertices, edges), change)
+        };
+        let closure = |vertex, (vertices, edges)| {
+            let change = Change::Closure {
+                slot: 1,
+                twin: 7,
+                vertex_count: 3,
+            };
+            node(vertex, extent(vertices, edges), change)
+        };
+        // (first, later, vertex and edge entries of the fold)
+        let pairs = [
+            (moved(2, 1, (4, 4)), moved(2, 1, (4, 4)), (1, 1)),
+            (moved(2, 1, (4, 4)), moved(3, 1, (4, 4)), (2, 1)),
+            (moved(2, 1, (4, 4)), moved(2, 0, (4, 4)), (1, 2)),
+            (moved(2, 1, (4, 4)), closure(2, (4, 5)), (1, 2)),
+            (moved(2, 1, (4, 4)), new_vertex((5, 5)), (2, 2)),
+            (new_vertex((5, 5)), moved(4, 4, (5, 5)), (1, 1)),
+            (new_vertex((5, 5)), closure(1, (5, 6)), (2, 2)),
+            (new_vertex((5, 5)), new_vertex((6, 6)), (2, 2)),
+            (closure(3, (4, 5)), moved(0, 4, (4, 5)), (2, 1)),
+        ];
+        let (em, vm) = ([2.5, -2.0], [9.0]);
+        let (later_em, later_vm) = ([0.5, 1.0], [-3.0]);
+        for (first, later, (vertices, edges)) in &pairs {
+            let first = Fresh::new(first, &em, &vm);
+            let later = Fresh::new(later, &later_em, &later_vm);
+            let mut want = Delta::default();
+            first.append_to(&mut want);
+            later.append_to(&mut want);
+            // A delta before it, so that the pair starts past the pool's first records.
+            let mut pool = Pool::default();
+            pool.store(&want.as_ref(), Some(0));
+            let p = pool.store_fresh_pair(&first, &later, 7);
+            let got = pool.get(p, 2, 1);
+            assert_eq!(entries(&got), entries(&want.as_ref()));
+            assert_eq!(
+                (got.vertices().count(), got.edges().count()),
+                (*vertices, *edges)
+            );
+            assert_eq!(got.vertex_means(), want.vertex_means.as_slice());
+            assert_eq!(got.edge_means(), want.edge_means.as_slice());
+            assert_eq!(pool.ints[p.0 as usize + 4], 7, "the owner");
         }
     }
 

@@ -372,16 +372,26 @@ impl Tree {
     /// takes the parent's place with the changes of both.
     fn fold(&mut self, parent: NodeId, child: NodeId) {
         let (d_e, d_v) = (self.d_e, self.d_v);
-        let merged = match (&self.nodes[parent].change, &self.nodes[child].change) {
-            // The common fold, a merged node's one fresh child: straight into the pool.
-            (&Change::Merged(p), c) if !matches!(c, Change::Merged(_)) => {
-                let stride = self.stride();
-                let means = &self.means[child.index() * stride..(child.index() + 1) * stride];
-                let (em, vm) = means.split_at(d_e);
-                let fresh = Fresh::new(&self.nodes[child], em, vm);
-                self.deltas.fold_fresh(p, &fresh, (d_e, d_v), child.index())
+        let merged_at = |id: NodeId| match self.nodes[id].change {
+            Change::Merged(p) => Some(p),
+            _ => None,
+        };
+        let (stride, nodes, means) = (self.stride(), &self.nodes, &self.means);
+        let fresh = |id: NodeId| {
+            let m = &means[id.index() * stride..(id.index() + 1) * stride];
+            let (em, vm) = m.split_at(d_e);
+            Fresh::new(&nodes[id], em, vm)
+        };
+        // The common folds, a node's one fresh child: straight into the pool.
+        let merged = match (merged_at(parent), merged_at(child)) {
+            (Some(p), None) => self
+                .deltas
+                .fold_fresh(p, &fresh(child), (d_e, d_v), child.index()),
+            (None, None) => {
+                self.deltas
+                    .store_fresh_pair(&fresh(parent), &fresh(child), child.index())
             }
-            _ => self.fold_through_scratch(parent, child),
+            (_, Some(_)) => self.fold_through_scratch(parent, child),
         };
         let merged = Change::Merged(merged);
         let grandparent = self.nodes[parent].parent;
@@ -398,7 +408,7 @@ impl Tree {
     }
 
     /// Fold `parent`'s and `child`'s entries in the scratch delta and pool the result,
-    /// releasing theirs.
+    /// releasing theirs: for a merged child (a fresh one goes straight to the pool).
     fn fold_through_scratch(&mut self, parent: NodeId, child: NodeId) -> Pooled {
         let (d_e, d_v) = (self.d_e, self.d_v);
         let mut scratch = std::mem::take(&mut self.scratch);
