@@ -253,8 +253,7 @@ impl Tree {
 
     /// A fresh node's new means `[edge | vertex]`.
     pub(crate) fn fresh_means(&self, id: NodeId) -> &[f64] {
-        let stride = self.stride();
-        &self.means[id.index() * stride..(id.index() + 1) * stride]
+        node_means(&self.means, self.stride(), id)
     }
 
     fn stride(&self) -> usize {
@@ -377,9 +376,9 @@ impl Tree {
             _ => None,
         };
         let (stride, nodes, means) = (self.stride(), &self.nodes, &self.means);
+        // As `entries` reads a fresh node, on the fields alone: the pool is written meanwhile.
         let fresh = |id: NodeId| {
-            let m = &means[id.index() * stride..(id.index() + 1) * stride];
-            let (em, vm) = m.split_at(d_e);
+            let (em, vm) = node_means(means, stride, id).split_at(d_e);
             Fresh::new(&nodes[id], em, vm)
         };
         // The common folds, a node's one fresh child: straight into the pool.
@@ -435,6 +434,11 @@ impl Tree {
             nodes[Id::new(owner)].change = Change::Merged(at);
         });
     }
+}
+
+/// Node `id`'s row `[edge | vertex]` of the tree's fresh means, `stride` wide.
+fn node_means(means: &[f64], stride: usize, id: NodeId) -> &[f64] {
+    &means[id.index() * stride..(id.index() + 1) * stride]
 }
 
 #[cfg(test)]
