@@ -184,10 +184,12 @@ impl Tree {
         let node = &self.nodes[id];
         match node.change {
             Change::Merged(p) => Entries::Pooled(self.deltas.get(p, self.d_e, self.d_v)),
-            _ => {
-                let (em, vm) = self.fresh_means(id).split_at(self.d_e);
-                Entries::Fresh(Fresh::new(node, em, vm))
-            }
+            _ => Entries::Fresh(fresh_change(
+                &self.nodes,
+                &self.means,
+                (self.stride(), self.d_e),
+                id,
+            )),
         }
     }
 
@@ -376,11 +378,7 @@ impl Tree {
             _ => None,
         };
         let (stride, nodes, means) = (self.stride(), &self.nodes, &self.means);
-        // As `entries` reads a fresh node, on the fields alone: the pool is written meanwhile.
-        let fresh = |id: NodeId| {
-            let (em, vm) = node_means(means, stride, id).split_at(d_e);
-            Fresh::new(&nodes[id], em, vm)
-        };
+        let fresh = |id: NodeId| fresh_change(nodes, means, (stride, d_e), id);
         // The common folds, a node's one fresh child: straight into the pool.
         let merged = match (merged_at(parent), merged_at(child)) {
             (Some(p), None) => self
@@ -439,6 +437,19 @@ impl Tree {
 /// Node `id`'s row `[edge | vertex]` of the tree's fresh means, `stride` wide.
 fn node_means(means: &[f64], stride: usize, id: NodeId) -> &[f64] {
     &means[id.index() * stride..(id.index() + 1) * stride]
+}
+
+/// Fresh node `id`'s change, from its fields and its row of the fresh means (`d_e` edge
+/// values first): on the fields alone, so a caller may write the pool meanwhile.
+#[inline(always)]
+fn fresh_change<'a>(
+    nodes: &'a Arena<Node>,
+    means: &'a [f64],
+    (stride, d_e): (usize, usize),
+    id: NodeId,
+) -> Fresh<'a> {
+    let (em, vm) = node_means(means, stride, id).split_at(d_e);
+    Fresh::new(&nodes[id], em, vm)
 }
 
 #[cfg(test)]
