@@ -126,6 +126,11 @@ impl<T> Arena<T> {
         item
     }
 
+    /// The item `id` names, if it is alive.
+    pub fn get(&self, id: Id<T>) -> Option<&T> {
+        self.items.get(id.index()).and_then(Option::as_ref)
+    }
+
     /// Slots in the table, live or free: every id is below it.
     pub fn table_len(&self) -> usize {
         self.items.len()

@@ -179,13 +179,11 @@ impl Tracker {
         }
     }
 
-    /// Release the current leaves left without live children: the leaves of a new pass,
-    /// or of a revival, replace them.
+    /// Retire the current leaves ([`crate::tree::Tree::retire_leaf`]): the leaves of a new
+    /// pass, or of a revival, replace them.
     pub(super) fn abandon_leaves(&mut self) {
         for &leaf in &self.leaves {
-            if self.tree.node(leaf).live_children() == 0 {
-                self.tree.release(leaf, true);
-            }
+            self.tree.retire_leaf(leaf);
         }
         self.leaves.clear();
         self.log_post.clear();

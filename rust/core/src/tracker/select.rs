@@ -250,9 +250,9 @@ impl Tracker {
         select(children, built == scored, Some(tests), limit, reject)
     }
 
-    /// Write the survivors into the tree, the candidates into the dormant set, and release
-    /// the old leaves left childless. Returns the new leaves and their best log-likelihood
-    /// gain.
+    /// Write the candidates into the dormant set and the survivors into the tree, and
+    /// release the old leaves left childless. Returns the new leaves and their best
+    /// log-likelihood gain.
     fn commit(
         &mut self,
         k: usize,
@@ -261,27 +261,56 @@ impl Tracker {
         mut candidates: Vec<Candidate>,
     ) -> (Vec<NodeId>, f64) {
         let stride = self.d_e.unwrap_or(0) + self.layout().width();
+        candidates.sort_by_key(|c| c.pos);
+        // Dormant children first, so that a leaf's live children are known before its
+        // survivors are written.
+        self.admit(candidates, k);
         let mut leaves = Vec::with_capacity(survivors.len());
         let mut best_gain = f64::NEG_INFINITY;
-        for &(bi, i) in survivors {
-            let b = batches[bi];
-            let child = &b.children[i];
-            let gain = child.spec.log_lik - self.tree.node(child.spec.parent).log_lik;
-            best_gain = best_gain.max(gain);
-            let spec = child.spec.clone();
-            leaves.push(self.tree.add_child(spec, b.means_of(i, stride)));
+        let child = |&(bi, i): &(usize, usize)| (&batches[bi].children[i], bi, i);
+        let mut rest = survivors;
+        let mut childless = Vec::new();
+        // The survivors run in leaf order, each leaf's children together.
+        for leaf in std::mem::take(&mut self.leaves) {
+            let n = rest
+                .iter()
+                .take_while(|s| child(s).0.spec.parent == leaf)
+                .count();
+            let (own, later) = rest.split_at(n);
+            rest = later;
+            for s in own {
+                let (c, bi, i) = child(s);
+                best_gain = best_gain.max(c.spec.log_lik - self.tree.node(leaf).log_lik);
+                let means = batches[bi].means_of(i, stride);
+                // A leaf with one child and no other becomes that child, in place: what
+                // folding the leaf into a child node of its own would leave.
+                leaves.push(if n == 1 && self.tree.node(leaf).live_children() == 0 {
+                    self.tree.replace_leaf(c.spec.clone(), means)
+                } else {
+                    self.tree.add_child(c.spec.clone(), means)
+                });
+            }
+            if n == 0 {
+                childless.push(leaf);
+            }
         }
-        candidates.sort_by_key(|c| c.pos);
-        self.admit(candidates, k);
-        self.abandon_leaves();
+        assert!(
+            rest.is_empty(),
+            "every survivor's parent is a leaf, in leaf order"
+        );
+        // After the children: the arena hands out the lowest free slots, found forwards
+        // from the lowest freed one.
+        for leaf in childless {
+            self.tree.retire_leaf(leaf);
+        }
+        self.log_post.clear();
         (leaves, best_gain)
     }
 
     /// Make `leaves` (in tree order, with their log-posteriors) the current leaves, and fold
-    /// the chains above them and the dormant branches.
+    /// the nodes left with one child.
     pub(super) fn set_leaves(&mut self, leaves: Vec<NodeId>, log_post: Vec<f64>) {
-        let dormant: Vec<NodeId> = self.dormant.iter().map(|d| d.node).collect();
-        self.tree.fold_chains(leaves.iter().copied().chain(dormant));
+        self.tree.fold_singles();
         self.leaves = leaves;
         self.log_post = log_post;
     }

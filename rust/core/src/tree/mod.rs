@@ -3,7 +3,8 @@
 //! child shares everything else with its ancestors (a persistent structure); a leaf's full
 //! map exists only while a [`Cursor`]'s working map is positioned at it (`cursor`).
 //!
-//! Between steps, [`Tree::fold_chains`] folds every node with a single live child into
+//! A leaf with one child becomes that child in place ([`Tree::replace_leaf`]), and between
+//! steps [`Tree::fold_singles`] folds every other node left with a single live child into
 //! that child: chains never build up, every internal node branches, and the live tree
 //! holds fewer than two nodes per leaf.
 
@@ -24,8 +25,7 @@ pub type NodeId = Id<Node>;
 pub struct Node {
     /// `None` for the root.
     parent: Option<NodeId>,
-    /// Children alive in the tree (the next level's survivors and dormant branches); the
-    /// top bit ([`SEEN`]) marks a node while [`Tree::fold_chains`] runs.
+    /// Children alive in the tree (the next level's survivors and dormant branches).
     live_children: u32,
     /// Larger than every ancestor's: the order nodes were inserted in, renumbered before
     /// it overflows. A cursor tells by it which of its frames can be a node's ancestors.
@@ -93,10 +93,10 @@ pub struct Tree {
     next_label: u32,
     /// The delta a fold builds.
     scratch: Delta,
+    /// Nodes left with one live child since the last [`Tree::fold_singles`] (some may have
+    /// lost it or gained another since).
+    singles: Vec<NodeId>,
 }
-
-/// The mark of a node [`Tree::fold_chains`] has walked through, in `live_children`.
-const SEEN: u32 = 1 << 31;
 
 /// Memory the tracker holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -161,6 +161,7 @@ impl Tree {
             root: Id::new(0),
             next_label: 0,
             scratch: Delta::default(),
+            singles: Vec::new(),
         }
     }
 
@@ -277,7 +278,8 @@ impl Tree {
         let allocated_bytes = self.nodes.table_bytes()
             + self.means.capacity() * 8
             + self.deltas.allocated_bytes()
-            + self.scratch.heap_bytes();
+            + self.scratch.heap_bytes()
+            + crate::arena::heap_bytes(&self.singles);
         Memory {
             nodes: self.nodes.len(),
             live_bytes: self.nodes.len() * per_node + self.deltas.live_bytes(),
@@ -307,6 +309,41 @@ impl Tree {
         self.insert(node, Some(means))
     }
 
+    /// Write `spec`, the only child of the leaf `spec.parent`, over that leaf, with its new
+    /// means `[edge | vertex]`: the node [`Tree::fold`] leaves of the leaf and a child
+    /// added by [`Tree::add_child`], in the leaf's place and without a place of its own.
+    /// Returns the leaf's id, now the child's.
+    pub(crate) fn replace_leaf(&mut self, spec: ChildSpec, means: &[f64]) -> NodeId {
+        let id = spec.parent;
+        debug_assert_eq!(self.nodes[id].live_children, 0, "a leaf has no children");
+        if self.next_label == u32::MAX {
+            self.relabel();
+        }
+        let (d_e, d_v) = (self.d_e, self.d_v);
+        let mut node = Node::new(
+            self.nodes[id].parent,
+            spec.vertex,
+            spec.arrival,
+            spec.extent,
+            (spec.log_lik, spec.log_arrival),
+            spec.change,
+        );
+        let (em, vm) = means.split_at(d_e);
+        let later = Fresh::new(&node, em, vm);
+        let merged = match self.nodes[id].change {
+            Change::Merged(p) => self.deltas.fold_fresh(p, &later, (d_e, d_v), id.index()),
+            _ => {
+                let first = fresh_change(&self.nodes, &self.means, (self.stride(), d_e), id);
+                self.deltas.store_fresh_pair(&first, &later, id.index())
+            }
+        };
+        node.change = Change::Merged(merged);
+        node.label = self.next_label;
+        self.next_label += 1;
+        self.nodes[id] = node;
+        id
+    }
+
     /// Release a node that has no live children. With `cascade`, also release every
     /// ancestor left without children, so dead branches go at once.
     pub(crate) fn release(&mut self, id: NodeId, cascade: bool) {
@@ -320,10 +357,24 @@ impl Tree {
             let Some(p) = node.parent else { return };
             let parent = &mut self.nodes[p];
             parent.live_children -= 1;
+            if parent.live_children == 1 {
+                self.singles.push(p);
+            }
             if !cascade || parent.live_children > 0 {
                 return;
             }
             id = p;
+        }
+    }
+
+    /// A leaf of the last step without surviving children: released (with the ancestors it
+    /// leaves childless) unless dormant branches hang from it, and left to
+    /// [`Tree::fold_singles`] when one does.
+    pub(crate) fn retire_leaf(&mut self, id: NodeId) {
+        match self.nodes[id].live_children {
+            0 => self.release(id, true),
+            1 => self.singles.push(id),
+            _ => {}
         }
     }
 
@@ -341,31 +392,40 @@ impl Tree {
         self.next_label = order.len() as u32;
     }
 
-    /// Fold every ancestor of `tips` that has a single live child into that child, so that
-    /// every internal node branches. Visits each live node once; needs no map, since every
-    /// change is absolute. The branching nodes walked through are marked in the nodes
-    /// themselves (and listed to unmark), so the walk costs the tree, not the arena.
-    pub(crate) fn fold_chains(&mut self, tips: impl IntoIterator<Item = NodeId>) {
-        let mut seen = Vec::new();
-        for tip in tips {
-            let mut n = tip;
-            while let Some(p) = self.nodes[n].parent {
-                let children = self.nodes[p].live_children;
-                if children == 1 {
-                    self.fold(p, n);
-                    continue;
-                }
-                if children & SEEN != 0 {
-                    break;
-                }
-                self.nodes[p].live_children |= SEEN;
-                seen.push(p);
-                n = p;
+    /// Fold every node left with a single live child ([`Tree::release`],
+    /// [`Tree::retire_leaf`]) into that child, each chain of them from its lowest, so that
+    /// every internal node branches. The children are found in one pass over the arena in
+    /// index order, which reads the table forwards, rather than by walking up from every
+    /// leaf; needs no map, since every change is absolute.
+    pub(crate) fn fold_singles(&mut self) {
+        let mut singles = std::mem::take(&mut self.singles);
+        let mut marked = vec![0u64; self.nodes.table_len().div_ceil(64)];
+        let is_marked =
+            |marked: &[u64], id: NodeId| marked[id.index() / 64] >> (id.index() % 64) & 1 == 1;
+        let mut any = false;
+        for &id in &singles {
+            if self.nodes.get(id).is_some_and(|n| n.live_children == 1) {
+                marked[id.index() / 64] |= 1 << (id.index() % 64);
+                any = true;
             }
         }
-        for p in seen {
-            self.nodes[p].live_children &= !SEEN;
+        if any {
+            let lowest: Vec<NodeId> = self
+                .nodes
+                .ids()
+                .filter(|&id| {
+                    let parent = self.nodes[id].parent;
+                    parent.is_some_and(|p| is_marked(&marked, p)) && !is_marked(&marked, id)
+                })
+                .collect();
+            for child in lowest {
+                while let Some(p) = self.nodes[child].parent.filter(|&p| is_marked(&marked, p)) {
+                    self.fold(p, child);
+                }
+            }
         }
+        singles.clear();
+        self.singles = singles;
         self.compact();
     }
 
@@ -455,6 +515,148 @@ fn fresh_change<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A child of `parent` by `change` (a new vertex has degree 3).
+    fn spec(tree: &Tree, parent: NodeId, change: Change) -> ChildSpec {
+        let ext = tree.node(parent).extent;
+        let extent = match change {
+            Change::NewVertex { degree, .. } => Extent {
+                vertices: ext.vertices + 1,
+                edges: ext.edges + 1,
+                slots: ext.slots + degree,
+            },
+            _ => Extent {
+                edges: ext.edges + 1,
+                ..ext
+            },
+        };
+        ChildSpec {
+            parent,
+            vertex: extent.vertices - 1,
+            arrival: 0,
+            extent,
+            log_lik: -1.5,
+            log_arrival: 0.0,
+            change,
+        }
+    }
+
+    /// The map of `leaf`, written out.
+    fn snapshot(tree: &Tree, leaf: NodeId) -> crate::map::Snapshot {
+        let mut cursor = Cursor::new(tree);
+        cursor.goto_parent(tree, leaf);
+        cursor.apply_leaf(tree, leaf);
+        cursor.map().snapshot()
+    }
+
+    fn new_vertex(slot: u32) -> Change {
+        Change::NewVertex { slot, degree: 3 }
+    }
+
+    /// A leaf's one child written over it leaves what the child added as a node of its own
+    /// and folded into the leaf leaves: the same node, delta and map, in one node fewer of
+    /// the arena, whether the leaf's change is merged (the root) or fresh.
+    #[test]
+    fn a_child_written_over_its_leaf_is_the_fold_of_the_two() {
+        let root_only = Tree::new(3, &[0.5], 1);
+        let root = root_only.root();
+        let mut branching = root_only.clone();
+        let a = branching.add_child(spec(&branching, root, new_vertex(0)), &[1.0, 2.0]);
+        // A sibling, so that `a` stays fresh.
+        branching.add_child(spec(&branching, root, new_vertex(1)), &[1.5, 2.5]);
+        let closure = Change::Closure {
+            slot: 2,
+            twin: 5,
+            vertex_count: 2,
+        };
+        let cases = [
+            (root_only, root, new_vertex(1)),
+            (branching.clone(), a, new_vertex(4)),
+            (branching, a, closure),
+        ];
+        for (tree, leaf, change) in cases {
+            let means = [3.0, -4.0];
+            let child = spec(&tree, leaf, change);
+            let mut folded = tree.clone();
+            let c = folded.add_child(child.clone(), &means);
+            folded.fold(leaf, c);
+            let mut written = tree;
+            let w = written.replace_leaf(child, &means);
+            assert_eq!(w, leaf);
+            let (x, y) = (folded.node(c), written.node(w));
+            assert_eq!(
+                (
+                    x.parent,
+                    x.live_children,
+                    x.label,
+                    x.vertex,
+                    x.extent,
+                    x.log_lik
+                ),
+                (
+                    y.parent,
+                    y.live_children,
+                    y.label,
+                    y.vertex,
+                    y.extent,
+                    y.log_lik
+                )
+            );
+            let records = |d: DeltaRef<'_>| {
+                format!(
+                    "{:?} {:?} {:?} {:?} {:?}",
+                    d.vertices().collect::<Vec<_>>(),
+                    d.slots().collect::<Vec<_>>(),
+                    d.edges().collect::<Vec<_>>(),
+                    d.vertex_means(),
+                    d.edge_means()
+                )
+            };
+            assert_eq!(records(folded.delta(c)), records(written.delta(w)));
+            assert_eq!(folded.num_nodes(), written.num_nodes());
+            assert_eq!(folded.memory().live_bytes, written.memory().live_bytes);
+            assert_eq!(snapshot(&folded, c), snapshot(&written, w));
+        }
+    }
+
+    /// Releasing leaves leaves a chain of single-child nodes above a branching one; folding
+    /// the singles makes that node the root with the leaves' maps unchanged.
+    #[test]
+    fn singles_fold_into_their_lowest_branching_descendant() {
+        let mut tree = Tree::new(3, &[0.5], 1);
+        let root = tree.root();
+        let child = |tree: &mut Tree, parent, slot| {
+            let s = spec(tree, parent, new_vertex(slot));
+            tree.add_child(s, &[1.0, f64::from(slot)])
+        };
+        let a = child(&mut tree, root, 0);
+        let b = child(&mut tree, root, 1);
+        let a1 = child(&mut tree, a, 4);
+        let a2 = child(&mut tree, a, 5);
+        let x = child(&mut tree, a1, 1);
+        let y = child(&mut tree, a1, 7);
+        let b1 = child(&mut tree, b, 4);
+        let b2 = child(&mut tree, b, 2);
+        let before = [x, y].map(|leaf| snapshot(&tree, leaf));
+        tree.fold_singles();
+        assert_eq!(
+            tree.num_nodes(),
+            9,
+            "every internal node branches: nothing to fold"
+        );
+        for leaf in [a2, b1, b2] {
+            tree.retire_leaf(leaf);
+        }
+        // `a` and then the root were left with one child each; `b` went with its leaves.
+        assert_eq!(tree.num_nodes(), 5);
+        tree.fold_singles();
+        assert_eq!(tree.num_nodes(), 3);
+        assert_eq!(tree.root(), a1);
+        assert_eq!(tree.node(a1).parent(), None);
+        assert_eq!(tree.node(a1).live_children(), 2);
+        assert_eq!([x, y].map(|leaf| snapshot(&tree, leaf)), before);
+        assert_eq!(tree.node(x).parent(), Some(a1));
+    }
 
     /// Labels that would overflow are renumbered, still growing down every path.
     #[test]
