@@ -70,9 +70,9 @@ pub(crate) fn trim_allocator() {
 }
 
 /// Items in a table, with the free slots as a bitset: a new item takes the lowest free
-/// slot, so the items of one step's commit (the children, in tree order) lie in
-/// increasing memory order and the next step's walks through them in that order (cursor,
-/// fold) read the table forwards; and a table whose top is free can be cut back.
+/// slot, so the nodes one step's commit adds (its children, in tree order) lie in
+/// increasing memory order and the next step's cursors, which walk them in that order,
+/// read the table forwards; and a table whose top is free can be cut back.
 #[derive(Debug, Clone)]
 pub struct Arena<T> {
     items: Vec<Option<T>>,

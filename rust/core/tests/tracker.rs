@@ -6,7 +6,7 @@
 mod scenario;
 
 use topo_slam_core::planarity::genus;
-use topo_slam_core::{Noise, Options, Tracker};
+use topo_slam_core::{Noise, OnLimit, Options, Tracker};
 
 fn options(sd: f64, gate: Option<f64>, tau: f64, planarity: bool) -> Options {
     Options {
@@ -217,4 +217,56 @@ fn the_face_test_drops_the_closure_that_closes_a_face_of_two() {
         let want: &[u32] = if dropped == 1 { &[1] } else { &[1, 2] };
         assert_eq!(closures, want, "{min_face:?}");
     }
+}
+
+/// With revival, collapse and the limit on, every step leaves a tree that a checkpoint
+/// accepts (every node but the leaves and the dormant branches has two live children or
+/// more), and a tracker read back from it goes on as the one written.
+#[test]
+fn revival_runs_leave_trees_their_checkpoints_accept() {
+    let world = scenario::office(5, 3, 0.6, 0.5, 1);
+    let (mut revivals, mut steps) = (0, 0);
+    for seed in 0..3 {
+        let walk = scenario::walk(&world, 40, 0.15, seed);
+        for (gate, tau, revival, collapse, max) in [
+            (4.0, 1e-2, 16, Some(2.0), Some(30)),
+            (2.0, 1e-1, 2, Some(0.5), None),
+            (9.0, 1e-3, 4, None, Some(50)),
+        ] {
+            let opts = Options {
+                gate: Some(gate),
+                posterior_threshold: tau,
+                revival: Some(revival),
+                collapse,
+                max_hypotheses: max,
+                on_limit: OnLimit::KeepBest,
+                ..options(0.1, None, 0.0, true)
+            };
+            let mut written = Tracker::new(walk.initial_degree, &[walk.z_v0], opts).unwrap();
+            let mut read = written.clone();
+            for &(u, d, ze, zv) in &walk.steps {
+                let (Ok(report), Ok(again)) = (
+                    written.step(u, d, &[ze], &[zv]),
+                    read.step(u, d, &[ze], &[zv]),
+                ) else {
+                    break;
+                };
+                assert_eq!(report, again);
+                revivals += report.revivals;
+                steps += 1;
+                read = Tracker::from_bytes(&read.to_bytes(), 1)
+                    .expect("the tree after a step is one its checkpoint accepts");
+            }
+            let (a, b) = (written.hypotheses(None), read.hypotheses(None));
+            assert_eq!(a.len(), b.len());
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!((&x.map, x.vertex), (&y.map, y.vertex));
+                assert_eq!(x.log_posterior.to_bits(), y.log_posterior.to_bits());
+            }
+        }
+    }
+    assert!(
+        revivals > 0 && steps > 100,
+        "{revivals} revivals in {steps} steps"
+    );
 }

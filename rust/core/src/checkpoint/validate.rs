@@ -82,8 +82,9 @@ pub(super) fn check_history(history: &History) -> Check {
         .ok_or("its history holds impossible measurements")
 }
 
-/// The leaves and dormant branches must be the tree's childless nodes, each once, and the
-/// leaves' log-posteriors must be logs of probabilities.
+/// The leaves and dormant branches must be the tree's childless nodes, each once, every
+/// other node must branch (a writer folds the rest, and the tracker folds only the nodes it
+/// leaves with one child), and the leaves' log-posteriors must be logs of probabilities.
 pub(super) fn check_tips(
     tree: &Tree,
     ids: &[NodeId],
@@ -95,6 +96,9 @@ pub(super) fn check_tips(
         .iter()
         .filter(|&&id| tree.node(id).live_children() == 0)
         .count();
+    if ids.iter().any(|&id| tree.node(id).live_children() == 1) {
+        return Err("its tree has a node with one child, which a writer folds");
+    }
     let mut seen = std::collections::HashSet::new();
     let ok = !leaves.is_empty()
         && childless == leaves.len() + dormant.len()
@@ -178,6 +182,36 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use crate::{Noise, Options, Tracker};
+
+    /// A tree with a node of one child, which the tracker always folds, is refused; the
+    /// same tree folded is accepted.
+    #[test]
+    fn a_node_with_one_child_is_refused() {
+        use super::check_tips;
+        use crate::map::Extent;
+        use crate::tree::{Change, ChildSpec, Tree};
+        let spec = |tree: &Tree| ChildSpec {
+            parent: tree.root(),
+            vertex: 1,
+            arrival: 0,
+            extent: Extent {
+                vertices: 2,
+                edges: 1,
+                slots: 6,
+            },
+            log_lik: 0.0,
+            log_arrival: 0.0,
+            change: Change::NewVertex { slot: 0, degree: 3 },
+        };
+        let mut chain = Tree::new(3, &[0.0], 1);
+        let leaf = chain.add_child(spec(&chain), &[1.0, 1.0]);
+        let ids: Vec<_> = chain.ids().collect();
+        assert!(check_tips(&chain, &ids, &[leaf], &[0.0], &[]).is_err());
+        let mut folded = Tree::new(3, &[0.0], 1);
+        let leaf = folded.replace_leaf(spec(&folded), &[1.0, 1.0]);
+        let ids: Vec<_> = folded.ids().collect();
+        assert_eq!(check_tips(&folded, &ids, &[leaf], &[0.0], &[]), Ok(()));
+    }
 
     /// A version 4 checkpoint round-trips its odometry and junction angles, a version 5 one
     /// its heading too, and one whose odometry no robot could report (a distance counter

@@ -251,7 +251,7 @@ impl Tracker {
     }
 
     /// Write the candidates into the dormant set and the survivors into the tree, and
-    /// release the old leaves left childless. Returns the new leaves and their best
+    /// retire the old leaves left without survivors. Returns the new leaves and their best
     /// log-likelihood gain.
     fn commit(
         &mut self,
@@ -267,21 +267,22 @@ impl Tracker {
         self.admit(candidates, k);
         let mut leaves = Vec::with_capacity(survivors.len());
         let mut best_gain = f64::NEG_INFINITY;
-        let child = |&(bi, i): &(usize, usize)| (&batches[bi].children[i], bi, i);
+        let child = |&(bi, i): &(usize, usize)| {
+            let b = batches[bi];
+            (&b.children[i], b.means_of(i, stride))
+        };
         let mut rest = survivors;
         let mut childless = Vec::new();
         // The survivors run in leaf order, each leaf's children together.
         for leaf in std::mem::take(&mut self.leaves) {
             let n = rest
                 .iter()
-                .take_while(|s| child(s).0.spec.parent == leaf)
+                .take_while(|&&(bi, i)| batches[bi].children[i].spec.parent == leaf)
                 .count();
             let (own, later) = rest.split_at(n);
             rest = later;
-            for s in own {
-                let (c, bi, i) = child(s);
+            for (c, means) in own.iter().map(child) {
                 best_gain = best_gain.max(c.spec.log_lik - self.tree.node(leaf).log_lik);
-                let means = batches[bi].means_of(i, stride);
                 // A leaf with one child and no other becomes that child, in place: what
                 // folding the leaf into a child node of its own would leave.
                 leaves.push(if n == 1 && self.tree.node(leaf).live_children() == 0 {
@@ -298,12 +299,10 @@ impl Tracker {
             rest.is_empty(),
             "every survivor's parent is a leaf, in leaf order"
         );
-        // After the children: the arena hands out the lowest free slots, found forwards
-        // from the lowest freed one.
-        for leaf in childless {
-            self.tree.retire_leaf(leaf);
-        }
-        self.log_post.clear();
+        // Retired after the children are written, so that the children take the free slots
+        // in tree order rather than each the one a retired leaf just left.
+        self.leaves = childless;
+        self.abandon_leaves();
         (leaves, best_gain)
     }
 

@@ -398,17 +398,21 @@ impl Tree {
     /// index order, which reads the table forwards, rather than by walking up from every
     /// leaf; needs no map, since every change is absolute.
     pub(crate) fn fold_singles(&mut self) {
-        let mut singles = std::mem::take(&mut self.singles);
+        let bit = |id: NodeId| (id.index() / 64, 1u64 << (id.index() % 64));
         let mut marked = vec![0u64; self.nodes.table_len().div_ceil(64)];
-        let is_marked =
-            |marked: &[u64], id: NodeId| marked[id.index() / 64] >> (id.index() % 64) & 1 == 1;
+        let is_marked = |marked: &[u64], id: NodeId| {
+            let (w, b) = bit(id);
+            marked[w] & b != 0
+        };
         let mut any = false;
-        for &id in &singles {
+        for &id in &self.singles {
             if self.nodes.get(id).is_some_and(|n| n.live_children == 1) {
-                marked[id.index() / 64] |= 1 << (id.index() % 64);
+                let (w, b) = bit(id);
+                marked[w] |= b;
                 any = true;
             }
         }
+        self.singles.clear();
         if any {
             let lowest: Vec<NodeId> = self
                 .nodes
@@ -424,8 +428,6 @@ impl Tree {
                 }
             }
         }
-        singles.clear();
-        self.singles = singles;
         self.compact();
     }
 
@@ -656,6 +658,38 @@ mod tests {
         assert_eq!(tree.node(a1).live_children(), 2);
         assert_eq!([x, y].map(|leaf| snapshot(&tree, leaf)), before);
         assert_eq!(tree.node(x).parent(), Some(a1));
+    }
+
+    /// A leaf retired with one dormant branch is folded into it; one with two children, or
+    /// with one child that gained a sibling since, stays.
+    #[test]
+    fn a_leaf_retired_with_one_branch_folds_into_it() {
+        let mut tree = Tree::new(3, &[0.5], 1);
+        let root = tree.root();
+        let child = |tree: &mut Tree, parent, slot| {
+            let s = spec(tree, parent, new_vertex(slot));
+            tree.add_child(s, &[1.0, f64::from(slot)])
+        };
+        let a = child(&mut tree, root, 0);
+        let b = child(&mut tree, root, 1);
+        let dormant = child(&mut tree, a, 4);
+        let b1 = child(&mut tree, b, 4);
+        let b2 = child(&mut tree, b, 5);
+        let maps = [dormant, b1, b2].map(|leaf| snapshot(&tree, leaf));
+        tree.retire_leaf(a);
+        tree.retire_leaf(b);
+        tree.fold_singles();
+        assert_eq!(tree.num_nodes(), 5, "a went into its branch; b branches");
+        assert_eq!(tree.node(dormant).parent(), Some(root));
+        assert_eq!(tree.node(b).live_children(), 2);
+        assert_eq!([dormant, b1, b2].map(|leaf| snapshot(&tree, leaf)), maps);
+        // Recorded with one child, then given a second: not folded.
+        let c = child(&mut tree, b1, 7);
+        tree.retire_leaf(b1);
+        child(&mut tree, b1, 8);
+        tree.fold_singles();
+        assert_eq!(tree.node(c).parent(), Some(b1));
+        assert_eq!(tree.node(b1).live_children(), 2);
     }
 
     /// Labels that would overflow are renumbered, still growing down every path.
