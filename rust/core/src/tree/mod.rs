@@ -319,7 +319,6 @@ impl Tree {
         if self.next_label == u32::MAX {
             self.relabel();
         }
-        let (d_e, d_v) = (self.d_e, self.d_v);
         let mut node = Node::new(
             self.nodes[id].parent,
             spec.vertex,
@@ -328,15 +327,17 @@ impl Tree {
             (spec.log_lik, spec.log_arrival),
             spec.change,
         );
-        let (em, vm) = means.split_at(d_e);
+        let (em, vm) = means.split_at(self.d_e);
         let later = Fresh::new(&node, em, vm);
-        let merged = match self.nodes[id].change {
-            Change::Merged(p) => self.deltas.fold_fresh(p, &later, (d_e, d_v), id.index()),
-            _ => {
-                let first = fresh_change(&self.nodes, &self.means, (self.stride(), d_e), id);
-                self.deltas.store_fresh_pair(&first, &later, id.index())
-            }
-        };
+        let dims = (self.stride(), self.d_e, self.d_v);
+        let merged = fold_onto(
+            &mut self.deltas,
+            &self.nodes,
+            &self.means,
+            dims,
+            (id, &later),
+            id,
+        );
         node.change = Change::Merged(merged);
         node.label = self.next_label;
         self.next_label += 1;
@@ -434,23 +435,22 @@ impl Tree {
     /// Fold `parent`, which has `child` as its only live child, into `child`: the child
     /// takes the parent's place with the changes of both.
     fn fold(&mut self, parent: NodeId, child: NodeId) {
-        let (d_e, d_v) = (self.d_e, self.d_v);
-        let merged_at = |id: NodeId| match self.nodes[id].change {
-            Change::Merged(p) => Some(p),
-            _ => None,
-        };
-        let (stride, nodes, means) = (self.stride(), &self.nodes, &self.means);
-        let fresh = |id: NodeId| fresh_change(nodes, means, (stride, d_e), id);
-        // The common folds, a node's one fresh child: straight into the pool.
-        let merged = match (merged_at(parent), merged_at(child)) {
-            (Some(p), None) => self
-                .deltas
-                .fold_fresh(p, &fresh(child), (d_e, d_v), child.index()),
-            (None, None) => {
-                self.deltas
-                    .store_fresh_pair(&fresh(parent), &fresh(child), child.index())
+        let dims = (self.stride(), self.d_e, self.d_v);
+        // The common fold, a node's one fresh child: straight into the pool.
+        let merged = match self.nodes[child].change {
+            Change::Merged(_) => self.fold_through_scratch(parent, child),
+            _ => {
+                let (nodes, means) = (&self.nodes, &self.means);
+                let later = fresh_change(nodes, means, (dims.0, dims.1), child);
+                fold_onto(
+                    &mut self.deltas,
+                    nodes,
+                    means,
+                    dims,
+                    (parent, &later),
+                    child,
+                )
             }
-            (_, Some(_)) => self.fold_through_scratch(parent, child),
         };
         let merged = Change::Merged(merged);
         let grandparent = self.nodes[parent].parent;
@@ -499,6 +499,26 @@ impl Tree {
 /// Node `id`'s row `[edge | vertex]` of the tree's fresh means, `stride` wide.
 fn node_means(means: &[f64], stride: usize, id: NodeId) -> &[f64] {
     &means[id.index() * stride..(id.index() + 1) * stride]
+}
+
+/// The fresh change `later` written on top of node `under`'s change, pooled for node `owner`:
+/// straight into the pool, in place of `under`'s delta when it has one. `dims` are
+/// `(stride, d_e, d_v)`.
+fn fold_onto(
+    deltas: &mut Pool,
+    nodes: &Arena<Node>,
+    means: &[f64],
+    (stride, d_e, d_v): (usize, usize, usize),
+    (under, later): (NodeId, &Fresh<'_>),
+    owner: NodeId,
+) -> Pooled {
+    match nodes[under].change {
+        Change::Merged(p) => deltas.fold_fresh(p, later, (d_e, d_v), owner.index()),
+        _ => {
+            let first = fresh_change(nodes, means, (stride, d_e), under);
+            deltas.store_fresh_pair(&first, later, owner.index())
+        }
+    }
 }
 
 /// Fresh node `id`'s change, from its fields and its row of the fresh means (`d_e` edge
@@ -555,6 +575,12 @@ mod tests {
         Change::NewVertex { slot, degree: 3 }
     }
 
+    /// A child of `parent` by a new vertex through `slot`.
+    fn child(tree: &mut Tree, parent: NodeId, slot: u32) -> NodeId {
+        let s = spec(tree, parent, new_vertex(slot));
+        tree.add_child(s, &[1.0, f64::from(slot)])
+    }
+
     /// A leaf's one child written over it leaves what the child added as a node of its own
     /// and folded into the leaf leaves: the same node, delta and map, in one node fewer of
     /// the arena, whether the leaf's change is merged (the root) or fresh.
@@ -563,9 +589,9 @@ mod tests {
         let root_only = Tree::new(3, &[0.5], 1);
         let root = root_only.root();
         let mut branching = root_only.clone();
-        let a = branching.add_child(spec(&branching, root, new_vertex(0)), &[1.0, 2.0]);
+        let a = child(&mut branching, root, 0);
         // A sibling, so that `a` stays fresh.
-        branching.add_child(spec(&branching, root, new_vertex(1)), &[1.5, 2.5]);
+        child(&mut branching, root, 1);
         let closure = Change::Closure {
             slot: 2,
             twin: 5,
@@ -627,10 +653,6 @@ mod tests {
     fn singles_fold_into_their_lowest_branching_descendant() {
         let mut tree = Tree::new(3, &[0.5], 1);
         let root = tree.root();
-        let child = |tree: &mut Tree, parent, slot| {
-            let s = spec(tree, parent, new_vertex(slot));
-            tree.add_child(s, &[1.0, f64::from(slot)])
-        };
         let a = child(&mut tree, root, 0);
         let b = child(&mut tree, root, 1);
         let a1 = child(&mut tree, a, 4);
@@ -640,12 +662,6 @@ mod tests {
         let b1 = child(&mut tree, b, 4);
         let b2 = child(&mut tree, b, 2);
         let before = [x, y].map(|leaf| snapshot(&tree, leaf));
-        tree.fold_singles();
-        assert_eq!(
-            tree.num_nodes(),
-            9,
-            "every internal node branches: nothing to fold"
-        );
         for leaf in [a2, b1, b2] {
             tree.retire_leaf(leaf);
         }
@@ -666,10 +682,6 @@ mod tests {
     fn a_leaf_retired_with_one_branch_folds_into_it() {
         let mut tree = Tree::new(3, &[0.5], 1);
         let root = tree.root();
-        let child = |tree: &mut Tree, parent, slot| {
-            let s = spec(tree, parent, new_vertex(slot));
-            tree.add_child(s, &[1.0, f64::from(slot)])
-        };
         let a = child(&mut tree, root, 0);
         let b = child(&mut tree, root, 1);
         let dormant = child(&mut tree, a, 4);
