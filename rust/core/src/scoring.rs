@@ -308,8 +308,17 @@ impl Normaliser {
         if max == f64::NEG_INFINITY {
             return None;
         }
-        let ln_sum = xs().map(|x| (x - max).exp()).sum::<f64>().ln();
-        Some(Normaliser { max, ln_sum })
+        Some(Normaliser::with_terms(max, xs().map(|x| (x - max).exp())))
+    }
+
+    /// The normaliser of logs whose largest is `max` (finite), from their terms
+    /// `exp(x - max)` in order: the exponentials may be taken elsewhere (on several threads)
+    /// and the sum, added in the same order, stays the same.
+    pub fn with_terms(max: f64, terms: impl Iterator<Item = f64>) -> Normaliser {
+        Normaliser {
+            max,
+            ln_sum: terms.sum::<f64>().ln(),
+        }
     }
 
     /// `log(x_i / sum_j x_j)` of one term given as its log.

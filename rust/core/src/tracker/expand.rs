@@ -40,7 +40,8 @@ pub(super) struct ChildBatch {
     /// Children kept for the posterior test, with their new means (`stride` each).
     pub(super) children: Vec<Child>,
     pub(super) means: Vec<f64>,
-    /// The score of every child that passed tests 1-3, kept or sure to fail test 4.
+    /// The score of every child that passed tests 1-3, kept or sure to fail test 4; after
+    /// [`Tracker::exponentiate`], its term of the normaliser.
     pub(super) scores: Vec<f64>,
     /// Revival candidates among the removed children (with their means); the best
     /// `revival` are enough.
@@ -80,6 +81,13 @@ impl ChildBatch {
         self.means.shrink_to(keep * stride);
         self.scores.shrink_to(keep);
         self.spare.shrink_to(keep);
+    }
+
+    /// Replace every score by its term `exp(score - max)` of the normaliser.
+    fn exponentiate(&mut self, max: f64) {
+        for s in &mut self.scores {
+            *s = (*s - max).exp();
+        }
     }
 
     /// The new means `[edge | vertex]` of `children[i]`.
@@ -790,6 +798,29 @@ impl Tracker {
                 }
             }
         })
+    }
+
+    /// Turn every shard's scores into their terms of the normaliser, `exp(score - max)` with
+    /// `max` the largest score, on the thread pool when the expansion ran there (the terms
+    /// are summed in order afterwards, so the sum does not depend on the thread count).
+    /// Returns `max`, or `None` when every score is `-inf` (or there is none).
+    pub(super) fn exponentiate(&self, shards: &mut [Shard]) -> Option<f64> {
+        let max = shards
+            .iter()
+            .map(|s| s.batch.best)
+            .fold(f64::NEG_INFINITY, f64::max);
+        if max == f64::NEG_INFINITY {
+            return None;
+        }
+        let exponentiate = |s: &mut Shard| s.batch.exponentiate(max);
+        match self.workers.pool.get() {
+            Some(pool) if shards.len() > 1 => {
+                use rayon::prelude::*;
+                pool.install(|| shards.par_iter_mut().for_each(exponentiate));
+            }
+            _ => shards.iter_mut().for_each(exponentiate),
+        }
+        Some(max)
     }
 
     /// Threads a large step's expansion uses.

@@ -520,8 +520,9 @@ impl Tracker {
             )
             .map_err(Failure::Error)
             .and_then(|()| {
+                let max = self.exponentiate(&mut shards);
                 let batches: Vec<&ChildBatch> = shards.iter().map(|s| &s.batch).collect();
-                self.settle(k, &tests, &batches)
+                self.settle(k, &tests, (&batches, max))
             });
         self.workers.shards = shards;
         result

@@ -13,13 +13,15 @@ use crate::tree::NodeId;
 
 /// The normaliser of a pass's scores (MODEL.md 5: log L - N log k, normalised over every
 /// child that passed tests 1-3, including those already known to fail test 4; summed in
-/// leaf order), or why there is none.
-fn normaliser(batches: &[&ChildBatch]) -> Result<Normaliser, &'static str> {
+/// leaf order) from the batches' terms and the largest score ([`Tracker::exponentiate`]),
+/// or why there is none.
+fn normaliser(batches: &[&ChildBatch], max: Option<f64>) -> Result<Normaliser, &'static str> {
     if batches.iter().all(|b| b.scores.is_empty()) {
         return Err("every child failed the degree, gate or planarity test");
     }
-    Normaliser::of(|| batches.iter().flat_map(|b| b.scores.iter().copied()))
-        .ok_or("every hypothesis has zero likelihood")
+    let max = max.ok_or("every hypothesis has zero likelihood")?;
+    let terms = batches.iter().flat_map(|b| b.scores.iter().copied());
+    Ok(Normaliser::with_terms(max, terms))
 }
 
 /// What survives a selection: the kept items in their order, with their log-posteriors
@@ -153,13 +155,14 @@ fn keep_best(posts: &[f64], max: usize) -> Vec<bool> {
 }
 
 impl Tracker {
-    /// The serial half of a pass: normalise the children's scores, select the survivors,
+    /// The serial half of a pass: normalise the children's scores (their terms taken by
+    /// [`Tracker::exponentiate`], the largest `max`), select the survivors,
     /// and write them and the kept dormant branches into the tree.
     pub(super) fn settle(
         &mut self,
         k: usize,
         tests: &Tests,
-        batches: &[&ChildBatch],
+        (batches, max): (&[&ChildBatch], Option<f64>),
     ) -> std::result::Result<Passed, Failure> {
         let mut report = StepReport {
             step: k,
@@ -176,7 +179,7 @@ impl Tracker {
             };
             Failure::Lost(Box::new(Lost { error, report }))
         };
-        let normaliser = match normaliser(batches) {
+        let normaliser = match normaliser(batches, max) {
             Ok(n) => n,
             Err(reason) => return Err(lost(reason, report)),
         };
