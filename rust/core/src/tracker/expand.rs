@@ -48,8 +48,31 @@ pub(super) struct ChildBatch {
     pub(super) spare: Vec<(Child, Vec<f64>)>,
     /// Children made and what each test removed.
     pub(super) report: StepReport,
-    /// The best score so far: the normaliser is at least its exponential.
+    /// The best score so far, and a lower bound of the sum of `exp(score - best)` over the
+    /// scores so far ([`ChildBatch::weigh`]): the normaliser is at least `exp(best) mass`.
     best: f64,
+    mass: f64,
+    /// `ln(mass)` less [`MASS_MARGIN`] (at least 0), as last computed: `mass` has grown
+    /// since, so it is still a lower bound; recomputed once `mass` reaches `refresh`.
+    ln_mass: f64,
+    refresh: f64,
+}
+
+/// What the bound on the normaliser gives up, in nats, for the rounding of its sum and of
+/// the normaliser itself (both off by far less).
+const MASS_MARGIN: f64 = 1e-6;
+
+/// A lower bound of `e^x` for `x <= 0`, within 7 %, 0 below 2^-1022 and for NaN: the bits
+/// of `2^y` (`y = x log2 e`) read off linearly, which is `2^floor(y) (1 + frac(y))`, at
+/// most 1.0615 times `2^y`, scaled down by that. A few instructions instead of `exp`.
+#[inline]
+fn exp_below(x: f64) -> f64 {
+    let y = x * std::f64::consts::LOG2_E;
+    if y.is_nan() || y <= -1022.0 {
+        return 0.0;
+    }
+    let bits = ((y + 1023.0) * (1u64 << 52) as f64) as u64;
+    f64::from_bits(bits) * 0.94
 }
 
 impl ChildBatch {
@@ -61,6 +84,9 @@ impl ChildBatch {
             spare: Vec::new(),
             report: StepReport::default(),
             best: f64::NEG_INFINITY,
+            mass: 0.0,
+            ln_mass: 0.0,
+            refresh: 0.0,
         }
     }
 
@@ -70,7 +96,35 @@ impl ChildBatch {
         self.scores.clear();
         self.spare.clear();
         self.report = StepReport::default();
-        self.best = f64::NEG_INFINITY;
+        (self.best, self.mass, self.ln_mass, self.refresh) = (f64::NEG_INFINITY, 0.0, 0.0, 0.0);
+    }
+
+    /// Count a kept child's `score` into the bound on the normaliser, and return a bound of
+    /// its log-posterior: `score - best - ln(mass)`, at most `score - best`. The normaliser
+    /// sums `exp` of every score of the step, at least those seen here, so it is at least
+    /// `exp(best) mass`, and the child's log-posterior at most the bound: when the bound
+    /// fails the posterior test, the child does.
+    #[inline]
+    fn weigh(&mut self, score: f64) -> f64 {
+        let d = score - self.best;
+        if d > 0.0 {
+            // A new best: the mass so far, scaled to it (down, by at least `e^-d`), and 1.
+            self.mass = self.mass * exp_below(-d) + 1.0;
+            self.best = score;
+            self.refresh_ln_mass();
+            return -self.ln_mass;
+        }
+        self.mass += exp_below(d);
+        if self.mass >= self.refresh {
+            self.refresh_ln_mass();
+        }
+        d - self.ln_mass
+    }
+
+    fn refresh_ln_mass(&mut self) {
+        self.ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
+        // Often enough that the bound stays within ln 1.25 of the mass.
+        self.refresh = self.mass * 1.25;
     }
 
     /// Forget the children, and give back the room beyond `keep` children (of `stride`
@@ -232,8 +286,9 @@ impl Sink<'_, '_> {
 
     /// A child made in full, with the verdict of the degree, gate and planarity tests
     /// (kept, or removed by the gate). A kept child is scored for the normaliser and kept
-    /// unless the posterior test is sure to remove it: the normaliser is at least
-    /// `exp(best)`, so `score - best` bounds its log-posterior. A removed child is counted,
+    /// unless the posterior test is sure to remove it: the normaliser is at least the sum
+    /// of the exponentials of the scores so far, which bounds its log-posterior
+    /// ([`ChildBatch::weigh`]). A removed child is counted,
     /// and kept spare when revival may keep it. Inlined, so that at each call site the
     /// match on a known verdict folds away (the hot path's instructions are ~1% fewer).
     #[inline(always)]
@@ -245,9 +300,8 @@ impl Sink<'_, '_> {
         let b = &mut *self.batch;
         let verdict = match verdict {
             Verdict::Kept => {
-                b.best = b.best.max(score);
                 b.scores.push(score);
-                self.expansion.tests.posterior(score - b.best)
+                self.expansion.tests.posterior(b.weigh(score))
             }
             removed => removed,
         };
@@ -838,5 +892,70 @@ fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
     let c = f64::from(count);
     for ((o, m), x) in out.iter_mut().zip(mu).zip(z) {
         *o = m + (x - m) / c;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scoring::Normaliser;
+
+    #[test]
+    fn exp_below_is_within_seven_percent_below_exp() {
+        for i in 0..20_000 {
+            let x = -(i as f64) * 0.037;
+            let (lower, exact) = (exp_below(x), x.exp());
+            assert!(lower <= exact, "{x}: {lower} > {exact}");
+            assert!(
+                exact < 1e-300 || lower * 1.07 >= exact,
+                "{x}: {lower} vs {exact}"
+            );
+        }
+        assert!(exp_below(0.0) <= 1.0 && exp_below(-1021.0 / std::f64::consts::LOG2_E) > 0.0);
+        assert_eq!(exp_below(f64::NEG_INFINITY), 0.0);
+        assert_eq!(exp_below(f64::NAN), 0.0);
+    }
+
+    /// The bound `weigh` gives a child is never below the log-posterior the child gets once
+    /// every score of the step (this shard's and others') is in the normaliser, whatever the
+    /// order and spread of the scores; and it is often much lower than `score - best`.
+    #[test]
+    fn a_weighed_bound_is_never_below_the_final_log_posterior() {
+        let mut state = 7u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut tighter = 0;
+        for case in 0..300 {
+            let n = 1 + case * 7 % 2000;
+            let spread = [0.5, 5.0, 30.0, 300.0][case % 4];
+            // Scores rising now and then, so that the best changes during the run too.
+            let scores: Vec<f64> = (0..n)
+                .map(|i| -spread * uniform() + (i as f64) * 0.01 * (case % 3) as f64)
+                .collect();
+            let others: Vec<f64> = (0..case % 50).map(|_| -spread * uniform()).collect();
+            let mut batch = ChildBatch::new();
+            let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s)).collect();
+            let all = || scores.iter().chain(&others).copied();
+            let normaliser = Normaliser::of(all).unwrap();
+            let mut best = f64::NEG_INFINITY;
+            for (i, (&s, &bound)) in scores.iter().zip(&bounds).enumerate() {
+                let post = normaliser.log_posterior(s);
+                assert!(
+                    bound >= post,
+                    "case {case}, child {i}: bound {bound} < {post}"
+                );
+                best = best.max(s);
+                assert!(bound <= s - best);
+                tighter += usize::from(bound < s - best - 1.0);
+            }
+        }
+        assert!(
+            tighter > 10_000,
+            "the bound was tighter by a nat {tighter} times"
+        );
     }
 }
