@@ -71,8 +71,9 @@ fn exp_below(x: f64) -> f64 {
     if y.is_nan() || y <= -1022.0 {
         return 0.0;
     }
-    let bits = ((y + 1023.0) * (1u64 << 52) as f64) as u64;
-    f64::from_bits(bits) * 0.94
+    // Below 2^62, so the signed conversion (one instruction) is exact.
+    let bits = ((y + 1023.0) * (1u64 << 52) as f64) as i64;
+    f64::from_bits(bits as u64) * 0.94
 }
 
 impl ChildBatch {
