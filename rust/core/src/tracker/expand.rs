@@ -6,7 +6,7 @@
 //! its own [`ChildBatch`], on the thread pool when the step is large. Nothing a shard
 //! decides depends on how the leaves were split.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, OnceLock};
 use std::time::Duration;
 
@@ -52,10 +52,37 @@ pub(super) struct ChildBatch {
     /// scores so far ([`ChildBatch::weigh`]): the normaliser is at least `exp(best) mass`.
     best: f64,
     mass: f64,
-    /// `ln(mass)` less [`MASS_MARGIN`] (at least 0), as last computed: `mass` has grown
-    /// since, so it is still a lower bound; recomputed once `mass` reaches `refresh`.
-    ln_mass: f64,
+    /// `best + ln(mass)`, the log less [`MASS_MARGIN`] (and at least 0), as last computed:
+    /// `mass` has grown since, so it is still a lower bound of the log-normaliser;
+    /// recomputed once `mass` reaches `refresh`.
+    floor: f64,
     refresh: f64,
+}
+
+/// The largest lower bound of the log-normaliser any shard of a step has found so far
+/// (an `f64` as bits): each shard's bound holds for all, so a shard may use another's.
+/// Which shard raises it when depends on the threads' timing, so it decides only which
+/// children are built, never which survive.
+struct Floor(AtomicU64);
+
+impl Floor {
+    fn new() -> Self {
+        Floor(AtomicU64::new(f64::NEG_INFINITY.to_bits()))
+    }
+
+    #[inline]
+    fn get(&self) -> f64 {
+        f64::from_bits(self.0.load(Ordering::Relaxed))
+    }
+
+    fn raise(&self, to: f64) {
+        if to.is_finite() {
+            let higher = |bits| (to > f64::from_bits(bits)).then_some(to.to_bits());
+            let _ = self
+                .0
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, higher);
+        }
+    }
 }
 
 /// What the bound on the normaliser gives up, in nats, for the rounding of its sum and of
@@ -86,7 +113,7 @@ impl ChildBatch {
             report: StepReport::default(),
             best: f64::NEG_INFINITY,
             mass: 0.0,
-            ln_mass: 0.0,
+            floor: f64::NEG_INFINITY,
             refresh: 0.0,
         }
     }
@@ -97,35 +124,37 @@ impl ChildBatch {
         self.scores.clear();
         self.spare.clear();
         self.report = StepReport::default();
-        (self.best, self.mass, self.ln_mass, self.refresh) = (f64::NEG_INFINITY, 0.0, 0.0, 0.0);
+        (self.best, self.mass) = (f64::NEG_INFINITY, 0.0);
+        (self.floor, self.refresh) = (f64::NEG_INFINITY, 0.0);
     }
 
     /// Count a kept child's `score` into the bound on the normaliser, and return a bound of
-    /// its log-posterior: `score - best - ln(mass)`, at most `score - best`. The normaliser
-    /// sums `exp` of every score of the step, at least those seen here, so it is at least
-    /// `exp(best) mass`, and the child's log-posterior at most the bound: when the bound
-    /// fails the posterior test, the child does.
+    /// its log-posterior: `score` less the larger of this shard's floor and `shared`, at most
+    /// `score - best`. The normaliser sums `exp` of every score of the step, at least those
+    /// seen here, so it is at least `exp(best) mass`, and the child's log-posterior at most
+    /// the bound: when the bound fails the posterior test, the child does.
     #[inline]
-    fn weigh(&mut self, score: f64) -> f64 {
+    fn weigh(&mut self, score: f64, shared: &Floor) -> f64 {
         let d = score - self.best;
         if d > 0.0 {
             // A new best: the mass so far, scaled to it (down, by at least `e^-d`), and 1.
             self.mass = self.mass * exp_below(-d) + 1.0;
             self.best = score;
-            self.refresh_ln_mass();
-            return -self.ln_mass;
+            self.refresh_floor(shared);
+        } else {
+            self.mass += exp_below(d);
+            if self.mass >= self.refresh {
+                self.refresh_floor(shared);
+            }
         }
-        self.mass += exp_below(d);
-        if self.mass >= self.refresh {
-            self.refresh_ln_mass();
-        }
-        d - self.ln_mass
+        score - self.floor.max(shared.get())
     }
 
-    fn refresh_ln_mass(&mut self) {
-        self.ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
+    fn refresh_floor(&mut self, shared: &Floor) {
+        self.floor = self.best + (self.mass.ln() - MASS_MARGIN).max(0.0);
         // Often enough that the bound stays within ln 1.25 of the mass.
         self.refresh = self.mass * 1.25;
+        shared.raise(self.floor);
     }
 
     /// Forget the children, and give back the room beyond `keep` children (of `stride`
@@ -227,6 +256,7 @@ struct Expansion<'a> {
     tests: &'a Tests,
     inputs: &'a Inputs<'a>,
     leaves: &'a [NodeId],
+    floor: Floor,
 }
 
 /// A leaf's departure by an unexplored slot.
@@ -302,7 +332,9 @@ impl Sink<'_, '_> {
         let verdict = match verdict {
             Verdict::Kept => {
                 b.scores.push(score);
-                self.expansion.tests.posterior(b.weigh(score))
+                self.expansion
+                    .tests
+                    .posterior(b.weigh(score, &self.expansion.floor))
             }
             removed => removed,
         };
@@ -780,6 +812,7 @@ impl Tracker {
             tests,
             inputs,
             leaves: &self.leaves,
+            floor: Floor::new(),
         };
         let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
             1
@@ -938,8 +971,13 @@ mod tests {
                 .map(|i| -spread * uniform() + (i as f64) * 0.01 * (case % 3) as f64)
                 .collect();
             let others: Vec<f64> = (0..case % 50).map(|_| -spread * uniform()).collect();
-            let mut batch = ChildBatch::new();
-            let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s)).collect();
+            // Another shard's bound, shared, as the expansion's threads share theirs.
+            let (mut batch, mut other) = (ChildBatch::new(), ChildBatch::new());
+            let shared = Floor::new();
+            for &s in &others[..others.len() / 2] {
+                other.weigh(s, &shared);
+            }
+            let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s, &shared)).collect();
             let all = || scores.iter().chain(&others).copied();
             let normaliser = Normaliser::of(all).unwrap();
             let mut best = f64::NEG_INFINITY;
