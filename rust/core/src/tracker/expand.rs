@@ -48,14 +48,14 @@ pub(super) struct ChildBatch {
     pub(super) spare: Vec<(Child, Vec<f64>)>,
     /// Children made and what each test removed.
     pub(super) report: StepReport,
-    /// The best score so far, and a lower bound of the sum of `exp(score - best)` over the
-    /// scores so far ([`ChildBatch::weigh`]): the normaliser is at least `exp(best) mass`.
+    /// The best score so far, and a lower bound of the sum of `exp(score - best)` over this
+    /// shard's scores so far ([`ChildBatch::weigh`]): the normaliser is at least
+    /// `exp(best) mass`.
     best: f64,
     mass: f64,
-    /// `best + ln(mass)`, the log less [`MASS_MARGIN`] (and at least 0), as last computed:
-    /// `mass` has grown since, so it is still a lower bound of the log-normaliser;
-    /// recomputed once `mass` reaches `refresh`.
-    floor: f64,
+    /// `ln(mass)` less [`MASS_MARGIN`] (and at least 0), as last computed: `mass` has grown
+    /// since, so it is still a lower bound; recomputed once `mass` reaches `refresh`.
+    ln_mass: f64,
     refresh: f64,
 }
 
@@ -98,7 +98,8 @@ fn exp_below(x: f64) -> f64 {
     if y.is_nan() || y <= -1022.0 {
         return 0.0;
     }
-    // Below 2^62, so the signed conversion (one instruction) is exact.
+    // Below 2^62: the signed conversion (one instruction) applies, and it truncates, so
+    // the bits are of a number no larger than `2^floor(y) (1 + frac(y))`.
     let bits = ((y + 1023.0) * (1u64 << 52) as f64) as i64;
     f64::from_bits(bits as u64) * 0.94
 }
@@ -113,7 +114,7 @@ impl ChildBatch {
             report: StepReport::default(),
             best: f64::NEG_INFINITY,
             mass: 0.0,
-            floor: f64::NEG_INFINITY,
+            ln_mass: 0.0,
             refresh: 0.0,
         }
     }
@@ -124,37 +125,47 @@ impl ChildBatch {
         self.scores.clear();
         self.spare.clear();
         self.report = StepReport::default();
-        (self.best, self.mass) = (f64::NEG_INFINITY, 0.0);
-        (self.floor, self.refresh) = (f64::NEG_INFINITY, 0.0);
+        (self.best, self.mass, self.ln_mass, self.refresh) = (f64::NEG_INFINITY, 0.0, 0.0, 0.0);
     }
 
     /// Count a kept child's `score` into the bound on the normaliser, and return a bound of
-    /// its log-posterior: `score` less the larger of this shard's floor and `shared`, at most
-    /// `score - best`. The normaliser sums `exp` of every score of the step, at least those
-    /// seen here, so it is at least `exp(best) mass`, and the child's log-posterior at most
-    /// the bound: when the bound fails the posterior test, the child does.
+    /// its log-posterior, at most `score - best`. The normaliser sums `exp` of every score
+    /// of the step, at least this shard's so far, so it is at least `exp(best) mass`, and
+    /// at least what any other shard found (`shared`); the child's log-posterior is at most
+    /// `score` less either, and when the bound fails the posterior test, the child does.
+    /// Without `shared` (with revival, whose spares are ranked by score, not by posterior,
+    /// so that which children are built must not change) the bound is `score - best`.
     #[inline]
-    fn weigh(&mut self, score: f64, shared: &Floor) -> f64 {
+    fn weigh(&mut self, score: f64, shared: Option<&Floor>) -> f64 {
         let d = score - self.best;
-        if d > 0.0 {
+        let Some(shared) = shared else {
+            self.best = self.best.max(score);
+            return score - self.best;
+        };
+        // Differences of scores, which are exact when near, not of their absolute values.
+        let own = if d > 0.0 {
             // A new best: the mass so far, scaled to it (down, by at least `e^-d`), and 1.
             self.mass = self.mass * exp_below(-d) + 1.0;
             self.best = score;
-            self.refresh_floor(shared);
+            self.refresh_ln_mass(shared);
+            -self.ln_mass
         } else {
             self.mass += exp_below(d);
             if self.mass >= self.refresh {
-                self.refresh_floor(shared);
+                self.refresh_ln_mass(shared);
             }
-        }
-        score - self.floor.max(shared.get())
+            d - self.ln_mass
+        };
+        own.min(score - shared.get())
     }
 
-    fn refresh_floor(&mut self, shared: &Floor) {
-        self.floor = self.best + (self.mass.ln() - MASS_MARGIN).max(0.0);
+    /// Recompute `ln_mass`, and offer `best + ln_mass` to the other shards, rounded down by
+    /// more than the rounding of that sum (half a unit in the last place of `best`).
+    fn refresh_ln_mass(&mut self, shared: &Floor) {
+        self.ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
         // Often enough that the bound stays within ln 1.25 of the mass.
         self.refresh = self.mass * 1.25;
-        shared.raise(self.floor);
+        shared.raise(self.best + self.ln_mass - 2.0 * f64::EPSILON * self.best.abs());
     }
 
     /// Forget the children, and give back the room beyond `keep` children (of `stride`
@@ -256,7 +267,8 @@ struct Expansion<'a> {
     tests: &'a Tests,
     inputs: &'a Inputs<'a>,
     leaves: &'a [NodeId],
-    floor: Floor,
+    /// The shards' shared bound of the normaliser; none with revival ([`ChildBatch::weigh`]).
+    floor: Option<Floor>,
 }
 
 /// A leaf's departure by an unexplored slot.
@@ -332,9 +344,8 @@ impl Sink<'_, '_> {
         let verdict = match verdict {
             Verdict::Kept => {
                 b.scores.push(score);
-                self.expansion
-                    .tests
-                    .posterior(b.weigh(score, &self.expansion.floor))
+                let shared = self.expansion.floor.as_ref();
+                self.expansion.tests.posterior(b.weigh(score, shared))
             }
             removed => removed,
         };
@@ -812,7 +823,7 @@ impl Tracker {
             tests,
             inputs,
             leaves: &self.leaves,
-            floor: Floor::new(),
+            floor: self.options.revival.is_none().then(Floor::new),
         };
         let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
             1
@@ -952,7 +963,8 @@ mod tests {
 
     /// The bound `weigh` gives a child is never below the log-posterior the child gets once
     /// every score of the step (this shard's and others') is in the normaliser, whatever the
-    /// order and spread of the scores; and it is often much lower than `score - best`.
+    /// order, spread and size of the scores; and the mass of the scores below the best
+    /// often makes it lower than `score - best` by 3 nats.
     #[test]
     fn a_weighed_bound_is_never_below_the_final_log_posterior() {
         let mut state = 7u64;
@@ -966,18 +978,25 @@ mod tests {
         for case in 0..300 {
             let n = 1 + case * 7 % 2000;
             let spread = [0.5, 5.0, 30.0, 300.0][case % 4];
+            // Far from 0 the scores' last places are larger than the margin.
+            let offset = [0.0, -1e12][case % 2];
             // Scores rising now and then, so that the best changes during the run too.
             let scores: Vec<f64> = (0..n)
-                .map(|i| -spread * uniform() + (i as f64) * 0.01 * (case % 3) as f64)
+                .map(|i| offset - spread * uniform() + (i as f64) * 0.01 * (case % 3) as f64)
                 .collect();
-            let others: Vec<f64> = (0..case % 50).map(|_| -spread * uniform()).collect();
+            let others: Vec<f64> = (0..case % 50)
+                .map(|_| offset - spread * uniform())
+                .collect();
             // Another shard's bound, shared, as the expansion's threads share theirs.
             let (mut batch, mut other) = (ChildBatch::new(), ChildBatch::new());
             let shared = Floor::new();
             for &s in &others[..others.len() / 2] {
-                other.weigh(s, &shared);
+                other.weigh(s, Some(&shared));
             }
-            let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s, &shared)).collect();
+            let bounds: Vec<f64> = scores
+                .iter()
+                .map(|&s| batch.weigh(s, Some(&shared)))
+                .collect();
             let all = || scores.iter().chain(&others).copied();
             let normaliser = Normaliser::of(all).unwrap();
             let mut best = f64::NEG_INFINITY;
@@ -989,12 +1008,31 @@ mod tests {
                 );
                 best = best.max(s);
                 assert!(bound <= s - best);
-                tighter += usize::from(bound < s - best - 1.0);
+                // Counted where the best rarely changes: there only the mass of the
+                // scores below it tightens the bound.
+                tighter += usize::from(case % 3 == 0 && bound < s - best - 3.0);
             }
         }
         assert!(
-            tighter > 10_000,
-            "the bound was tighter by a nat {tighter} times"
+            tighter > 20_000,
+            "the bound was tighter by 3 nats {tighter} times"
         );
+    }
+
+    /// Far from 0 a score's last place is larger than the margin: the bound allows for the
+    /// rounding of `best + ln(mass)` (a case where it did not, by 4e-5 nats).
+    #[test]
+    fn a_bound_far_from_zero_allows_for_the_rounding() {
+        let scores = [-1e12 - 9.4, -1e12, -1e12 - 20.0];
+        let (mut batch, shared) = (ChildBatch::new(), Floor::new());
+        let bounds: Vec<f64> = scores
+            .iter()
+            .map(|&s| batch.weigh(s, Some(&shared)))
+            .collect();
+        let normaliser = Normaliser::of(|| scores.iter().copied()).unwrap();
+        for (&s, &bound) in scores.iter().zip(&bounds) {
+            let post = normaliser.log_posterior(s);
+            assert!(bound >= post, "{s}: bound {bound} < {post}");
+        }
     }
 }

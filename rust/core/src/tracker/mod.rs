@@ -522,7 +522,7 @@ impl Tracker {
             .and_then(|()| {
                 let max = self.exponentiate(&mut shards);
                 let batches: Vec<&ChildBatch> = shards.iter().map(|s| &s.batch).collect();
-                self.settle(k, &tests, (&batches, max))
+                self.settle(k, &tests, &batches, max)
             });
         self.workers.shards = shards;
         result

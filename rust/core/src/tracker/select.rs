@@ -162,7 +162,8 @@ impl Tracker {
         &mut self,
         k: usize,
         tests: &Tests,
-        (batches, max): (&[&ChildBatch], Option<f64>),
+        batches: &[&ChildBatch],
+        max: Option<f64>,
     ) -> std::result::Result<Passed, Failure> {
         let mut report = StepReport {
             step: k,
