@@ -53,9 +53,11 @@ pub(super) struct ChildBatch {
     /// `exp(best) mass`.
     best: f64,
     mass: f64,
-    /// `ln(mass)` less [`MASS_MARGIN`] (and at least 0), as last computed: `mass` has grown
-    /// since, so it is still a lower bound; recomputed once `mass` reaches `refresh`.
-    ln_mass: f64,
+    /// How far above `best` the log-normaliser is for sure, as last computed: `ln(mass)`
+    /// less [`MASS_MARGIN`], or another shard's bound less `best` when that is higher (and
+    /// at least 0). `mass` and the other shards' bounds have grown since, so it is still a
+    /// lower bound; recomputed once `mass` reaches `refresh`.
+    gap: f64,
     refresh: f64,
 }
 
@@ -114,7 +116,7 @@ impl ChildBatch {
             report: StepReport::default(),
             best: f64::NEG_INFINITY,
             mass: 0.0,
-            ln_mass: 0.0,
+            gap: 0.0,
             refresh: 0.0,
         }
     }
@@ -125,47 +127,50 @@ impl ChildBatch {
         self.scores.clear();
         self.spare.clear();
         self.report = StepReport::default();
-        (self.best, self.mass, self.ln_mass, self.refresh) = (f64::NEG_INFINITY, 0.0, 0.0, 0.0);
+        (self.best, self.mass, self.gap, self.refresh) = (f64::NEG_INFINITY, 0.0, 0.0, 0.0);
     }
 
     /// Count a kept child's `score` into the bound on the normaliser, and return a bound of
-    /// its log-posterior, at most `score - best`. The normaliser sums `exp` of every score
-    /// of the step, at least this shard's so far, so it is at least `exp(best) mass`, and
-    /// at least what any other shard found (`shared`); the child's log-posterior is at most
+    /// its log-posterior, `score - best - gap`. The normaliser sums `exp` of every score of
+    /// the step, at least this shard's so far, so it is at least `exp(best) mass`, and at
+    /// least what any other shard found (`shared`); the child's log-posterior is at most
     /// `score` less either, and when the bound fails the posterior test, the child does.
     /// Without `shared` (with revival, whose spares are ranked by score, not by posterior,
     /// so that which children are built must not change) the bound is `score - best`.
-    #[inline]
+    #[inline(always)]
     fn weigh(&mut self, score: f64, shared: Option<&Floor>) -> f64 {
         let d = score - self.best;
         let Some(shared) = shared else {
             self.best = self.best.max(score);
             return score - self.best;
         };
-        // Differences of scores, which are exact when near, not of their absolute values.
-        let own = if d > 0.0 {
+        if d > 0.0 {
             // A new best: the mass so far, scaled to it (down, by at least `e^-d`), and 1.
             self.mass = self.mass * exp_below(-d) + 1.0;
             self.best = score;
-            self.refresh_ln_mass(shared);
-            -self.ln_mass
-        } else {
-            self.mass += exp_below(d);
-            if self.mass >= self.refresh {
-                self.refresh_ln_mass(shared);
-            }
-            d - self.ln_mass
-        };
-        own.min(score - shared.get())
+            self.refresh_gap(shared);
+            return -self.gap;
+        }
+        self.mass += exp_below(d);
+        if self.mass >= self.refresh {
+            self.refresh_gap(shared);
+        }
+        d - self.gap
     }
 
-    /// Recompute `ln_mass`, and offer `best + ln_mass` to the other shards, rounded down by
-    /// more than the rounding of that sum (half a unit in the last place of `best`).
-    fn refresh_ln_mass(&mut self, shared: &Floor) {
-        self.ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
+    /// Recompute `gap`: offer `best + ln(mass)` to the other shards, rounded down by more
+    /// than the rounding of that sum (half a unit in the last place of `best`), and take
+    /// theirs if higher. Differences of scores, which are exact when near, not absolute
+    /// values, reach the bound. Rare (at a new best, and each time the mass grows by a
+    /// quarter), so kept out of line, where it leaves the hot path small.
+    #[cold]
+    #[inline(never)]
+    fn refresh_gap(&mut self, shared: &Floor) {
+        let ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
         // Often enough that the bound stays within ln 1.25 of the mass.
         self.refresh = self.mass * 1.25;
-        shared.raise(self.best + self.ln_mass - 2.0 * f64::EPSILON * self.best.abs());
+        shared.raise(self.best + ln_mass - 2.0 * f64::EPSILON * self.best.abs());
+        self.gap = ln_mass.max(shared.get() - self.best);
     }
 
     /// Forget the children, and give back the room beyond `keep` children (of `stride`
