@@ -64,24 +64,31 @@ pub(super) struct ChildBatch {
 /// The largest lower bound of the log-normaliser any shard of a step has found so far
 /// (an `f64` as bits): each shard's bound holds for all, so a shard may use another's.
 /// Which shard raises it when depends on the threads' timing, so it decides only which
-/// children are built, never which survive.
-struct Floor(AtomicU64);
+/// children are built, never which survive. Off with revival, whose spares are ranked by
+/// score, not by posterior, so that which children are built must not change: then every
+/// bound is `score - best`, as the best alone gives.
+struct Floor {
+    bits: AtomicU64,
+    on: bool,
+}
 
 impl Floor {
-    fn new() -> Self {
-        Floor(AtomicU64::new(f64::NEG_INFINITY.to_bits()))
+    fn new(on: bool) -> Self {
+        Floor {
+            bits: AtomicU64::new(f64::NEG_INFINITY.to_bits()),
+            on,
+        }
     }
 
-    #[inline]
     fn get(&self) -> f64 {
-        f64::from_bits(self.0.load(Ordering::Relaxed))
+        f64::from_bits(self.bits.load(Ordering::Relaxed))
     }
 
     fn raise(&self, to: f64) {
         if to.is_finite() {
             let higher = |bits| (to > f64::from_bits(bits)).then_some(to.to_bits());
             let _ = self
-                .0
+                .bits
                 .fetch_update(Ordering::Relaxed, Ordering::Relaxed, higher);
         }
     }
@@ -135,15 +142,9 @@ impl ChildBatch {
     /// the step, at least this shard's so far, so it is at least `exp(best) mass`, and at
     /// least what any other shard found (`shared`); the child's log-posterior is at most
     /// `score` less either, and when the bound fails the posterior test, the child does.
-    /// Without `shared` (with revival, whose spares are ranked by score, not by posterior,
-    /// so that which children are built must not change) the bound is `score - best`.
     #[inline(always)]
-    fn weigh(&mut self, score: f64, shared: Option<&Floor>) -> f64 {
+    fn weigh(&mut self, score: f64, shared: &Floor) -> f64 {
         let d = score - self.best;
-        let Some(shared) = shared else {
-            self.best = self.best.max(score);
-            return score - self.best;
-        };
         if d > 0.0 {
             // A new best: the mass so far, scaled to it (down, by at least `e^-d`), and 1.
             self.mass = self.mass * exp_below(-d) + 1.0;
@@ -166,6 +167,10 @@ impl ChildBatch {
     #[cold]
     #[inline(never)]
     fn refresh_gap(&mut self, shared: &Floor) {
+        if !shared.on {
+            (self.gap, self.refresh) = (0.0, f64::INFINITY);
+            return;
+        }
         let ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
         // Often enough that the bound stays within ln 1.25 of the mass.
         self.refresh = self.mass * 1.25;
@@ -272,8 +277,8 @@ struct Expansion<'a> {
     tests: &'a Tests,
     inputs: &'a Inputs<'a>,
     leaves: &'a [NodeId],
-    /// The shards' shared bound of the normaliser; none with revival ([`ChildBatch::weigh`]).
-    floor: Option<Floor>,
+    /// The shards' shared bound of the normaliser ([`ChildBatch::weigh`]).
+    floor: Floor,
 }
 
 /// A leaf's departure by an unexplored slot.
@@ -349,8 +354,8 @@ impl Sink<'_, '_> {
         let verdict = match verdict {
             Verdict::Kept => {
                 b.scores.push(score);
-                let shared = self.expansion.floor.as_ref();
-                self.expansion.tests.posterior(b.weigh(score, shared))
+                let bound = b.weigh(score, &self.expansion.floor);
+                self.expansion.tests.posterior(bound)
             }
             removed => removed,
         };
@@ -828,7 +833,7 @@ impl Tracker {
             tests,
             inputs,
             leaves: &self.leaves,
-            floor: self.options.revival.is_none().then(Floor::new),
+            floor: Floor::new(self.options.revival.is_none()),
         };
         let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
             1
@@ -994,14 +999,11 @@ mod tests {
                 .collect();
             // Another shard's bound, shared, as the expansion's threads share theirs.
             let (mut batch, mut other) = (ChildBatch::new(), ChildBatch::new());
-            let shared = Floor::new();
+            let shared = Floor::new(true);
             for &s in &others[..others.len() / 2] {
-                other.weigh(s, Some(&shared));
+                other.weigh(s, &shared);
             }
-            let bounds: Vec<f64> = scores
-                .iter()
-                .map(|&s| batch.weigh(s, Some(&shared)))
-                .collect();
+            let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s, &shared)).collect();
             let all = || scores.iter().chain(&others).copied();
             let normaliser = Normaliser::of(all).unwrap();
             let mut best = f64::NEG_INFINITY;
@@ -1024,16 +1026,27 @@ mod tests {
         );
     }
 
+    /// With the floor off (revival) the bound is the best's alone, `score - best`, as the
+    /// children revival keeps spare depend on it.
+    #[test]
+    fn an_off_floor_bounds_by_the_best_alone() {
+        let (mut batch, shared) = (ChildBatch::new(), Floor::new(false));
+        let mut best = f64::NEG_INFINITY;
+        for i in 0..5000 {
+            let s = -((i * 7919 % 1000) as f64) * 0.01 + (i as f64) * 1e-3;
+            let bound = batch.weigh(s, &shared);
+            best = best.max(s);
+            assert_eq!(bound, s - best, "child {i}");
+        }
+    }
+
     /// Far from 0 a score's last place is larger than the margin: the bound allows for the
     /// rounding of `best + ln(mass)` (a case where it did not, by 4e-5 nats).
     #[test]
     fn a_bound_far_from_zero_allows_for_the_rounding() {
         let scores = [-1e12 - 9.4, -1e12, -1e12 - 20.0];
-        let (mut batch, shared) = (ChildBatch::new(), Floor::new());
-        let bounds: Vec<f64> = scores
-            .iter()
-            .map(|&s| batch.weigh(s, Some(&shared)))
-            .collect();
+        let (mut batch, shared) = (ChildBatch::new(), Floor::new(true));
+        let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s, &shared)).collect();
         let normaliser = Normaliser::of(|| scores.iter().copied()).unwrap();
         for (&s, &bound) in scores.iter().zip(&bounds) {
             let post = normaliser.log_posterior(s);
