@@ -43,9 +43,10 @@ pub(super) struct ChildBatch {
     /// The score of every child that passed tests 1-3, kept or sure to fail test 4; after
     /// [`Tracker::exponentiate`], its term of the normaliser.
     pub(super) scores: Vec<f64>,
-    /// Revival candidates among the removed children (with their means); the best
-    /// `revival` are enough.
+    /// Revival candidates among the removed children (with their means), cut now and then
+    /// to those the dormant set could keep ([`cut_spares`]); cut next at `spare_cut` of them.
     pub(super) spare: Vec<(Child, Vec<f64>)>,
+    spare_cut: usize,
     /// Children made and what each test removed.
     pub(super) report: StepReport,
     /// The best score so far, and a lower bound of the sum of `exp(score - best)` over this
@@ -64,31 +65,23 @@ pub(super) struct ChildBatch {
 /// The largest lower bound of the log-normaliser any shard of a step has found so far
 /// (an `f64` as bits): each shard's bound holds for all, so a shard may use another's.
 /// Which shard raises it when depends on the threads' timing, so it decides only which
-/// children are built, never which survive. Off with revival, whose spares are ranked by
-/// score, not by posterior, so that which children are built must not change: then every
-/// bound is `score - best`, as the best alone gives.
-struct Floor {
-    bits: AtomicU64,
-    on: bool,
-}
+/// children are built, never which survive (nor which revival keeps: [`cut_spares`]).
+struct Floor(AtomicU64);
 
 impl Floor {
-    fn new(on: bool) -> Self {
-        Floor {
-            bits: AtomicU64::new(f64::NEG_INFINITY.to_bits()),
-            on,
-        }
+    fn new() -> Self {
+        Floor(AtomicU64::new(f64::NEG_INFINITY.to_bits()))
     }
 
     fn get(&self) -> f64 {
-        f64::from_bits(self.bits.load(Ordering::Relaxed))
+        f64::from_bits(self.0.load(Ordering::Relaxed))
     }
 
     fn raise(&self, to: f64) {
         if to.is_finite() {
             let higher = |bits| (to > f64::from_bits(bits)).then_some(to.to_bits());
             let _ = self
-                .bits
+                .0
                 .fetch_update(Ordering::Relaxed, Ordering::Relaxed, higher);
         }
     }
@@ -120,6 +113,7 @@ impl ChildBatch {
             means: Vec::new(),
             scores: Vec::new(),
             spare: Vec::new(),
+            spare_cut: 0,
             report: StepReport::default(),
             best: f64::NEG_INFINITY,
             mass: 0.0,
@@ -133,6 +127,7 @@ impl ChildBatch {
         self.means.clear();
         self.scores.clear();
         self.spare.clear();
+        self.spare_cut = 0;
         self.report = StepReport::default();
         (self.best, self.mass, self.gap, self.refresh) = (f64::NEG_INFINITY, 0.0, 0.0, 0.0);
     }
@@ -167,10 +162,6 @@ impl ChildBatch {
     #[cold]
     #[inline(never)]
     fn refresh_gap(&mut self, shared: &Floor) {
-        if !shared.on {
-            (self.gap, self.refresh) = (0.0, f64::INFINITY);
-            return;
-        }
         let ln_mass = (self.mass.ln() - MASS_MARGIN).max(0.0);
         // Often enough that the bound stays within ln 1.25 of the mass.
         self.refresh = self.mass * 1.25;
@@ -381,19 +372,36 @@ impl Sink<'_, '_> {
         let Some(budget) = self.expansion.options.revival else {
             return;
         };
-        let spare = &mut self.batch.spare;
-        spare.push((child, [em, vm].concat()));
-        if spare.len() >= budget.saturating_mul(2) {
-            // The best `budget` of a shard hold every one of it the dormant set could keep.
-            spare.sort_by(|a, b| {
-                dormant_rank(b.0.score)
-                    .total_cmp(&dormant_rank(a.0.score))
-                    .then(a.0.pos.cmp(&b.0.pos))
-            });
-            spare.truncate(budget);
-            spare.sort_by_key(|(c, _)| c.pos);
+        let b = &mut *self.batch;
+        b.spare.push((child, [em, vm].concat()));
+        // Cut when the list has doubled since the last cut, so that cutting costs
+        // `n log n` in all even when ties keep many.
+        if b.spare.len() >= budget.saturating_mul(2).max(b.spare_cut) {
+            cut_spares(&mut b.spare, budget);
+            b.spare_cut = b.spare.len().saturating_mul(2);
         }
     }
+}
+
+/// Cut a shard's spares (in position order) to those the dormant set could keep: the best
+/// `budget` by the rank of their score, and every one within two ranks below the last of
+/// those. The dormant set ranks by the log-posterior instead (`admit`), on a 2^-30 grid the
+/// normaliser shifts: scores in neighbouring ranks can share a rank there and be ordered by
+/// position, but a spare three ranks below `budget` others is below each of them there too.
+fn cut_spares(spare: &mut Vec<(Child, Vec<f64>)>, budget: usize) {
+    spare.sort_by(|a, b| {
+        dormant_rank(b.0.score)
+            .total_cmp(&dormant_rank(a.0.score))
+            .then(a.0.pos.cmp(&b.0.pos))
+    });
+    if budget == 0 {
+        spare.clear();
+    } else if spare.len() > budget {
+        let last = dormant_rank(spare[budget - 1].0.score);
+        let keep = spare.partition_point(|(c, _)| dormant_rank(c.score) >= last - 2.0);
+        spare.truncate(keep);
+    }
+    spare.sort_by_key(|(c, _)| c.pos);
 }
 
 impl Expansion<'_> {
@@ -833,7 +841,7 @@ impl Tracker {
             tests,
             inputs,
             leaves: &self.leaves,
-            floor: Floor::new(self.options.revival.is_none()),
+            floor: Floor::new(),
         };
         let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
             1
@@ -999,7 +1007,7 @@ mod tests {
                 .collect();
             // Another shard's bound, shared, as the expansion's threads share theirs.
             let (mut batch, mut other) = (ChildBatch::new(), ChildBatch::new());
-            let shared = Floor::new(true);
+            let shared = Floor::new();
             for &s in &others[..others.len() / 2] {
                 other.weigh(s, &shared);
             }
@@ -1026,17 +1034,61 @@ mod tests {
         );
     }
 
-    /// With the floor off (revival) the bound is the best's alone, `score - best`, as the
-    /// children revival keeps spare depend on it.
+    /// Whatever the normaliser, the spares a shard keeps hold every one of them the dormant
+    /// set would keep of all its removed children: the best `budget` by the rank of the
+    /// log-posterior, ties by position, even when scores in neighbouring ranks of the
+    /// score share a rank of the log-posterior.
     #[test]
-    fn an_off_floor_bounds_by_the_best_alone() {
-        let (mut batch, shared) = (ChildBatch::new(), Floor::new(false));
-        let mut best = f64::NEG_INFINITY;
-        for i in 0..5000 {
-            let s = -((i * 7919 % 1000) as f64) * 0.01 + (i as f64) * 1e-3;
-            let bound = batch.weigh(s, &shared);
-            best = best.max(s);
-            assert_eq!(bound, s - best, "child {i}");
+    fn cut_spares_keep_every_spare_the_dormant_set_could_keep() {
+        let mut state = 11u64;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let unit = (-30f64).exp2();
+        let child = |score: f64, pos: u64| Child {
+            spec: ChildSpec {
+                parent: NodeId::new(0),
+                vertex: 0,
+                arrival: 0,
+                extent: Extent {
+                    vertices: 1,
+                    edges: 0,
+                    slots: 1,
+                },
+                log_lik: score,
+                log_arrival: 0.0,
+                change: Change::NewVertex { slot: 0, degree: 1 },
+            },
+            score,
+            pos,
+        };
+        for case in 0..400 {
+            let budget = case % 9;
+            // Scores a few ranks apart, near the edges of their ranks.
+            let scores: Vec<f64> = (0..60)
+                .map(|_| -3.0 + ((uniform() * 6.0).floor() + (uniform() - 0.5) * 0.2) * unit)
+                .collect();
+            let (mut spare, mut cut_at) = (Vec::new(), 0);
+            for (pos, &s) in scores.iter().enumerate() {
+                spare.push((child(s, pos as u64), Vec::new()));
+                if spare.len() >= (2 * budget).max(cut_at) {
+                    cut_spares(&mut spare, budget);
+                    cut_at = 2 * spare.len();
+                }
+            }
+            let kept: Vec<u64> = spare.iter().map(|(c, _)| c.pos).collect();
+            for _ in 0..20 {
+                let (max, ln_sum) = (-uniform(), 10.0 * uniform());
+                let mut order: Vec<usize> = (0..scores.len()).collect();
+                let rank = |i: usize| dormant_rank((scores[i] - max) - ln_sum);
+                order.sort_by(|&a, &b| rank(b).total_cmp(&rank(a)));
+                for &i in &order[..budget] {
+                    assert!(kept.contains(&(i as u64)), "case {case}: spare {i} cut");
+                }
+            }
         }
     }
 
@@ -1045,7 +1097,7 @@ mod tests {
     #[test]
     fn a_bound_far_from_zero_allows_for_the_rounding() {
         let scores = [-1e12 - 9.4, -1e12, -1e12 - 20.0];
-        let (mut batch, shared) = (ChildBatch::new(), Floor::new(true));
+        let (mut batch, shared) = (ChildBatch::new(), Floor::new());
         let bounds: Vec<f64> = scores.iter().map(|&s| batch.weigh(s, &shared)).collect();
         let normaliser = Normaliser::of(|| scores.iter().copied()).unwrap();
         for (&s, &bound) in scores.iter().zip(&bounds) {
