@@ -388,6 +388,8 @@ impl Sink<'_, '_> {
 /// those. The dormant set ranks by the log-posterior instead (`admit`), on a 2^-30 grid the
 /// normaliser shifts: scores in neighbouring ranks can share a rank there and be ordered by
 /// position, but a spare three ranks below `budget` others is below each of them there too.
+/// That holds while the rounding of `(score - max) - ln_sum` stays far below a rank, for
+/// log-posteriors and score differences under 2^22 (4e6 nats, beyond any walk's).
 fn cut_spares(spare: &mut Vec<(Child, Vec<f64>)>, budget: usize) {
     spare.sort_by(|a, b| {
         dormant_rank(b.0.score)
@@ -397,8 +399,10 @@ fn cut_spares(spare: &mut Vec<(Child, Vec<f64>)>, budget: usize) {
     if budget == 0 {
         spare.clear();
     } else if spare.len() > budget {
-        let last = dormant_rank(spare[budget - 1].0.score);
-        let keep = spare.partition_point(|(c, _)| dormant_rank(c.score) >= last - 2.0);
+        // In the sort's own order, so that a NaN cannot empty the list.
+        let least = dormant_rank(spare[budget - 1].0.score) - 2.0;
+        let near = |(c, _): &(Child, Vec<f64>)| dormant_rank(c.score).total_cmp(&least).is_ge();
+        let keep = budget + spare[budget..].partition_point(near);
         spare.truncate(keep);
     }
     spare.sort_by_key(|(c, _)| c.pos);
@@ -1067,9 +1071,14 @@ mod tests {
         };
         for case in 0..400 {
             let budget = case % 9;
-            // Scores a few ranks apart, near the edges of their ranks.
+            // Scores a few ranks apart, near the edges of their ranks; now and then some
+            // of zero likelihood, and (as a bound that is NaN can be) some NaN.
             let scores: Vec<f64> = (0..60)
-                .map(|_| -3.0 + ((uniform() * 6.0).floor() + (uniform() - 0.5) * 0.2) * unit)
+                .map(|i| match (case % 5, i % 7) {
+                    (0, 0) => f64::NEG_INFINITY,
+                    (1, 0) => f64::NAN,
+                    _ => -3.0 + ((uniform() * 6.0).floor() + (uniform() - 0.5) * 0.2) * unit,
+                })
                 .collect();
             let (mut spare, mut cut_at) = (Vec::new(), 0);
             for (pos, &s) in scores.iter().enumerate() {
