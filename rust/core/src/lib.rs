@@ -14,6 +14,8 @@ pub mod noise;
 mod options;
 pub mod planarity;
 mod scoring;
+#[cfg(test)]
+mod test_rng;
 pub mod tracker;
 mod tree;
 

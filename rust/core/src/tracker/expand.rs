@@ -966,6 +966,7 @@ fn updated_mean(out: &mut [f64], mu: &[f64], z: &[f64], count: u32) {
 mod tests {
     use super::*;
     use crate::scoring::Normaliser;
+    use crate::test_rng::Lcg;
 
     #[test]
     fn exp_below_is_within_seven_percent_below_exp() {
@@ -989,13 +990,8 @@ mod tests {
     /// often makes it lower than `score - best` by 3 nats.
     #[test]
     fn a_weighed_bound_is_never_below_the_final_log_posterior() {
-        let mut state = 7u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = Lcg::new(7);
+        let mut uniform = || rng.uniform();
         let mut tighter = 0;
         for case in 0..300 {
             let n = 1 + case * 7 % 2000;
@@ -1044,13 +1040,8 @@ mod tests {
     /// score share a rank of the log-posterior.
     #[test]
     fn cut_spares_keep_every_spare_the_dormant_set_could_keep() {
-        let mut state = 11u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = Lcg::new(11);
+        let mut uniform = || rng.uniform();
         let unit = (-30f64).exp2();
         let child = |score: f64, pos: u64| Child {
             spec: ChildSpec {

@@ -341,13 +341,8 @@ mod tests {
     /// length: what the limit and `hypotheses(top)` returned before they selected.
     #[test]
     fn the_top_ranks_are_the_full_sorts_prefix() {
-        let mut state = 12345u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 33) as usize
-        };
+        let mut rng = crate::test_rng::Lcg::new(12345);
+        let mut next = || (rng.next_u64() >> 33) as usize;
         let values = [f64::NEG_INFINITY, -3.0, -1.0, -1.0, 0.0];
         for n in [0, 1, 2, 7, 100, 1000] {
             let posts: Vec<f64> = (0..n).map(|_| values[next() % values.len()]).collect();
