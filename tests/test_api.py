@@ -1189,6 +1189,12 @@ def test_posteriors_sorted_normalised_and_consistent(walked):
     assert max(consts) - min(consts) < 1e-9
 
 
+def test_log_posteriors_are_the_hypotheses_in_their_order(walked):
+    lp = walked.log_posteriors()
+    assert lp.dtype == np.float64 and lp.shape == (len(walked),)
+    assert [x.hex() for x in lp.tolist()] == [h.log_posterior.hex() for h in walked.hypotheses()]
+
+
 def test_hypothesis_fields_are_consistent(walked):
     for h in walked.hypotheses():
         n, m = h.num_vertices, h.num_edges

@@ -81,6 +81,46 @@ def test_truth_score_is_the_engines_score_of_the_truth(
     ), (log_lik, log_prior, [(h.log_likelihood, h.log_prior) for h in leaves])
 
 
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    num_vertices=st.integers(2, 5),
+    extra_edges=st.integers(0, 3),
+    steps=st.integers(1, 8),
+    prior=st.sampled_from(["bic", "none"]),
+)
+def test_leaves_scoring_above_the_truth_give_its_rank(
+    seed, num_vertices, extra_edges, steps, prior
+):
+    # studies/rank_bound.py: the leaves' log-posteriors, shifted back to scores by the best
+    # leaf's, counted above truth_score, give the truth's rank among the leaves (ties in
+    # tree order between the counts strictly above and at least as high).
+    rng = np.random.default_rng(seed)
+    world = random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges,
+        allow_self_loops=False,
+        edge_values=[np.array([1.0])],
+        vertex_values=[np.array([v]) for v in (1.0, 1.5)],
+    )
+    walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
+    options = dict(gate=None, posterior_threshold=0.0, planarity=False, prior=prior)
+    noise = dict(edge_noise=0.04, vertex_noise=0.04)
+    slam = topo_slam.TopoSlam(
+        walk.initial_degree, walk.initial_vertex_measurement, **noise, **options
+    )
+    slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+    hs = slam.hypotheses()
+    key = true_hypothesis(world, walk).key()
+    rank = next(i for i, h in enumerate(hs, start=1) if h.key() == key)
+    best = slam.best()
+    scores = slam.log_posteriors() + (best.log_likelihood + best.log_prior - best.log_posterior)
+    truth = sum(truth_score(world, walk, options, **noise))
+    above = int(np.count_nonzero(scores > truth + 1e-9))
+    at_least = int(np.count_nonzero(scores >= truth - 1e-9))
+    assert above + 1 <= rank <= at_least
+
+
 def test_truth_score_refuses_steps_beyond_the_walk():
     rng = np.random.default_rng(0)
     world = random_world(rng, 3, 3, allow_self_loops=False)

@@ -285,6 +285,12 @@ class TopoSlam:
         Ties are in tree order, the order Algorithm 1 creates them: earlier parents first,
         a new vertex before loop closures, closures by vertex then slot.
         """
+    def log_posteriors(self) -> NDArray[np.float64]:
+        """The leaves' log-posteriors, most probable first.
+
+        They are those of ``hypotheses()``, in its order, without building the leaves' maps,
+        so they are cheap for every leaf of a large tree.
+        """
     def best(self) -> Hypothesis:
         """The most probable leaf."""
     def __len__(self) -> int:

@@ -311,6 +311,16 @@ impl TopoSlam {
         Ok(self.leaves(py, top))
     }
 
+    /// The leaves' log-posteriors, most probable first.
+    ///
+    /// They are those of ``hypotheses()``, in its order, without building the leaves' maps,
+    /// so they are cheap for every leaf of a large tree.
+    fn log_posteriors<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let tracker = &self.tracker;
+        let lp = py.detach(|| tracker.log_posteriors());
+        PyArray1::from_vec(py, lp)
+    }
+
     /// The most probable leaf.
     fn best(&self, py: Python<'_>) -> Hypothesis {
         self.leaves(py, Some(1))

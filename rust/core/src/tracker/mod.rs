@@ -533,6 +533,15 @@ impl Tracker {
         select::ranked(&self.log_post)
     }
 
+    /// The leaves' log-posteriors, most probable first (the order of
+    /// [`Tracker::hypotheses`]), without materialising their maps.
+    pub fn log_posteriors(&self) -> Vec<f64> {
+        self.ranking()
+            .into_iter()
+            .map(|i| self.log_post[i])
+            .collect()
+    }
+
     /// The `top` most probable leaves (all when `None`) with their maps, most probable first.
     pub fn hypotheses(&self, top: Option<usize>) -> Vec<Hypothesis> {
         let order = select::ranked_top(&self.log_post, top.unwrap_or(self.log_post.len()));
