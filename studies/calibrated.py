@@ -20,6 +20,7 @@ end, how often it survived, and how each failed run failed:
     python studies/calibrated.py --cases p28 --configs paper recommended --seeds 10
     python studies/calibrated.py --csv runs.csv          # also every run's row
     python studies/calibrated.py --cases p56 --configs recommended --first-seed 40  # held out
+    python studies/calibrated.py --cases p56 --configs recommended --only 4 7   # two seeds
 """
 
 from __future__ import annotations
@@ -114,13 +115,22 @@ CONFIGS: dict[str, dict] = {
     "recommended": dict(presets["recommended"]),
     # The face test with the shortest face of the run's own world (docs/model.md 8.14).
     "recommended, world min_face": {**presets["recommended"], "world faces": True},
+    # The same with ten times the leaves (studies/rank_bound.py: the failures above need
+    # more). The truth is looked for at the end only: finding it among 10^6 leaves at every
+    # step would build most of their maps.
+    "recommended, world min_face, limit=10^6": {
+        **presets["recommended"],
+        "max_hypotheses": 1_000_000,
+        "world faces": True,
+        "track truth": False,
+    },
 }
 
 
-def run_one(job: tuple[Case, str, int]) -> dict:
-    case, config, seed = job
-    placed = evidence_world(seed, case.sites, (4.0, 3.0), 1.0, 2)
-    world = placed.world
+def setup(case: Case, config: str, seed: int):
+    """``(world, walk, noise, options, track_truth)`` of one run: the configuration's
+    markers ("world priors", "world faces", "track truth") turned into options."""
+    world = evidence_world(seed, case.sites, (4.0, 3.0), 1.0, 2).world
     walk = evidence_walk(world, seed, case.steps)
     var = SD**2
     noise = {"edge_noise": var, "vertex_noise": np.full(world.vertex_dim, var)}
@@ -129,10 +139,17 @@ def run_one(job: tuple[Case, str, int]) -> dict:
         options.update(fit_priors(world, **noise))
     if options.pop("world faces", False):
         options["min_face"] = min(world.face_lengths())
+    track_truth = "until_lost" if options.pop("track truth", True) else False
     options.setdefault("max_hypotheses", LIMIT)
+    return world, walk, noise, options, track_truth
+
+
+def run_one(job: tuple[Case, str, int]) -> dict:
+    case, config, seed = job
+    world, walk, noise, options, track_truth = setup(case, config, seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        record, slam = run_tracker(world, walk, **noise, options=options, track_truth="until_lost")
+        record, slam = run_tracker(world, walk, **noise, options=options, track_truth=track_truth)
     s = record.summary()
     row = {"case": case.name, "config": config, "seed": seed, "places": world.num_vertices}
     row.update(
@@ -184,14 +201,21 @@ def main() -> None:
     p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     p.add_argument("--seeds", type=int, help="seeds per case (default: the case's)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
+    p.add_argument("--only", type=int, nargs="+", help="only these seeds (of every case)")
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--csv", help="also write every run's row here")
     args = p.parse_args()
+
+    def seeds(case: Case) -> list[int]:
+        if args.only:
+            return args.only
+        return list(range(args.first_seed, args.first_seed + (args.seeds or case.seeds)))
+
     jobs = [
         (CASES[c], config, seed)
         for c in args.cases
         for config in args.configs
-        for seed in range(args.first_seed, args.first_seed + (args.seeds or CASES[c].seeds))
+        for seed in seeds(CASES[c])
     ]
     run_study(run_one, jobs, workers=args.workers, csv_path=args.csv, table=table)
 

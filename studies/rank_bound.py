@@ -1,20 +1,20 @@
 """How far the truth falls below the most probable maps: a lower bound on its rank under
 the model, at every step (issue 12).
 
-Every leaf of a tracker scores what the model gives its map and state (``log_likelihood +
-log_prior``), however the search came by it, and ``truth_score`` gives the truth's score
-whether or not the tracker holds it. So at each step, one more than the number of leaves
-scoring above the truth is a lower bound on the truth's rank among *all* the maps the model
-allows. A tracker with a bound well above 10^5 leaves finds many such leaves: a step where
-the lower bound passes 10^5 is one where even a search that kept exactly the 10^5 most
-probable maps of all, at that step, would drop the truth.
+Without slips, every leaf of a tracker scores what the model gives its map and state
+(``log_likelihood + log_prior``), however the search came by it, and ``truth_score``
+gives the truth's score whether or not the tracker holds it. So at each step, one more
+than the number of leaves scoring above the truth (``leaves_above``) is a lower bound on
+the truth's rank among *all* the maps the model allows. A tracker with a bound well above
+10^5 leaves finds many such leaves: at a step where the lower bound passes 10^5, a set of
+the 10^5 most probable maps of all does not hold the truth.
 
 Per seed it runs the configuration twice: with its own bound (the outcome, as in
 ``calibrated.py``) and with ``--limit`` leaves, recording the bound at every step of the
 second run until it passes ``--above`` (the run stops there unless ``--full``).
 
     python studies/rank_bound.py                       # p56, recommended + world min_face
-    python studies/rank_bound.py --seeds 4 --limit 200000 --workers 2
+    python studies/rank_bound.py --seeds 4 --limit 150000 --workers 2
 """
 
 from __future__ import annotations
@@ -25,47 +25,35 @@ import sys
 import time
 import warnings
 
-import numpy as np
 from _runs import run_study
-from calibrated import CASES, CONFIGS, SD, run_one
+from calibrated import CASES, CONFIGS, run_one, setup
 
 import topo_slam
-from topo_slam.experiments import evidence_walk, evidence_world
-from topo_slam.experiments.truth_score import truth_score
-from topo_slam.priors import fit_priors
-
-# Scores of the engine and of truth_score are sums in different orders; a leaf counts as
-# above the truth only by more than this.
-MARGIN = 1e-6
+from topo_slam.experiments.truth_score import leaves_above, truth_score
 
 
 def rank_bound(case, config: str, seed: int, limit: int, above: int, full: bool) -> dict:
-    """The largest lower bound of the truth's rank over the run (and its step), and the
-    first step it passes ``above``."""
-    world = evidence_world(seed, case.sites, (4.0, 3.0), 1.0, 2).world
-    walk = evidence_walk(world, seed, case.steps)
-    noise = {"edge_noise": SD**2, "vertex_noise": np.full(world.vertex_dim, SD**2)}
-    options = dict(CONFIGS[config])
-    if options.pop("world priors", False):
-        options.update(fit_priors(world, **noise))
-    if options.pop("world faces", False):
-        options["min_face"] = min(world.face_lengths())
+    """The truth's rank bound over a run with ``limit`` leaves: the largest (and its step)
+    and the first step it passes ``above``; for the CSV also the last step's and the steps
+    run."""
+    world, walk, noise, options, _ = setup(case, config, seed)
+    if options.get("p_slip", 0.0) > 0:
+        raise ValueError("with slips a map is reached along several paths: give p_slip=0")
     options["max_hypotheses"] = limit
     slam = topo_slam.TopoSlam(
         walk.initial_degree, walk.initial_vertex_measurement, **noise, **options
     )
-    worst, worst_step, passed, steps, peak = 1, 0, None, 0, 1
+    worst, worst_step, passed, bound, done = 1, 0, None, 1, 0
     t0 = time.perf_counter()
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.filterwarnings("ignore", "max_hypotheses cut", RuntimeWarning)
         for k, step in enumerate(walk.steps(), start=1):
-            peak = max(peak, slam.step(*step).leaves)
-            steps = k
-            best = slam.best()
-            log_z = best.log_likelihood + best.log_prior - best.log_posterior
-            t_ll, t_lp = truth_score(world, walk, options, steps=k, **noise)
-            above_truth = np.count_nonzero(slam.log_posteriors() + log_z > t_ll + t_lp + MARGIN)
-            bound = 1 + int(above_truth)
+            try:
+                slam.step(*step)
+            except topo_slam.TrackingLost:
+                break
+            done = k
+            bound = 1 + leaves_above(slam, sum(truth_score(world, walk, options, steps=k, **noise)))
             if bound > worst:
                 worst, worst_step = bound, k
             if passed is None and bound > above:
@@ -76,8 +64,8 @@ def rank_bound(case, config: str, seed: int, limit: int, above: int, full: bool)
         "worst_bound": worst,
         "worst_step": worst_step,
         "passed_step": passed,
-        "bound_steps": steps,
-        "bound_peak_leaves": peak,
+        "last_bound": bound,
+        "bound_steps": done,
         "bound_seconds": time.perf_counter() - t0,
     }
 
@@ -97,7 +85,7 @@ def run_both(job) -> dict:
 
 def table(rows: list[dict], above: int) -> str:
     out = [
-        "| seed | places | outcome | lost at step | largest rank bound (step) |"
+        "| seed | places | outcome | lost at step | largest rank bound of the steps run (step) |"
         f" bound passes {above:,} at step |",
         "|---|---|---|---|---|---|",
     ]
@@ -133,6 +121,8 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--csv", help="also write every run's row here")
     args = p.parse_args()
+    if args.limit <= args.above:
+        p.error("--limit must be above --above, or the bound can never pass it")
     case = CASES[args.case]
     seeds = range(args.first_seed, args.first_seed + (args.seeds or case.seeds))
     jobs = [(case, args.config, s, args.limit, args.above, args.full) for s in seeds]

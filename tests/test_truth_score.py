@@ -3,13 +3,15 @@ walk alone, against the engine's leaf for the truth on exhaustive runs (gate and
 off, so the truth is always a leaf: docs/model.md section 7.3), with and without the
 geometry of sections 8.10, 8.11 and 8.13."""
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 import topo_slam
-from topo_slam.experiments.truth_score import truth_score
+from topo_slam.experiments.truth_score import leaves_above, truth_score
 from topo_slam.simulation import (
     default_placed_world,
     make_walk,
@@ -86,14 +88,16 @@ def test_truth_score_is_the_engines_score_of_the_truth(
     num_vertices=st.integers(2, 5),
     extra_edges=st.integers(0, 3),
     steps=st.integers(1, 8),
-    prior=st.sampled_from(["bic", "none"]),
+    prior=st.sampled_from(["bic", "none", "arrival"]),
+    likelihood=st.sampled_from(["paper", "predictive"]),
+    bound=st.integers(1, 6),
 )
-def test_leaves_scoring_above_the_truth_give_its_rank(
-    seed, num_vertices, extra_edges, steps, prior
+def test_leaves_above_the_truth_bound_its_rank_whatever_the_search_kept(
+    seed, num_vertices, extra_edges, steps, prior, likelihood, bound
 ):
-    # studies/rank_bound.py: the leaves' log-posteriors, shifted back to scores by the best
-    # leaf's, counted above truth_score, give the truth's rank among the leaves (ties in
-    # tree order between the counts strictly above and at least as high).
+    # studies/rank_bound.py: a leaf's score does not depend on what else the search kept, so
+    # the leaves of a pruned run that score above the truth are maps that score above it
+    # in the exhaustive run too, where the count places the truth among all the leaves.
     rng = np.random.default_rng(seed)
     world = random_world(
         rng,
@@ -104,21 +108,29 @@ def test_leaves_scoring_above_the_truth_give_its_rank(
         vertex_values=[np.array([v]) for v in (1.0, 1.5)],
     )
     walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
-    options = dict(gate=None, posterior_threshold=0.0, planarity=False, prior=prior)
     noise = dict(edge_noise=0.04, vertex_noise=0.04)
-    slam = topo_slam.TopoSlam(
-        walk.initial_degree, walk.initial_vertex_measurement, **noise, **options
-    )
-    slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
-    hs = slam.hypotheses()
+    model = dict(planarity=False, prior=prior, likelihood=likelihood)
+    exhaustive = dict(model, gate=None, posterior_threshold=0.0)
+    pruned = dict(model, gate=4.0, posterior_threshold=1e-3, max_hypotheses=bound)
+    truth = sum(truth_score(world, walk, exhaustive, **noise))
     key = true_hypothesis(world, walk).key()
-    rank = next(i for i, h in enumerate(hs, start=1) if h.key() == key)
-    best = slam.best()
-    scores = slam.log_posteriors() + (best.log_likelihood + best.log_prior - best.log_posterior)
-    truth = sum(truth_score(world, walk, options, **noise))
-    above = int(np.count_nonzero(scores > truth + 1e-9))
-    at_least = int(np.count_nonzero(scores >= truth - 1e-9))
-    assert above + 1 <= rank <= at_least
+    above = {}
+    for name, options in [("exhaustive", exhaustive), ("pruned", pruned)]:
+        slam = topo_slam.TopoSlam(
+            walk.initial_degree, walk.initial_vertex_measurement, **noise, **options
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            try:
+                slam.run(walk.us, walk.degrees, walk.edge_measurements, walk.vertex_measurements)
+            except topo_slam.TrackingLost:
+                continue
+        above[name] = leaves_above(slam, truth)
+        if name == "exhaustive":
+            rank = next(i for i, h in enumerate(slam.hypotheses(), start=1) if h.key() == key)
+            ties = leaves_above(slam, truth, margin=-1e-6) - above[name]
+            assert above[name] + 1 <= rank <= above[name] + ties
+    assert above.get("pruned", 0) <= above["exhaustive"]
 
 
 def test_truth_score_refuses_steps_beyond_the_walk():

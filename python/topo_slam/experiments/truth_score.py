@@ -32,7 +32,7 @@ from topo_slam.simulation.odometry import junction_angles_by_time
 from topo_slam.simulation.walk import Walk
 from topo_slam.simulation.world import World
 
-__all__ = ["truth_score"]
+__all__ = ["leaves_above", "truth_score"]
 
 
 def _matrix(noise: Any, dim: int) -> np.ndarray:
@@ -277,3 +277,17 @@ def _arrival_term(world, opt, visited, explored, v, beta, degree, w) -> float:
         a, b = place
         p = (a + n_vertices - 1) / (a + b + n_edges)
     return math.log(p) if new else math.log(1.0 - p) - math.log(compatible)
+
+
+def leaves_above(slam, score: float, margin: float = 1e-6) -> int:
+    """How many of ``slam``'s leaves score (``log_likelihood + log_prior``) above ``score``
+    by more than ``margin``, from their log-posteriors, without building their maps.
+
+    Without slips (``p_slip=0``) a leaf's score is the model's score of its map and state
+    whatever else the search kept, so with ``score`` the truth's (:func:`truth_score`), one
+    more than this is a lower bound on the truth's rank among all maps the model allows.
+    The margin allows for the engine and :func:`truth_score` adding the same terms in
+    other orders."""
+    best = slam.best()
+    shift = best.log_likelihood + best.log_prior - best.log_posterior
+    return int(np.count_nonzero(slam.log_posteriors() + shift > score + margin))
