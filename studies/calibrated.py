@@ -16,7 +16,7 @@ end, how often it survived, and how each failed run failed:
 - **model error**: a map found scores at least as high as the truth: the model itself
   prefers a wrong map.
 
-    python studies/calibrated.py                         # every case and configuration
+    python studies/calibrated.py                 # every case and configuration but 10^6 leaves
     python studies/calibrated.py --cases p28 --configs paper recommended --seeds 10
     python studies/calibrated.py --csv runs.csv          # also every run's row
     python studies/calibrated.py --cases p56 --configs recommended --first-seed 40  # held out
@@ -198,7 +198,15 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    # The 10^6-leaf configuration takes minutes a run: only when asked for.
+    default = [c for c in CONFIGS if not c.endswith("limit=10^6")]
+    p.add_argument(
+        "--configs",
+        nargs="+",
+        default=default,
+        choices=list(CONFIGS),
+        help="(default: all but the 10^6-leaf one)",
+    )
     p.add_argument("--seeds", type=int, help="seeds per case (default: the case's)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed (default 0)")
     p.add_argument("--only", type=int, nargs="+", help="only these seeds (of every case)")
