@@ -22,6 +22,18 @@ from topo_slam.simulation import (
 from topo_slam.simulation.odometry import geometry_inputs
 
 
+def aliased_world(rng, num_vertices, extra_edges):
+    """A random world of two edge and two vertex values: places look alike."""
+    return random_world(
+        rng,
+        num_vertices,
+        num_vertices - 1 + extra_edges,
+        allow_self_loops=False,
+        edge_values=[np.array([v]) for v in (1.0, 2.0)],
+        vertex_values=[np.array([v, 2 * v]) for v in (1.0, 1.5)],
+    )
+
+
 @given(
     seed=st.integers(0, 2**32 - 1),
     num_vertices=st.integers(2, 5),
@@ -36,14 +48,7 @@ def test_truth_score_is_the_engines_score_of_the_truth(
     seed, num_vertices, extra_edges, steps, prior, likelihood, p_slip, degree_test
 ):
     rng = np.random.default_rng(seed)
-    world = random_world(
-        rng,
-        num_vertices,
-        num_vertices - 1 + extra_edges,
-        allow_self_loops=False,
-        edge_values=[np.array([v]) for v in (1.0, 2.0)],
-        vertex_values=[np.array([v, 2 * v]) for v in (1.0, 1.5)],
-    )
+    world = aliased_world(rng, num_vertices, extra_edges)
     walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2, p_slip=p_slip)
     options = dict(
         gate=None,
@@ -99,16 +104,9 @@ def test_leaves_above_the_truth_bound_its_rank_whatever_the_search_kept(
     # the leaves of a pruned run that score above the truth are maps that score above it
     # in the exhaustive run too, where the count places the truth among all the leaves.
     rng = np.random.default_rng(seed)
-    world = random_world(
-        rng,
-        num_vertices,
-        num_vertices - 1 + extra_edges,
-        allow_self_loops=False,
-        edge_values=[np.array([1.0])],
-        vertex_values=[np.array([v]) for v in (1.0, 1.5)],
-    )
+    world = aliased_world(rng, num_vertices, extra_edges)
     walk = random_walk(world, steps, rng, edge_sd=0.2, vertex_sd=0.2)
-    noise = dict(edge_noise=0.04, vertex_noise=0.04)
+    noise = dict(edge_noise=0.04, vertex_noise=[0.04, 0.09])
     model = dict(planarity=False, prior=prior, likelihood=likelihood)
     exhaustive = dict(model, gate=None, posterior_threshold=0.0)
     pruned = dict(model, gate=4.0, posterior_threshold=1e-3, max_hypotheses=bound)
