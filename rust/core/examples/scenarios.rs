@@ -1,6 +1,7 @@
 //! Figures of the fixed office-floor scenarios (the benches' and more): peak leaves,
 //! children made and scored, what each test removed, time, and tree memory per leaf at the
-//! peak, with and without the planarity test.
+//! peak, with and without the planarity test. `surviving` sums the leaves after every
+//! step (the children that survived), the divisor of an instruction count per survivor.
 //!
 //!     cargo run --release -p topo_slam_core --example scenarios [-- NAME [on|off]]
 //!
@@ -18,6 +19,7 @@ struct Figures {
     peak: u64,
     created: u64,
     scored: u64,
+    surviving: u64,
     planarity: u64,
     gate: u64,
     posterior: u64,
@@ -35,6 +37,7 @@ fn run(walk: &scenario::Walk, opts: Options) -> Figures {
         peak: 0,
         created: 0,
         scored: 0,
+        surviving: 0,
         planarity: 0,
         gate: 0,
         posterior: 0,
@@ -58,6 +61,7 @@ fn run(walk: &scenario::Walk, opts: Options) -> Figures {
         f.scored += r.created - r.pruned_degree;
         f.planarity += r.pruned_planarity;
         f.gate += r.pruned_gate;
+        f.surviving += r.leaves;
         f.posterior += r.pruned_posterior;
         if r.leaves > f.peak {
             f.peak = r.leaves;
@@ -143,9 +147,9 @@ fn main() {
         },
     ];
     println!(
-        "| scenario | planarity | steps | peak leaves | created | scored | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes per leaf at peak: allocated / live (map vertices) |"
+        "| scenario | planarity | steps | peak leaves | created | scored | surviving | pruned planarity | pruned gate | pruned posterior | time s | M scored/s | tree bytes per leaf at peak: allocated / live (map vertices) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let chosen: Vec<&Case> = cases
         .iter()
         .filter(|c| c.name.contains(name_filter))
@@ -170,13 +174,14 @@ fn main() {
             }
             let f = run(&walk, options(*sd, *gate, *tau, planarity));
             println!(
-                "| {name} | {} | {}{} | {} | {} | {} | {} | {} | {} | {:.4} | {:.2} | {:.0} / {:.0} ({}) |",
+                "| {name} | {} | {}{} | {} | {} | {} | {} | {} | {} | {} | {:.4} | {:.2} | {:.0} / {:.0} ({}) |",
                 if planarity { "on" } else { "off" },
                 f.steps,
                 f.lost.as_ref().map(|_| " (lost)").unwrap_or(""),
                 f.peak,
                 f.created,
                 f.scored,
+                f.surviving,
                 f.planarity,
                 f.gate,
                 f.posterior,

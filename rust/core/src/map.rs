@@ -98,8 +98,10 @@ struct OpenIndex {
     unexplored: Vec<u32>,
     /// Bit `x`: vertex `x` has an unexplored slot.
     open: Vec<u64>,
-    /// Per degree met, bit `x`: vertex `x` has that degree (missing words are 0).
-    by_degree: Vec<(u32, Vec<u64>)>,
+    /// Indexed by degree, bit `x`: vertex `x` has that degree (missing words are 0). Indexed
+    /// rather than searched: creating a vertex, the commonest write of a cursor, looks
+    /// its degree's set up.
+    by_degree: Vec<Vec<u64>>,
 }
 
 impl OpenIndex {
@@ -108,18 +110,14 @@ impl OpenIndex {
         heap_bytes(&self.unexplored)
             + heap_bytes(&self.open)
             + heap_bytes(&self.by_degree)
-            + self
-                .by_degree
-                .iter()
-                .map(|(_, b)| heap_bytes(b))
-                .sum::<usize>()
+            + self.by_degree.iter().map(heap_bytes).sum::<usize>()
     }
 
     fn degree_bits(&self, degree: u32) -> Option<&[u64]> {
         self.by_degree
-            .iter()
-            .find(|(d, _)| *d == degree)
-            .map(|(_, b)| &b[..])
+            .get(degree as usize)
+            .filter(|b| !b.is_empty())
+            .map(|b| &b[..])
     }
 
     /// Vertex `x`, formerly of degree `old` (`None`: never made), is made with `degree`
@@ -143,18 +141,14 @@ impl OpenIndex {
     /// Move vertex `x`'s bit from degree `old`'s bitset to `degree`'s.
     fn set_degree(&mut self, x: u32, old: Option<u32>, degree: u32) {
         let (w, bit) = (x as usize / 64, 1u64 << (x % 64));
-        if let Some((_, b)) = self.by_degree.iter_mut().find(|(d, _)| Some(*d) == old) {
-            if let Some(word) = b.get_mut(w) {
-                *word &= !bit;
-            }
+        if let Some(word) = old.and_then(|d| self.by_degree.get_mut(d as usize)?.get_mut(w)) {
+            *word &= !bit;
         }
-        let b = match self.by_degree.iter().position(|(d, _)| *d == degree) {
-            Some(i) => &mut self.by_degree[i].1,
-            None => {
-                self.by_degree.push((degree, Vec::new()));
-                &mut self.by_degree.last_mut().expect("just pushed").1
-            }
-        };
+        let d = degree as usize;
+        if self.by_degree.len() <= d {
+            self.by_degree.resize_with(d + 1, Vec::new);
+        }
+        let b = &mut self.by_degree[d];
         if b.len() <= w {
             b.resize(w + 1, 0);
         }
@@ -290,6 +284,11 @@ impl Map {
     /// Unexplored slots in the whole map: every edge explores exactly two slots.
     pub fn num_unexplored(&self) -> u32 {
         self.extent.slots - 2 * self.extent.edges
+    }
+    /// Unexplored slots of vertex `x`, from the open index (no scan of its slots).
+    #[inline]
+    pub(crate) fn unexplored_at(&self, x: u32) -> u32 {
+        self.open.unexplored[x as usize]
     }
     #[inline]
     pub fn degree(&self, x: u32) -> u32 {
@@ -582,7 +581,8 @@ impl Map {
 mod tests {
     use super::*;
 
-    /// The open-vertex index answers as a scan of the map does, through vertex creation,
+    /// The open-vertex index (the open vertices and each vertex's unexplored slots) answers
+    /// as a scan of the map does, through vertex creation,
     /// slot writes logged or not, marks and rewinds (a vertex id reused with another
     /// degree), and past one word of vertices.
     #[test]
@@ -634,6 +634,13 @@ mod tests {
             for degree in [None, Some(1), Some(2), Some(3), Some(4), Some(7)] {
                 let got: Vec<u32> = map.open_vertices(degree).collect();
                 assert_eq!(got, scan(&map, degree), "degree {degree:?}");
+            }
+            for x in 0..map.num_vertices() {
+                let off = map.offset(x);
+                let n = (off..off + map.degree(x))
+                    .filter(|&s| map.twin(s) == UNEXPLORED)
+                    .count();
+                assert_eq!(map.unexplored_at(x) as usize, n, "vertex {x}");
             }
         }
         assert!(

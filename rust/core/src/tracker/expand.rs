@@ -274,10 +274,8 @@ struct Expansion<'a> {
 
 /// A leaf's departure by an unexplored slot.
 struct Departure {
-    /// The leaf's vertex, its degree and first global slot.
+    /// The leaf's vertex.
     v: u32,
-    degree: u32,
-    offset: u32,
     /// The departure's global slot.
     slot: u32,
     /// The leaf's log-likelihood and arrival log-prior, and the departure's log-probability.
@@ -476,8 +474,6 @@ impl Expansion<'_> {
             }
             let at = Departure {
                 v,
-                degree,
-                offset,
                 slot: s,
                 log_lik: ll.0,
                 log_arrival: ll.1,
@@ -606,9 +602,7 @@ impl Expansion<'_> {
         } else {
             sink.offer(Verdict::Kept, spec, inp.z_e, self.fresh_vertex);
         }
-        let unexplored_v = (at.offset..at.offset + at.degree)
-            .filter(|&a| map.twin(a) == UNEXPLORED)
-            .count() as u64;
+        let unexplored_v = u64::from(map.unexplored_at(at.v));
         let others_at_v = if self.options.allow_self_loops {
             unexplored_v - 1
         } else {

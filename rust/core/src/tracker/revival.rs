@@ -94,7 +94,8 @@ impl Tracker {
             tree.release(leaf, true);
             report.count(verdict, 1);
         };
-        let (leaves, posts) = select(leaves.into_iter().zip(posts), true, None, limit, cut)
+        let room = leaves.len();
+        let (leaves, posts) = select(leaves.into_iter().zip(posts), room, true, None, limit, cut)
             .expect("keeping the best never fails");
         report.revivals += dormant.len() as u64;
         report.replayed += passes;

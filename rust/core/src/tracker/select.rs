@@ -32,7 +32,8 @@ pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
 /// posterior test and bounded-mass pruning when `posterior` is given, then the limit, then
 /// renormalisation when
 /// anything was removed or, unless `complete`, the log-posteriors were normalised over a
-/// set larger than `items`. Every removed item is handed to `reject` with its
+/// set larger than `items`. `room` is how many items may come, reserved up front (a large
+/// step's survivors would otherwise be copied on every doubling). Every removed item is handed to `reject` with its
 /// log-posterior and verdict, in order; `Err((n, max))` when `n > max` items passed the
 /// posterior test and the limit says raise.
 ///
@@ -44,13 +45,14 @@ pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
 /// them dormant.
 pub(super) fn select<T: Copy>(
     items: impl Iterator<Item = (T, f64)>,
+    room: usize,
     complete: bool,
     posterior: Option<&Tests>,
     limit: Option<(usize, OnLimit)>,
     mut reject: impl FnMut(T, f64, Verdict),
 ) -> Result<Selected<T>, (usize, usize)> {
-    let mut kept = Vec::new();
-    let mut posts = Vec::new();
+    let mut kept = Vec::with_capacity(room);
+    let mut posts = Vec::with_capacity(room);
     let mut renormalise = !complete;
     // Internal iteration: a pass's children come flattened from its batches.
     items.for_each(|(item, p)| {
@@ -251,7 +253,7 @@ impl Tracker {
                 ));
             }
         };
-        select(children, built == scored, Some(tests), limit, reject)
+        select(children, built, built == scored, Some(tests), limit, reject)
     }
 
     /// Write the candidates into the dormant set and the survivors into the tree, and
@@ -360,7 +362,8 @@ mod tests {
         let mut cut = Vec::new();
         let items = logs(&[0.2, 0.3, 0.2, 0.1, 0.2]).into_iter();
         let limit = Some((3, OnLimit::KeepBest));
-        let (kept, posts) = select(items, true, None, limit, |i, _, v| cut.push((i, v))).unwrap();
+        let (kept, posts) =
+            select(items, 0, true, None, limit, |i, _, v| cut.push((i, v))).unwrap();
         // 0.3, then the first two of the three tied at 0.2.
         assert_eq!(kept, [0, 1, 2]);
         assert_eq!(cut, [(3, Verdict::Limit), (4, Verdict::Limit)]);
@@ -375,7 +378,7 @@ mod tests {
         let mut cut = Vec::new();
         let items = logs(&[0.4, 0.05, 0.3, 0.25]).into_iter();
         let limit = Some((2, OnLimit::Raise));
-        let result = select(items, true, Some(&tests(0.1)), limit, |i, _, v| {
+        let result = select(items, 0, true, Some(&tests(0.1)), limit, |i, _, v| {
             cut.push((i, v))
         });
         // Three pass the test (0.05 < 0.1 fails it), more than the two allowed.
@@ -390,6 +393,7 @@ mod tests {
         // Nothing removed from logs normalised over exactly these items: the bits stay.
         let (_, same) = select(
             items.clone().into_iter(),
+            2,
             true,
             Some(&tests(0.1)),
             None,
@@ -399,7 +403,7 @@ mod tests {
         assert_eq!(same, [0.3f64.ln(), 0.7f64.ln()]);
         // Normalised over a larger set (`complete` false): renormalised over these.
         let half = logs(&[0.1, 0.1]).into_iter();
-        let (_, renormalised) = select(half, false, None, None, never).unwrap();
+        let (_, renormalised) = select(half, 0, false, None, None, never).unwrap();
         assert_eq!(renormalised, [0.5f64.ln(), 0.5f64.ln()]);
     }
 }

@@ -178,21 +178,35 @@ impl<'a> DeltaRef<'a> {
     /// The checks are what lets a checkpoint's damaged delta be refused (the loader
     /// materialises every leaf and catches the panic) rather than corrupt a map.
     pub(super) fn apply(&self, map: &mut Map, d_e: usize, d_v: usize) {
-        for (i, v) in self.vertices().enumerate() {
+        // Each record beside its mean, so that the loops index nothing.
+        let vertex_means = rows(self.vertex_means, d_v, self.vertices.len() / VERTEX);
+        for (r, mean) in self.vertices.chunks_exact(VERTEX).zip(vertex_means) {
+            let v = vertex_of(r);
             if v.degree != 0 {
                 create_vertex(map, v.x, v.offset, v.degree);
             } else {
                 assert!(v.x < map.num_vertices(), "a delta updates a missing vertex");
             }
-            map.set_vertex_stats(v.x, v.count, &self.vertex_means[i * d_v..(i + 1) * d_v]);
+            map.set_vertex_stats(v.x, v.count, mean);
         }
-        for s in self.slots() {
-            twin_slot(map, s.s, s.twin, s.edge);
+        for r in self.slots.chunks_exact(SLOT) {
+            twin_slot(map, r[0], r[1], r[2]);
         }
-        for (i, e) in self.edges().enumerate() {
-            write_edge(map, e, &self.edge_means[i * d_e..(i + 1) * d_e]);
+        let edge_means = rows(self.edge_means, d_e, self.edges.len() / EDGE);
+        for (e, mean) in self.edges().zip(edge_means) {
+            write_edge(map, e, mean);
         }
     }
+}
+
+/// The means of `n` entries, `d` values each, checked whole. `d` is 0 only for edges before
+/// the first step fixes their dimension, when there are none.
+fn rows(means: &[f64], d: usize, n: usize) -> std::slice::ChunksExact<'_, f64> {
+    assert!(
+        means.len() == n * d && (d > 0 || n == 0),
+        "a delta has a mean per entry"
+    );
+    means.chunks_exact(d.max(1))
 }
 
 /// Create vertex `x` (the next one, after every slot so far).

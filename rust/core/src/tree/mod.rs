@@ -647,6 +647,20 @@ mod tests {
         }
     }
 
+    /// Before the first step fixes the edge dimension (0) the root's map is written all the
+    /// same: a delta without edges needs no edge means.
+    #[test]
+    fn the_root_is_written_before_the_edge_dimension_is_known() {
+        let tree = Tree::new(3, &[0.5], 0);
+        let map = snapshot(&tree, tree.root());
+        assert_eq!(map, {
+            let mut m = crate::map::Map::new(0, 1);
+            m.push_vertex(0, 3);
+            m.set_vertex_stats(0, 1, &[0.5]);
+            m.snapshot()
+        });
+    }
+
     /// Releasing leaves leaves a chain of single-child nodes above a branching one; folding
     /// the singles makes that node the root with the leaves' maps unchanged.
     #[test]
