@@ -99,8 +99,8 @@ struct OpenIndex {
     /// Bit `x`: vertex `x` has an unexplored slot.
     open: Vec<u64>,
     /// Indexed by degree, bit `x`: vertex `x` has that degree (missing words are 0). Indexed
-    /// rather than searched: creating a vertex, the commonest write of a cursor, looks
-    /// its degree's set up.
+    /// rather than searched: creating a vertex, the commonest write of a cursor, looks its
+    /// degree's set up. The table is as long as the largest degree met (24 B a degree).
     by_degree: Vec<Vec<u64>>,
 }
 

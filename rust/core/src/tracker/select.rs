@@ -30,12 +30,12 @@ pub(super) type Selected<T> = (Vec<T>, Vec<f64>);
 
 /// The selection of a step's hypotheses, in their order, with their log-posteriors: the
 /// posterior test and bounded-mass pruning when `posterior` is given, then the limit, then
-/// renormalisation when
-/// anything was removed or, unless `complete`, the log-posteriors were normalised over a
-/// set larger than `items`. `room` is how many items may come, reserved up front (a large
-/// step's survivors would otherwise be copied on every doubling). Every removed item is handed to `reject` with its
-/// log-posterior and verdict, in order; `Err((n, max))` when `n > max` items passed the
-/// posterior test and the limit says raise.
+/// renormalisation when anything was removed or, unless `complete`, the log-posteriors
+/// were normalised over a set larger than `items`. `room` is how many items may come,
+/// reserved up front (a large step's survivors would otherwise be copied at every
+/// doubling). Every removed item is handed to `reject` with its log-posterior and
+/// verdict, in order; `Err((n, max))` when `n > max` items passed the posterior test and
+/// the limit says raise.
 ///
 /// The two callers differ on purpose, and only here. A pass selects its children with its
 /// `on_limit`, and what it removes become revival candidates. The collapse revival
