@@ -21,7 +21,7 @@ pub(super) fn check_fresh(change: &Change, ext: Extent, parent: Extent) -> Check
         } => edge < parent.edges && edge_count >= 2 && vertex_count >= 2 && ext == parent,
         Change::NewVertex { slot, degree } => {
             slot < parent.slots
-                && degree >= 1
+                && degree_fits(degree)
                 && ext.vertices == parent.vertices + 1
                 && ext.edges == parent.edges + 1
                 && Some(ext.slots) == parent.slots.checked_add(degree)
@@ -45,15 +45,23 @@ pub(super) fn check_fresh(change: &Change, ext: Extent, parent: Extent) -> Check
         .ok_or("a node's change does not fit its parent's map")
 }
 
-/// A merged delta's ids must lie in its node's map.
+/// A degree a step accepts. Beyond it a crafted file could ask the loader for tables no
+/// tracker builds (an allocation failure aborts; it is not caught as a damaged file).
+fn degree_fits(degree: u32) -> bool {
+    degree >= 1 && i64::from(degree) <= MAX_DEGREE
+}
+
+/// A merged delta's ids must lie in its node's map, and the vertices it makes must have
+/// degrees a step accepts.
 pub(super) fn check_delta(d: &DeltaRef<'_>, ext: Extent) -> Check {
     let vertices_ok = d.vertices().all(|v| {
         v.x < ext.vertices
             && v.count >= 1
             && ((v.degree == 0 && v.offset == 0)
-                || v.offset
-                    .checked_add(v.degree)
-                    .is_some_and(|end| end <= ext.slots))
+                || (degree_fits(v.degree)
+                    && v.offset
+                        .checked_add(v.degree)
+                        .is_some_and(|end| end <= ext.slots)))
     });
     let slots_ok = d
         .slots()
@@ -303,6 +311,69 @@ mod tests {
                 .err()
                 .unwrap_or_else(|| panic!("last visit {bad} accepted"));
             assert!(err.to_string().contains("checkpoint"), "{err}");
+        }
+    }
+
+    /// A checkpoint whose checksum is right but whose places have more corridors than a
+    /// step accepts (`MAX_DEGREE`), in a merged delta (the root) or a fresh node's change,
+    /// is refused, sizes made to agree; at `MAX_DEGREE` itself it loads.
+    #[test]
+    fn a_degree_no_step_accepts_is_refused() {
+        use crate::checkpoint::seal_as;
+        use crate::options::MAX_DEGREE;
+        let words = |ws: &[u32]| ws.iter().flat_map(|w| w.to_le_bytes()).collect::<Vec<u8>>();
+        let find = |payload: &[u8], ws: &[u32]| {
+            let pat = words(ws);
+            let at: Vec<usize> = (0..=payload.len() - pat.len())
+                .filter(|&i| payload[i..i + pat.len()] == pat[..])
+                .collect();
+            assert_eq!(at.len(), 1, "{ws:?} is in the payload once");
+            at[0]
+        };
+        let put = |payload: &mut [u8], at: usize, w: u32| {
+            payload[at..at + 4].copy_from_slice(&w.to_le_bytes());
+        };
+        // The payload between the header (its version at 8..12) and the checksum.
+        let open = |bytes: &[u8]| {
+            let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+            (bytes[24..bytes.len() - 8].to_vec(), version)
+        };
+        let load = |(payload, version)| Tracker::from_bytes(&seal_as(payload, version), 1);
+        let noise = || Noise::isotropic("n", 1.0).unwrap();
+        let (top, over) = (MAX_DEGREE as u32, MAX_DEGREE as u32 + 1);
+        // The root alone: parent none, vertex 0, arrival 0, sizes (1, 0, 7), and its delta's
+        // vertex record (0, degree 7, offset 0, count 1).
+        let t = Tracker::new(7, &[0.25], Options::new(noise(), noise())).unwrap();
+        let (payload, version) = open(&t.to_bytes());
+        let sizes = find(&payload, &[u32::MAX, 0, 0, 1, 0, 7]) + 20;
+        let record = find(&payload, &[0, 7, 0, 1]) + 4;
+        for (degree, ok) in [(top, true), (over, false)] {
+            let mut damaged = payload.clone();
+            put(&mut damaged, sizes, degree);
+            put(&mut damaged, record, degree);
+            let result = load((damaged, version));
+            assert_eq!(result.is_ok(), ok, "root of degree {degree}");
+        }
+        // A fresh new place of degree 7 beside six loop closures: sizes (3, 2, 21), its
+        // change (kind 1, slot, degree 7) after the two log values.
+        let mut t = Tracker::new(7, &[0.25], Options::new(noise(), noise())).unwrap();
+        t.step(0, 7, &[0.5], &[0.25]).unwrap();
+        t.step(1, 7, &[0.5], &[0.25]).unwrap();
+        assert!(
+            t.leaves.len() > 1,
+            "the new place has siblings, so it stays fresh"
+        );
+        let (payload, version) = open(&t.to_bytes());
+        let sizes = find(&payload, &[3, 2, 21]) + 8;
+        let degree_at = sizes + 4 + 16 + 1 + 4;
+        assert_eq!(payload[sizes + 4 + 16], 1, "a new place's change");
+        assert_eq!(payload[degree_at..degree_at + 4], 7u32.to_le_bytes());
+        for (degree, ok) in [(top, true), (over, false)] {
+            let mut damaged = payload.clone();
+            put(&mut damaged, sizes, 14 + degree);
+            put(&mut damaged, degree_at, degree);
+            let result = load((damaged, version));
+            assert_eq!(result.is_ok(), ok, "new place of degree {degree}");
         }
     }
 
