@@ -64,19 +64,10 @@ def threads() -> tuple[int, tuple[int, int, int]]:
 
 def drive() -> None:
     """The walk of benches/threads.py at one thread; prints its child counts."""
-    import topo_slam
-    from benches.threads import walk
+    from benches.threads import tracker, walk
 
     w = walk()
-    slam = topo_slam.TopoSlam(
-        w.initial_degree,
-        w.initial_vertex_measurement,
-        edge_noise=0.01,
-        vertex_noise=0.01,
-        posterior_threshold=1e-9,
-        p_slip=0.05,
-        threads=1,
-    )
+    slam = tracker(w, 1)
     created = scored = surviving = 0
     for step in list(w.steps())[:16]:
         report = slam.step(*step)

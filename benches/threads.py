@@ -26,6 +26,19 @@ def walk():
     return random_walk(world, 40, rng, edge_sd=0.1, vertex_sd=0.1, policy="no_reversal")
 
 
+def tracker(w, threads):
+    """The tracker the walk `w` is timed with, on `threads` threads."""
+    return topo_slam.TopoSlam(
+        w.initial_degree,
+        w.initial_vertex_measurement,
+        edge_noise=0.01,
+        vertex_noise=0.01,
+        posterior_threshold=1e-9,
+        p_slip=0.05,
+        threads=threads,
+    )
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
@@ -36,15 +49,7 @@ def main():
     steps = list(w.steps())[: args.steps]
     for _ in range(args.repeat):
         for threads in args.threads:
-            slam = topo_slam.TopoSlam(
-                w.initial_degree,
-                w.initial_vertex_measurement,
-                edge_noise=0.01,
-                vertex_noise=0.01,
-                posterior_threshold=1e-9,
-                p_slip=0.05,
-                threads=threads,
-            )
+            slam = tracker(w, threads)
             total = scored = largest = 0.0
             peak = 0
             for step in steps:
