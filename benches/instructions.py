@@ -1,12 +1,15 @@
 """Instructions per child on fixed workloads, counted by callgrind inside `Tracker::pass`
 only, so neither the machine's load nor the setup around the steps changes them.
 
-    python -m benches.instructions [--workload office threads]
+    python -m benches.instructions [--workload voronoi office threads]
 
-(from the repository root; needs valgrind, Debian's package). ``office`` is
-``examples/scenarios 8x6 on``, office 8x6 with tau 1e-9, built with cargo (into
-``$CARGO_TARGET_DIR`` or ``target``). ``threads`` is the walk of ``benches/threads.py``
-(16 steps, up to 1.36e6 leaves) at one thread, through the installed package.
+(from the repository root; needs valgrind, Debian's package). ``voronoi`` is eight
+simulated Voronoi worlds of 20 sites (seeds 0-7), a 100-step walk on each (no reversals,
+noise sd 0.1) tracked with the paper's tests and tau 1e-9: small trees, where a step's
+fixed costs count. ``office`` is ``examples/scenarios 8x6 on``, office 8x6 with tau 1e-9,
+built with cargo (into ``$CARGO_TARGET_DIR`` or ``target``). ``threads`` is the walk of
+``benches/threads.py`` (16 steps, up to 1.36e6 leaves) at one thread. ``voronoi`` and
+``threads`` run through the installed package.
 
 A surviving child is a leaf after a step (the leaves summed over the steps), a scored one a
 child not removed by the degree test, a created one every child Algorithm 1 enumerates.
@@ -56,37 +59,68 @@ def office() -> tuple[int, tuple[int, int, int]]:
     return n, (int(cells[4]), int(cells[5]), int(cells[6]))
 
 
-def threads() -> tuple[int, tuple[int, int, int]]:
-    n, out = callgrind([sys.executable, "-m", "benches.instructions", "--drive"])
+def driven(name: str) -> tuple[int, tuple[int, int, int]]:
+    """Workload `name` run by `drive` in a Python process under callgrind."""
+    n, out = callgrind([sys.executable, "-m", "benches.instructions", "--drive", name])
     created, scored, surviving = (int(v) for v in out.split()[-3:])
     return n, (created, scored, surviving)
 
 
-def drive() -> None:
-    """The walk of benches/threads.py at one thread; prints its child counts."""
+def voronoi_runs():
+    """The `voronoi` workload's trackers, each with its walk's steps."""
+    import numpy as np
+
+    import topo_slam
+    from topo_slam.simulation import random_walk, voronoi_world
+
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        world = voronoi_world(rng, 20).world
+        w = random_walk(world, 100, rng, edge_sd=0.1, vertex_sd=0.1, policy="no_reversal")
+        slam = topo_slam.TopoSlam(
+            w.initial_degree,
+            w.initial_vertex_measurement,
+            edge_noise=0.1,
+            vertex_noise=0.1,
+            posterior_threshold=1e-9,
+        )
+        yield slam, list(w.steps())
+
+
+def threads_runs():
+    """The walk of benches/threads.py at one thread, 16 steps."""
     from benches.threads import tracker, walk
 
     w = walk()
-    slam = tracker(w, 1)
+    yield tracker(w, 1), list(w.steps())[:16]
+
+
+def drive(name: str) -> None:
+    """Run workload `name`; prints its child counts."""
     created = scored = surviving = 0
-    for step in list(w.steps())[:16]:
-        report = slam.step(*step)
-        created += report.created
-        scored += report.created - report.pruned_degree
-        surviving += report.leaves
+    for slam, steps in {"voronoi": voronoi_runs, "threads": threads_runs}[name]():
+        for step in steps:
+            report = slam.step(*step)
+            created += report.created
+            scored += report.created - report.pruned_degree
+            surviving += report.leaves
     print(created, scored, surviving)
 
 
-WORKLOADS = {"office": office, "threads": threads}
+WORKLOADS = {
+    "voronoi": lambda: driven("voronoi"),
+    "office": office,
+    "threads": lambda: driven("threads"),
+}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workload", nargs="+", choices=list(WORKLOADS), default=list(WORKLOADS))
-    ap.add_argument("--drive", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--drive", choices=["voronoi", "threads"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.drive:
-        drive()
+        drive(args.drive)
         return
     print("| workload | instructions in Tracker::pass | per created | per scored | per surviving |")
     print("|---|---|---|---|---|")

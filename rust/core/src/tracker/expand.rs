@@ -821,7 +821,14 @@ impl Tracker {
         interrupted: &mut dyn FnMut() -> bool,
     ) -> Result<()> {
         let n = self.leaves.len();
-        let threads = self.threads();
+        // Asked only of a step large enough to share out: the system's count of cores is
+        // read from files (cgroup limits) on every call, 9% of the instructions of a walk
+        // of small steps (benches/instructions.py, voronoi) besides the system calls.
+        let threads = if n < PARALLEL_MIN_LEAVES {
+            1
+        } else {
+            self.threads()
+        };
         let fresh_vertex = match geometry {
             Some(g) => [inputs.z_v, g.fresh_tail()].concat(),
             None => Vec::new(),
@@ -841,7 +848,7 @@ impl Tracker {
             leaves: &self.leaves,
             floor: Floor::new(),
         };
-        let count = if threads <= 1 || n < PARALLEL_MIN_LEAVES {
+        let count = if threads <= 1 {
             1
         } else {
             (threads * 4).min(n / (PARALLEL_MIN_LEAVES / 4))
