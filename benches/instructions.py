@@ -9,7 +9,8 @@ noise sd 0.1) tracked with the paper's tests and tau 1e-9: small trees, where a 
 fixed costs count. ``office`` is ``examples/scenarios 8x6 on``, office 8x6 with tau 1e-9,
 built with cargo (into ``$CARGO_TARGET_DIR`` or ``target``). ``threads`` is the walk of
 ``benches/threads.py`` (16 steps, up to 1.36e6 leaves) at one thread. ``voronoi`` and
-``threads`` run through the installed package.
+``threads`` run through the installed package; ``voronoi`` needs scipy (the
+``experiments`` extra, which the ``test`` extra includes).
 
 A surviving child is a leaf after a step (the leaves summed over the steps), a scored one a
 child not removed by the degree test, a created one every child Algorithm 1 enumerates.
@@ -35,9 +36,10 @@ def callgrind(cmd: list[str]) -> tuple[int, str]:
         ["valgrind", "--tool=callgrind", COLLECT, "--callgrind-out-file=/dev/null", *cmd],
         capture_output=True,
         text=True,
-        check=True,
         cwd=ROOT,
     )
+    if run.returncode != 0:
+        raise RuntimeError(f"{cmd} failed under callgrind:\n{run.stderr[-2000:]}")
     found = re.search(r"Collected : (\d+)", run.stderr)
     if found is None or int(found.group(1)) == 0:
         # No count, or no function named `Tracker::pass` (a stripped build).
