@@ -5,9 +5,11 @@ only, so neither the machine's load nor the setup around the steps changes them.
 
 (from the repository root; needs valgrind, Debian's package). ``voronoi`` is eight
 simulated Voronoi worlds of 20 sites (seeds 0-7), a 100-step walk on each (no reversals,
-noise sd 0.1) tracked with the paper's tests and tau 1e-9: small trees, where a step's
-fixed costs count. ``office`` is ``examples/scenarios 8x6 on``, office 8x6 with tau 1e-9,
-built with cargo (into ``$CARGO_TARGET_DIR`` or ``target``). ``threads`` is the walk of
+noise sd 0.1) tracked with the true noise (variance 0.01), the paper's tests and tau 1e-9:
+small trees (at most 227 leaves), where a step's fixed costs count; far below the 8,192
+leaves at which a step is shared out among threads, so the machine's core count does not
+change the figures. ``office`` is ``examples/scenarios 8x6 on``, office 8x6 with tau
+1e-9, built with cargo (into ``$CARGO_TARGET_DIR`` or ``target``). ``threads`` is the walk of
 ``benches/threads.py`` (16 steps, up to 1.36e6 leaves) at one thread. ``voronoi`` and
 ``threads`` run through the installed package; ``voronoi`` needs scipy (the
 ``experiments`` extra, which the ``test`` extra includes).
@@ -82,8 +84,8 @@ def voronoi_runs():
         slam = topo_slam.TopoSlam(
             w.initial_degree,
             w.initial_vertex_measurement,
-            edge_noise=0.1,
-            vertex_noise=0.1,
+            edge_noise=0.01,
+            vertex_noise=0.01,
             posterior_threshold=1e-9,
         )
         yield slam, list(w.steps())
