@@ -822,8 +822,8 @@ impl Tracker {
     ) -> Result<()> {
         let n = self.leaves.len();
         // Asked only of a step large enough to share out: the system's count of cores is
-        // read from files (cgroup limits) on every call, 9% of the instructions of a walk
-        // of small steps (benches/instructions.py, voronoi) besides the system calls.
+        // read from files (cgroup limits) on every call: 15% of the instructions of the
+        // small steps of benches/instructions.py's voronoi walks, and 19 system calls.
         let threads = if n < PARALLEL_MIN_LEAVES {
             1
         } else {
