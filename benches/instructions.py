@@ -99,10 +99,14 @@ def threads_runs():
     yield tracker(w, 1), list(w.steps())[:16]
 
 
+# The workloads run in a Python process: their trackers, each with its steps.
+DRIVEN = {"voronoi": voronoi_runs, "threads": threads_runs}
+
+
 def drive(name: str) -> None:
-    """Run workload `name`; prints its child counts."""
+    """Run workload `name` of `DRIVEN`; prints its child counts."""
     created = scored = surviving = 0
-    for slam, steps in {"voronoi": voronoi_runs, "threads": threads_runs}[name]():
+    for slam, steps in DRIVEN[name]():
         for step in steps:
             report = slam.step(*step)
             created += report.created
@@ -121,7 +125,7 @@ WORKLOADS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workload", nargs="+", choices=list(WORKLOADS), default=list(WORKLOADS))
-    ap.add_argument("--drive", choices=["voronoi", "threads"], help=argparse.SUPPRESS)
+    ap.add_argument("--drive", choices=list(DRIVEN), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.drive:
         drive(args.drive)
